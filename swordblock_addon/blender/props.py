@@ -1,0 +1,62 @@
+"""The scene's SwordBlock roles (``scene.swordblock``): stored in the .blend, so they
+survive save and reload."""
+
+import bpy
+from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+
+def _is_armature(_self, obj):
+    return obj.type == 'ARMATURE'
+
+
+class SWORDBLOCK_PG_joint(bpy.types.PropertyGroup):
+    """One feature joint: a bone name of the character armature (``name``)."""
+
+
+class SWORDBLOCK_PG_sword(bpy.types.PropertyGroup):
+    """A sword: an object (origin = hilt, local +Y = blade) or a bone (head hilt, tail tip)."""
+
+    kind: EnumProperty(
+        name="Kind",
+        items=(('OBJECT', "Object", "An object whose origin is the hilt and local +Y the blade"),
+               ('BONE', "Bone", "A bone whose head is the hilt and tail the tip")),
+        default='OBJECT')
+    object: PointerProperty(
+        name="Object", type=bpy.types.Object,
+        description="The sword object, or for a bone sword the armature that holds the bone")
+    bone: StringProperty(name="Bone", description="The sword bone (kind Bone)")
+    length: FloatProperty(
+        name="Length", default=0.0, min=0.0, soft_max=2.0, unit='LENGTH',
+        description="Blade length from hilt to tip; 0 takes the object's Y dimension")
+
+
+class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
+    """Roles of the scene: which armature is the character and where the swords are."""
+
+    armature: PointerProperty(
+        name="Character", type=bpy.types.Object, poll=_is_armature,
+        description="The character's armature")
+    joints: CollectionProperty(type=SWORDBLOCK_PG_joint, name="Feature joints")
+    joints_index: IntProperty(name="Active joint", default=0)
+    left_foot: StringProperty(name="Left foot", description="Left foot bone (root frame)")
+    right_foot: StringProperty(name="Right foot", description="Right foot bone (root frame)")
+    centre: StringProperty(
+        name="Centre", description="Bone for yaw, pitch and strike direction (chest or spine)")
+    hand: StringProperty(name="Sword hand", description="The hand that holds the sword")
+    sword: PointerProperty(type=SWORDBLOCK_PG_sword, name="Character sword")
+    attacker: PointerProperty(type=SWORDBLOCK_PG_sword, name="Attacker sword")
+    fps: FloatProperty(
+        name="Model fps", default=30.0, min=1.0, max=240.0,
+        description="Frame rate of the model; clips at other rates are resampled")
+
+
+CLASSES = (SWORDBLOCK_PG_joint, SWORDBLOCK_PG_sword, SWORDBLOCK_PG_settings)
+
+
+def register():
+    bpy.types.Scene.swordblock = PointerProperty(type=SWORDBLOCK_PG_settings)
+
+
+def unregister():
+    del bpy.types.Scene.swordblock
