@@ -6,6 +6,10 @@ cd "$(dirname "$0")/.."
 python=${PYTHON:-python3.11}
 stamp=".venv/.complete-$(sha256sum requirements.txt | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
+    if ! command -v "$python" >/dev/null; then
+        echo "tools/venv.sh: $python not found; bpy 5.0.1 needs Python 3.11 (set PYTHON=...)" >&2
+        exit 1
+    fi
     rm -rf .venv
     "$python" -m venv .venv
     export PIP_CACHE_DIR="$PWD/.cache/pip"

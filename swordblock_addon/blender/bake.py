@@ -1,3 +1,405 @@
-"""(being written)"""
+"""Bake: simulate a frame range with the model and keep it as a new action.
 
-CLASSES = ()
+The new action (Blender 5.0 slotted: one slot for the armature, one for a free character
+sword) holds, per model frame, every feature bone's rotation in its own rotation mode (so
+the user's rotation modes are kept; quaternions made continuous, Euler angles unwrapped),
+the feature roots' locations, and one key for each bone between feature bones (their pose
+at the start frame, which the baked rotations assume). Keys go in with
+``keyframe_points.add`` + ``foreach_set``. The user's actions are never modified: the
+armature's previous action moves to a muted NLA track named "SwordBlock: previous" (where
+it keeps a user and can be brought back), and the bake gets a new name.
+"""
+
+import os
+import statistics
+import tempfile
+import time
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, IntProperty
+
+from ..core import features
+from ..core.errors import SwordBlockError
+from ..core.files import atomic_path
+from ..core.model import Model
+from ..core.skeleton import continuous_quaternions, matrix_to_quaternion, orthonormal_frame
+from .preview import LiveDrive, load_model, scene_model_path, stop_playback
+
+PREVIOUS_TRACK = "SwordBlock: previous"
+BAKE_TRACK = "SwordBlock bake"
+
+# Blender's Euler orders: (axis i, j, k) and parity (math_rotation.cc, rotOrders).
+_EULER = {"XYZ": ((0, 1, 2), False), "XZY": ((0, 2, 1), True), "YXZ": ((1, 0, 2), True),
+          "YZX": ((1, 2, 0), False), "ZXY": ((2, 0, 1), False), "ZYX": ((2, 1, 0), True)}
+
+
+def matrix_to_euler(m, order):
+    """Euler angles (..., 3) of rotation matrices (..., 3, 3) in Blender's ``order``
+    ('XYZ' .. 'ZYX'): both of Blender's solutions, ``(first, second)``."""
+    (i, j, k), parity = _EULER[order]
+    m = np.asarray(m, dtype=np.float64)
+
+    def at(col, row):           # Blender's mat[col][row]
+        return m[..., row, col]
+
+    cy = np.hypot(at(i, i), at(i, j))
+    ok = cy > 16 * np.finfo(np.float32).eps
+    e1 = np.empty(m.shape[:-2] + (3,))
+    e2 = np.empty_like(e1)
+    e1[..., i] = np.where(ok, np.arctan2(at(j, k), at(k, k)), np.arctan2(-at(k, j), at(j, j)))
+    e1[..., j] = np.arctan2(-at(i, k), cy)
+    e1[..., k] = np.where(ok, np.arctan2(at(i, j), at(i, i)), 0.0)
+    e2[..., i] = np.where(ok, np.arctan2(-at(j, k), -at(k, k)), e1[..., i])
+    e2[..., j] = np.where(ok, np.arctan2(-at(i, k), -cy), e1[..., j])
+    e2[..., k] = np.where(ok, np.arctan2(-at(i, j), -at(i, i)), e1[..., k])
+    if parity:
+        e1, e2 = -e1, -e2
+    return e1, e2
+
+
+def continuous_euler(m, order):
+    """Euler angles (N, ..., 3) of rotations (N, ..., 3, 3) along time axis 0, each frame
+    the solution (of the two, plus whole turns) nearest the previous frame's."""
+    e1, e2 = matrix_to_euler(m, order)
+    pick = np.where(np.sum(np.abs(e1), -1, keepdims=True) <= np.sum(np.abs(e2), -1,
+                                                                     keepdims=True), e1, e2)
+    out = np.empty_like(e1)
+    out[0] = pick[0]
+    two_pi = 2 * np.pi
+    for t in range(1, len(out)):
+        prev = out[t - 1]
+        a = e1[t] + two_pi * np.round((prev - e1[t]) / two_pi)
+        b = e2[t] + two_pi * np.round((prev - e2[t]) / two_pi)
+        closer = np.sum((a - prev) ** 2, -1, keepdims=True) <= np.sum((b - prev) ** 2, -1,
+                                                                      keepdims=True)
+        out[t] = np.where(closer, a, b)
+    return out
+
+
+def rotation_channels(rot, mode):
+    """``(property, values (N, ..., k))`` keying rotations (N, ..., 3, 3) over time in
+    rotation ``mode`` (QUATERNION, AXIS_ANGLE or an Euler order)."""
+    if mode == 'QUATERNION':
+        return "rotation_quaternion", continuous_quaternions(matrix_to_quaternion(rot))
+    if mode == 'AXIS_ANGLE':
+        q = continuous_quaternions(matrix_to_quaternion(rot))
+        q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
+        s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+        axis = np.where(s > 1e-12, q[..., 1:] / np.maximum(s, 1e-12), [0.0, 1.0, 0.0])
+        angle = 2 * np.arctan2(s[..., 0], q[..., 0])
+        return "rotation_axis_angle", np.concatenate([angle[..., None], axis], axis=-1)
+    return "rotation_euler", continuous_euler(rot, mode)
+
+
+def _pure_rotation(m):
+    m = np.asarray(m, dtype=np.float64)[..., :3, :3]
+    return orthonormal_frame(m[..., :, 0], m[..., :, 1])
+
+
+def _key(bag, path, group, frames, values):
+    """One F-curve per column of ``values`` (N, k), keys at ``frames`` (N,)."""
+    n = len(frames)
+    for index in range(values.shape[-1]):
+        fc = bag.fcurves.new(path, index=index, group_name=group)
+        fc.keyframe_points.add(n)
+        co = np.empty((n, 2), dtype=np.float32)
+        co[:, 0], co[:, 1] = frames, values[:, index]
+        fc.keyframe_points.foreach_set("co", co.ravel())
+        fc.update()
+
+
+def _bone_path(name, prop):
+    return f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
+
+
+def _channelbag(action, slot):
+    from bpy_extras import anim_utils
+    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
+
+
+def _key_armature(action, drive, poses, frames):
+    arm, writer = drive.arm, drive.writer
+    slot = action.slots.new(id_type='OBJECT', name=arm.name)
+    bag = _channelbag(action, slot)
+    local = np.linalg.inv(drive.arm_world) @ np.array([r.joints for r in poses])
+    bases = writer.bases(local)                                       # (N, J, 4, 4)
+    pbones = arm.pose.bones
+    for j, b in enumerate(writer.feature):
+        pb = pbones[int(b)]
+        if writer.feature_parents[j] < 0:
+            _key(bag, _bone_path(pb.name, "location"), pb.name, frames, bases[:, j, :3, 3])
+        prop, values = rotation_channels(_pure_rotation(bases[:, j]), pb.rotation_mode)
+        _key(bag, _bone_path(pb.name, prop), pb.name, frames, values)
+    # the bones between feature bones: their start pose, which the baked rotations assume
+    between = set()
+    for b in writer.feature:
+        a = writer.parents[b]
+        while a >= 0 and a not in set(writer.feature):
+            between.add(int(a))
+            a = writer.parents[a]
+    for b in sorted(between):
+        pb = pbones[b]
+        basis = writer.basis[b][None]
+        _key(bag, _bone_path(pb.name, "location"), pb.name, frames[:1], basis[:, :3, 3])
+        prop, values = rotation_channels(_pure_rotation(basis), pb.rotation_mode)
+        _key(bag, _bone_path(pb.name, prop), pb.name, frames[:1], values)
+    return slot
+
+
+def _key_sword(action, drive, poses, frames):
+    obj = drive.sword_obj
+    slot = action.slots.new(id_type='OBJECT', name=obj.name)
+    bag = _channelbag(action, slot)
+    world = np.array([drive.sword_matrix(r.sword, r.sword_normal) for r in poses])
+    if obj.parent is not None:
+        parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
+        world = np.linalg.inv(parent) @ world
+    _key(bag, "location", "Object Transforms", frames, world[:, :3, 3])
+    prop, values = rotation_channels(_pure_rotation(world), obj.rotation_mode)
+    _key(bag, prop, "Object Transforms", frames, values)
+    return slot
+
+
+def _assign(obj, action, slot, frame_start, nla):
+    """Make the bake the object's animation; the previous action goes to a muted track."""
+    anim = obj.animation_data_create()
+    previous, previous_slot = anim.action, anim.action_slot
+    if previous is not None:
+        track = anim.nla_tracks.new()
+        track.name = PREVIOUS_TRACK
+        strip = track.strips.new(previous.name, int(previous.frame_range[0]), previous)
+        if previous_slot is not None:
+            strip.action_slot = previous_slot
+        track.mute = True
+        anim.action = None
+    if nla:
+        track = anim.nla_tracks.new()
+        track.name = BAKE_TRACK
+        strip = track.strips.new(action.name, int(frame_start), action)
+        strip.action_slot = slot
+    else:
+        anim.action = action
+        anim.action_slot = slot
+
+
+def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, report=print):
+    """Simulate ``frame_start``..``frame_end`` (default the scene range) with ``model`` and
+    write the result into a new action assigned to the character (and a free character
+    sword); ``nla``: put it in an NLA strip instead. Returns the action. Raises
+    SwordBlockError, changing nothing, when the roles are incomplete or the model does not
+    fit the character."""
+    current, sub = scene.frame_current, scene.frame_subframe
+    stop_playback(scene)
+    drive = LiveDrive(scene, model, frame_start=frame_start, frame_end=frame_end, report=report)
+    try:
+        poses = drive.simulate()
+    finally:
+        drive.restore()
+    frames = drive.frames
+    action = bpy.data.actions.new(f"{drive.arm.name}_SwordBlock")
+    arm_slot = _key_armature(action, drive, poses, frames)
+    _assign(drive.arm, action, arm_slot, frames[0], nla)
+    if drive.sword_obj is not None:
+        _assign(drive.sword_obj, action, _key_sword(action, drive, poses, frames), frames[0], nla)
+    scene.frame_set(current, subframe=sub)
+    held = len(drive.messages)
+    report(f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
+           f"'{action.name}'" + (f"; {held} unsafe predictions were held, first: "
+                                 f"{drive.messages[0]}" if held else ""))
+    return action
+
+
+class SWORDBLOCK_OT_bake(bpy.types.Operator):
+    """Simulate the character's blocks over the frame range and bake them into a new action
+    (your own actions are kept, in a muted NLA track)"""
+
+    bl_idname = "swordblock.bake"
+    bl_label = "Bake Blocks"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    frame_start: IntProperty(name="Start", description="First frame (0 with End 0: the scene range)")
+    frame_end: IntProperty(name="End", description="Last frame")
+    nla: BoolProperty(name="To NLA strip", description="Put the bake in an NLA strip")
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene.swordblock.armature is None:
+            cls.poll_message_set("Set the character armature first (Roles)")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        start, end = (self.frame_start, self.frame_end) if self.frame_end > self.frame_start \
+            else (scene.frame_start, scene.frame_end)
+        messages = []
+        try:
+            model = load_model(scene_model_path(scene))
+            bake(scene, model, start, end, nla=self.nla, report=messages.append)
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        for m in messages:
+            self.report({'WARNING'} if "held" in m else {'INFO'}, m)
+        return {'FINISHED'}
+
+
+CLASSES = (SWORDBLOCK_OT_bake,)
+
+
+def cli_bake(args):
+    """``bake SCENE.blend --model MODEL.onnx --frames A-B --out OUT.blend``."""
+    if not os.path.isfile(args.blend):
+        raise SwordBlockError(f"scene file {args.blend} does not exist")
+    model = Model.load(args.model)
+    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+    scene = bpy.context.scene
+    start, end = args.frames if args.frames else (scene.frame_start, scene.frame_end)
+    bake(scene, model, start, end, nla=args.nla, report=print)
+    with atomic_path(args.out) as tmp:
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+    print(f"SwordBlock: wrote {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------------- bench
+
+# A 24-joint humanoid: (name, parent, head, tail), metres, facing -Y.
+BENCH_RIG = (
+    ("hips", None, (0, 0, 1.0), (0, 0, 1.1)),
+    ("spine", "hips", (0, 0, 1.1), (0, 0, 1.2)), ("spine1", "spine", (0, 0, 1.2), (0, 0, 1.3)),
+    ("spine2", "spine1", (0, 0, 1.3), (0, 0, 1.4)), ("chest", "spine2", (0, 0, 1.4), (0, 0, 1.5)),
+    ("neck", "chest", (0, 0, 1.5), (0, 0, 1.6)), ("head", "neck", (0, 0, 1.6), (0, 0, 1.8)),
+    *[item for s, x in (("l", 1), ("r", -1)) for item in (
+        (f"clavicle.{s}", "chest", (0.03 * x, 0, 1.45), (0.15 * x, 0, 1.45)),
+        (f"upperarm.{s}", f"clavicle.{s}", (0.15 * x, 0, 1.45), (0.42 * x, 0, 1.45)),
+        (f"forearm.{s}", f"upperarm.{s}", (0.42 * x, 0, 1.45), (0.67 * x, 0, 1.45)),
+        (f"hand.{s}", f"forearm.{s}", (0.67 * x, 0, 1.45), (0.75 * x, 0, 1.45)),
+        (f"thigh.{s}", "hips", (0.1 * x, 0, 1.0), (0.1 * x, 0, 0.55)),
+        (f"shin.{s}", f"thigh.{s}", (0.1 * x, 0, 0.55), (0.1 * x, 0, 0.1)),
+        (f"foot.{s}", f"shin.{s}", (0.1 * x, 0, 0.1), (0.1 * x, -0.12, 0.02)),
+        (f"toe.{s}", f"foot.{s}", (0.1 * x, -0.12, 0.02), (0.1 * x, -0.2, 0.02)))],
+    ("hand_end.r", "hand.r", (-0.75, 0, 1.45), (-0.8, 0, 1.45)),
+)
+
+
+def build_bench_scene(scene, frames=300):
+    """The bench character: BENCH_RIG (24 feature joints), a sword in its right hand, an
+    attacker sword keyed on a sweeping path over ``frames`` frames; roles set."""
+    from mathutils import Matrix
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    scene.frame_start, scene.frame_end = 1, frames
+    arm = bpy.data.armatures.new("Bench")
+    ob = bpy.data.objects.new("Bench", arm)
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    for name, parent, head, tail in BENCH_RIG:
+        eb = arm.edit_bones.new(name)
+        eb.head, eb.tail = head, tail
+        if parent:
+            eb.parent = arm.edit_bones[parent]
+    bpy.ops.object.mode_set(mode='OBJECT')
+    sword = bpy.data.objects.new("Sword", None)
+    sword.empty_display_type = 'SINGLE_ARROW'
+    scene.collection.objects.link(sword)
+    sword.matrix_world = Matrix(((0, 1, 0, -0.72), (0, 0, -1, 0), (-1, 0, 0, 1.45), (0, 0, 0, 1)))
+    attacker = bpy.data.objects.new("Attacker", None)
+    scene.collection.objects.link(attacker)
+    t = np.arange(frames)
+    loc = np.stack([0.5 * np.cos(0.1 * t), -1.0 + 0 * t, 1.3 + 0.3 * np.sin(0.1 * t)], 1)
+    attacker.rotation_mode = 'XYZ'
+    attacker.animation_data_create()
+    action = bpy.data.actions.new("AttackerAction")
+    slot = action.slots.new(id_type='OBJECT', name=attacker.name)
+    attacker.animation_data.action = action
+    attacker.animation_data.action_slot = slot
+    bag = _channelbag(action, slot)
+    _key(bag, "location", "Object Transforms", t + 1.0, loc)
+    rot = np.stack([1.2 + 0.5 * np.sin(0.07 * t), 0 * t, 0.4 * np.cos(0.05 * t)], 1)
+    _key(bag, "rotation_euler", "Object Transforms", t + 1.0, rot)
+    s = scene.swordblock
+    s.armature = ob
+    s.joints.clear()
+    for name, *_ in BENCH_RIG:
+        s.joints.add().name = name
+    s.left_foot, s.right_foot, s.centre, s.hand = "foot.l", "foot.r", "chest", "hand.r"
+    s.sword.kind, s.sword.object, s.sword.length = 'OBJECT', sword, 0.9
+    s.attacker.kind, s.attacker.object, s.attacker.length = 'OBJECT', attacker, 0.9
+    s.fps = 30.0
+    bpy.context.view_layer.update()
+    return ob
+
+
+def bench_model(scene, path, *, hidden=None, sets=None):
+    """A model of the default shape (direction network, random weights) for the bench scene,
+    its statistics from the scene so that it predicts poses near the start pose."""
+    from ..core.network import Network
+    from ..core.onnx_export import export_onnx
+    from .roles import read_roles
+    from .take import read_take
+    take = read_take(scene, read_roles(scene), report=lambda *_: None)
+    layout = features.Layout.for_take(take)
+    X, Y, _, _ = features.take_features(take)
+    net = Network("direction", layout.in_dim, layout.out_dim, hidden=hidden, sets=sets,
+                  x_mean=X.mean(0), x_std=X.std(0) + 1e-2, y_mean=Y[0], y_std=np.full(
+                      layout.out_dim, 1e-3, np.float32), seed=0)
+    export_onnx(net, layout, path, {"bench": True})
+    return Model.load(path)
+
+
+def bench(args):
+    """``bench live``: one full live step (read the attacker from Blender, features, inference,
+    pose write) and bake speed, 24 joints, hidden 512, K = 8; medians of ``args.repeat``."""
+    import json
+    bpy.ops.wm.read_homefile(use_empty=True)
+    try:
+        from .. import blender
+        blender.register()
+        registered = True
+    except ValueError:          # already registered (running inside Blender)
+        registered = False
+    try:
+        scene = bpy.context.scene
+        build_bench_scene(scene, frames=300)
+        with tempfile.TemporaryDirectory() as folder:
+            model = bench_model(scene, os.path.join(folder, "bench.onnx"))
+            drive = LiveDrive(scene, model, frame_start=1, frame_end=8, report=lambda *_: None)
+            for _ in range(20):
+                drive.step()
+            steps = []
+            for _ in range(max(args.repeat, 1) * 100):
+                t0 = time.perf_counter()
+                drive.step()
+                steps.append(time.perf_counter() - t0)
+            drive.restore()
+            infer = []
+            x = np.zeros((1, model.layout.in_dim), np.float32)
+            d = np.zeros(1, np.float32)
+            for _ in range(200):
+                t0 = time.perf_counter()
+                model.predict(x, d)
+                infer.append(time.perf_counter() - t0)
+            rates = []
+            for _ in range(max(args.repeat, 1)):
+                t0 = time.perf_counter()
+                action = bake(scene, model, 1, 300, report=lambda *_: None)
+                rates.append(300 / (time.perf_counter() - t0))
+                arm = scene.swordblock.armature
+                arm.animation_data.action = None
+                bpy.data.actions.remove(action)
+        figures = {"live_step_ms_p50": statistics.median(steps) * 1e3,
+                   "inference_ms_p50": statistics.median(infer) * 1e3,
+                   "bake_frames_per_s": statistics.median(rates),
+                   "joints": model.layout.num_joints, "hidden": model.hidden, "sets": model.sets}
+    finally:
+        if registered:
+            from .. import blender
+            blender.unregister()
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        for key, value in figures.items():
+            print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
+    return 0

@@ -1,3 +1,100 @@
-"""(being written)"""
+"""The Evaluate section: a model and a dataset in, the evaluation summary (block rate,
+rollout errors) shown in the panel. The work is core/evaluate's."""
 
-CLASSES = ()
+import bpy
+from bpy.props import FloatProperty, PointerProperty, StringProperty
+
+from ..core.errors import SwordBlockError
+
+
+class SWORDBLOCK_PG_evaluate(bpy.types.PropertyGroup):
+    """Inputs and the last result of the Evaluate section (``scene.swordblock_evaluate``)."""
+
+    model_path: StringProperty(name="Model", subtype='FILE_PATH',
+                               description="Model file (.onnx) to evaluate")
+    dataset_path: StringProperty(name="Dataset", subtype='FILE_PATH',
+                                 description="Dataset (.npz) whose held-out takes are replayed")
+    block_rate: FloatProperty(name="Block rate", default=-1.0, subtype='FACTOR',
+                              description="Block rate of the last evaluation (-1: none yet)")
+    summary: StringProperty(name="Summary", description="The last evaluation, one line per figure")
+
+
+def _params(scene):
+    """Frozen inputs read from the scene: (model path, dataset path), absolute."""
+    props = scene.swordblock_evaluate
+    return bpy.path.abspath(props.model_path), bpy.path.abspath(props.dataset_path)
+
+
+def run_evaluation(model_path, dataset_path, *, report=print):
+    """Load both files and evaluate; returns (figures dict, summary lines)."""
+    from ..core.dataset import Dataset
+    from ..core.evaluate import evaluate, format_summary
+    from ..core.model import Model
+
+    fig = evaluate(Model.load(model_path), Dataset.load(dataset_path), report=report)
+    return fig, format_summary(fig)
+
+
+class SWORDBLOCK_OT_evaluate(bpy.types.Operator):
+    """Replay the dataset's held-out takes against the model and show how well it blocks"""
+
+    bl_idname = "swordblock.evaluate"
+    bl_label = "Evaluate"
+    bl_options = {'REGISTER'}
+
+    @classmethod
+    def poll(cls, context):
+        props = getattr(context.scene, "swordblock_evaluate", None)
+        if props is None or not props.model_path:
+            cls.poll_message_set("Choose a model file (.onnx)")
+            return False
+        if not props.dataset_path:
+            cls.poll_message_set("Choose a dataset file (.npz)")
+            return False
+        return True
+
+    def execute(self, context):
+        model_path, dataset_path = _params(context.scene)
+        try:
+            fig, lines = run_evaluation(model_path, dataset_path,
+                                        report=lambda m: self.report({'INFO'}, m))
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        props = context.scene.swordblock_evaluate
+        props.block_rate = -1.0 if fig["block_rate"] is None else fig["block_rate"]
+        props.summary = "\n".join(lines)
+        self.report({'INFO'}, lines[1])
+        return {'FINISHED'}
+
+
+class SWORDBLOCK_PT_evaluate(bpy.types.Panel):
+    bl_label = "Evaluate"
+    bl_idname = "SWORDBLOCK_PT_evaluate"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = 'SwordBlock'
+    bl_parent_id = 'SWORDBLOCK_PT_main'
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        props = context.scene.swordblock_evaluate
+        layout.prop(props, "model_path")
+        layout.prop(props, "dataset_path")
+        layout.operator(SWORDBLOCK_OT_evaluate.bl_idname, icon='CHECKMARK')
+        if props.summary:
+            col = layout.column(align=True)
+            for line in props.summary.split("\n"):
+                col.label(text=line)
+
+
+CLASSES = (SWORDBLOCK_PG_evaluate, SWORDBLOCK_OT_evaluate, SWORDBLOCK_PT_evaluate)
+
+
+def register():
+    bpy.types.Scene.swordblock_evaluate = PointerProperty(type=SWORDBLOCK_PG_evaluate)
+
+
+def unregister():
+    del bpy.types.Scene.swordblock_evaluate

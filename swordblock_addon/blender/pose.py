@@ -1,3 +1,136 @@
-"""(being written)"""
+"""The pose writer: armature-space matrices of the feature joints -> every bone's
+``matrix_basis``, computed in numpy and written with one ``foreach_set``.
+
+Bones outside the feature set keep their own local transform (their ``matrix_basis`` when
+the writer was made). A feature bone's armature matrix is
+
+    pose[j] = pose[a] @ C[j] @ basis[j]        (a = nearest feature ancestor)
+    pose[j] = C[j] @ basis[j]                  (no feature ancestor: a feature root)
+
+where ``C[j]`` chains the rest offsets and the fixed bases of the bones between ``a`` and
+``j`` (skeleton.py's formula, default inheritance), so the whole pose inverts in one
+batched step. Only feature roots take a location; every other bone keeps its basis
+translation, so bone lengths never change.
+"""
+
+import numpy as np
+
+from ..core import skeleton
+from ..core.errors import SwordBlockError
 
 CLASSES = ()
+
+
+def _get_matrices(collection, attr):
+    flat = np.empty(len(collection) * 16, dtype=np.float32)
+    collection.foreach_get(attr, flat)
+    return flat.reshape(-1, 4, 4).transpose(0, 2, 1).astype(np.float64)
+
+
+class PoseWriter:
+    """Writes feature-joint poses to an armature object in one call.
+
+    Args:
+        armature_object: the character's armature object.
+        feature_joint_names: the feature bones, in the layout's order.
+    """
+
+    def __init__(self, armature_object, feature_joint_names):
+        self.object = armature_object
+        pbones = armature_object.pose.bones
+        names = [pb.name for pb in pbones]
+        index = {n: i for i, n in enumerate(names)}
+        missing = [n for n in feature_joint_names if n not in index]
+        if missing:
+            raise SwordBlockError(
+                f"Armature '{armature_object.name}' has no bone {', '.join(missing)}")
+        parents = [index[pb.parent.name] if pb.parent else -1 for pb in pbones]
+        if any(p >= b for b, p in enumerate(parents)):
+            raise SwordBlockError(f"Armature '{armature_object.name}': bones are not ordered "
+                                  "parents first")
+        self.names = tuple(names)
+        self.parents = np.array(parents)
+        self.feature = np.array([index[n] for n in feature_joint_names])
+        self.rest = _get_matrices(armature_object.data.bones, "matrix_local")
+        self._check_inheritance(pbones)
+        self.refresh()
+
+    def _check_inheritance(self, pbones):
+        needed = set()
+        for b in self.feature:
+            while b >= 0 and b not in needed:
+                needed.add(b)
+                b = self.parents[b]
+        for b in sorted(needed):
+            bone = pbones[b].bone
+            if not bone.use_inherit_rotation or bone.inherit_scale != 'FULL' \
+                    or not bone.use_local_location:
+                raise SwordBlockError(
+                    f"Bone '{bone.name}' does not use the default inheritance (inherit rotation, "
+                    "full scale, local location); SwordBlock cannot pose it")
+
+    def refresh(self):
+        """Re-read the bases of the bones outside the feature set (call after the user
+        changed them)."""
+        basis = _get_matrices(self.object.pose.bones, "matrix_basis")
+        self.basis = basis
+        offsets = skeleton.rest_offsets(self.rest, self.parents)
+        is_feature = np.zeros(len(self.names), dtype=bool)
+        is_feature[self.feature] = True
+        slot = {int(b): j for j, b in enumerate(self.feature)}
+        chain = np.empty((len(self.feature), 4, 4))
+        fparent = np.empty(len(self.feature), dtype=int)
+        for j, b in enumerate(self.feature):
+            m = offsets[b]
+            a = self.parents[b]
+            while a >= 0 and not is_feature[a]:
+                m = offsets[a] @ basis[a] @ m
+                a = self.parents[a]
+            chain[j] = m
+            fparent[j] = slot[a] if a >= 0 else -1
+        self.feature_parents = fparent
+        self._inv_chain = np.linalg.inv(chain)
+        self._translation = basis[self.feature, :3, 3].copy()
+        self._is_root = fparent < 0
+
+    def bases(self, matrices):
+        """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``."""
+        m = np.asarray(matrices, dtype=np.float64)
+        inv = np.linalg.inv(m)
+        parent_inv = np.where(self._is_root[:, None, None], np.eye(4),
+                              inv[..., np.maximum(self.feature_parents, 0), :, :])
+        out = self._inv_chain @ parent_inv @ m
+        keep = ~self._is_root
+        out[..., keep, :3, 3] = self._translation[keep]
+        return out
+
+    def all_bases(self, matrices):
+        """Every bone's ``matrix_basis`` (..., B, 4, 4): the feature bones' from ``matrices``,
+        the others' kept."""
+        feat = self.bases(matrices)
+        out = np.broadcast_to(self.basis, feat.shape[:-3] + self.basis.shape).copy()
+        out[..., self.feature, :, :] = feat
+        return out
+
+    def write(self, matrices):
+        """Pose the armature so that the feature bones' armature-space matrices are
+        ``matrices`` (J, 4, 4); all bones in one ``foreach_set``."""
+        full = self.all_bases(matrices)
+        self.object.pose.bones.foreach_set(
+            "matrix_basis", full.transpose(0, 2, 1).astype(np.float32).ravel())
+        self.object.update_tag()    # foreach_set does not tag the depsgraph itself
+
+    def write_world(self, world):
+        """Like ``write`` from world matrices (J, 4, 4)."""
+        inv = np.linalg.inv(np.array(self.object.matrix_world, dtype=np.float64))
+        self.write(inv @ np.asarray(world, dtype=np.float64))
+
+    def restore(self):
+        """Put back the bases the writer last read (``refresh`` or construction)."""
+        self.object.pose.bones.foreach_set(
+            "matrix_basis", self.basis.transpose(0, 2, 1).astype(np.float32).ravel())
+        self.object.update_tag()
+
+    def read(self):
+        """The feature bones' current armature-space matrices (J, 4, 4) (evaluated pose)."""
+        return _get_matrices(self.object.pose.bones, "matrix")[self.feature]

@@ -1,3 +1,479 @@
-"""(being written)"""
+"""Live preview: the character driven by the model from the attacker sword.
 
-CLASSES = ()
+``LiveDrive`` is the one stepping class (tests drive it headless): it reads the scene's
+roles and start pose, checks that the model fits, detaches the character's own actions
+while it drives (keyed channels would overwrite the written pose) and puts everything back
+in ``restore``. Two thin wrappers use it:
+
+- Playback: a ``frame_change_pre`` handler shows the cached simulated pose of each frame;
+  an uncached frame is simulated on from the start frame (deterministic, so scrubbing back
+  and forth gives the same poses); a change of the attacker's keys (a hash of its F-curve
+  keys and transform, checked each frame) re-reads its track and clears the cache.
+- Interactive: a modal operator that steps at the model's fps from the attacker sword's
+  current world matrix while the user moves it; Esc ends it and restores the character.
+"""
+
+import hashlib
+import os
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+from bpy.props import StringProperty
+from mathutils import Matrix
+
+from ..core import features
+from ..core.controller import Controller, PoseResult
+from ..core.errors import SwordBlockError
+from ..core.model import Model, bundled_model_path
+from ..core.skeleton import orthonormal_frame
+from ..core.take import MIN_FRAMES
+from .pose import PoseWriter
+from .roles import read_roles
+from .take import read_take, sample_frames
+
+
+def _matrix(m):
+    return np.array(m, dtype=np.float64)
+
+
+def _channelbag_keys(id_data):
+    """Bytes of every key of ``id_data``'s assigned action slot (for change detection)."""
+    anim = getattr(id_data, "animation_data", None)
+    if anim is None or anim.action is None or anim.action_slot is None:
+        return b""
+    from bpy_extras import anim_utils
+    bag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+    if bag is None:
+        return b""
+    out = []
+    for fc in bag.fcurves:
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out.append(f"{fc.data_path}[{fc.array_index}]{fc.mute}".encode())
+        out.append(co.tobytes())
+    return b"".join(out)
+
+
+class _Saved:
+    """What a drive changes on an object, to put back: pose bases (armature), transform,
+    active action and slot."""
+
+    def __init__(self, obj):
+        self.obj = obj
+        self.matrix_basis = obj.matrix_basis.copy()
+        anim = obj.animation_data
+        self.action = anim.action if anim else None
+        self.slot = anim.action_slot if anim and anim.action else None
+        self.bases = None
+        if obj.type == 'ARMATURE':
+            self.bases = np.empty(len(obj.pose.bones) * 16, dtype=np.float32)
+            obj.pose.bones.foreach_get("matrix_basis", self.bases)
+
+    def detach(self):
+        """Unassign the active action (keys would overwrite the driven transform)."""
+        if self.action is not None:
+            self.obj.animation_data.action = None
+
+    def restore(self):
+        if self.action is not None:
+            anim = self.obj.animation_data_create()
+            anim.action = self.action
+            if self.slot is not None:
+                anim.action_slot = self.slot
+        if self.bases is not None:
+            self.obj.pose.bones.foreach_set("matrix_basis", self.bases)
+        self.obj.matrix_basis = self.matrix_basis
+        self.obj.update_tag()
+
+
+def _hand_subtree(arm, hand, feature):
+    """Bones that move rigidly with the hand: the hand and the bones whose nearest feature
+    ancestor is the hand."""
+    out = set()
+    for bone in arm.data.bones:
+        b = bone
+        while b is not None and b.name not in feature:
+            b = b.parent
+        if b is not None and b.name == hand:
+            out.add(bone.name)
+    return out
+
+
+class LiveDrive:
+    """Drives the scene's character from its attacker sword with ``model``.
+
+    ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
+    the frame whose pose the drive starts from. Raises SwordBlockError, before changing
+    anything, when the roles are incomplete or the model does not fit the character.
+    """
+
+    def __init__(self, scene, model, *, frame_start=None, frame_end=None, report=print):
+        self.scene, self.model, self.report = scene, model, report
+        self.roles = roles = read_roles(scene)
+        fps = model.layout.fps
+        start = scene.frame_start if frame_start is None else int(frame_start)
+        end = scene.frame_end if frame_end is None else int(frame_end)
+        scene_fps = scene.render.fps / scene.render.fps_base
+        self.step_frames = scene_fps / fps
+        read_end = max(end, start + int(np.ceil((MIN_FRAMES - 1) * self.step_frames)))
+        take = read_take(scene, roles, frame_start=start, frame_end=read_end, fps=fps,
+                         report=report)
+        model.fits(features.Layout.for_take(take))
+        count = len(sample_frames(scene, fps, start, end)) if end >= start else 1
+        self.frame_start, self.frame_end = start, end
+        self.frames = take.frames[:max(count, 1)]
+        self.attacker = take.attacker[:len(self.frames)]
+        self.arm = scene.objects[roles.armature]
+        self.arm_world = _matrix(self.arm.matrix_world)
+        self._take0 = take.slice(0, 1)
+        self._root = features.root_frames(self._take0)[0]
+        self.attacker_length = float(np.linalg.norm(take.attacker[0, 1] - take.attacker[0, 0]))
+        self._sword_setup(scene, roles)
+        self._attacker_hash = self._hash_attacker()
+
+        self._saved = [_Saved(self.arm)] + ([_Saved(self.sword_obj)] if self.sword_obj else [])
+        current, sub = scene.frame_current, scene.frame_subframe
+        scene.frame_set(start)
+        self.writer = PoseWriter(self.arm, roles.joints)     # other bones keep the start pose
+        self._sword0 = _matrix(self.sword_obj.matrix_world) if self.sword_obj else None
+        for saved in self._saved:
+            saved.detach()
+        scene.frame_set(current, subframe=sub)
+        self.reset()
+
+    def _sword_setup(self, scene, roles):
+        """Whether the character sword follows the hand (then Blender moves it) or is a free
+        object that the drive writes."""
+        sword = roles.sword
+        obj = scene.objects[sword.object]
+        hand = roles.joints[roles.roles["hand"]]
+        subtree = _hand_subtree(self.arm, hand, set(roles.joints))
+        if sword.kind == 'BONE':
+            if obj != self.arm or sword.bone not in subtree:
+                raise SwordBlockError(
+                    f"the character sword bone '{sword.bone}' must be a bone of '{self.arm.name}' "
+                    f"under the sword hand '{hand}' (or use a sword object)")
+            self.rigid, self.sword_obj = True, None
+        elif obj.parent == self.arm and obj.parent_type == 'BONE':
+            if obj.parent_bone not in subtree:
+                raise SwordBlockError(
+                    f"the character sword '{obj.name}' is parented to bone '{obj.parent_bone}', "
+                    f"not to the sword hand '{hand}'")
+            self.rigid, self.sword_obj = True, None
+        else:
+            self.rigid, self.sword_obj = False, obj
+
+    def _hash_attacker(self):
+        att = self.scene.objects[self.roles.attacker.object]
+        h = hashlib.blake2b(digest_size=16)
+        h.update(_channelbag_keys(att))
+        h.update(np.array(att.matrix_basis, dtype=np.float64).tobytes())
+        if att.parent is not None:
+            h.update(np.array(att.parent.matrix_world, dtype=np.float64).tobytes())
+        return h.digest()
+
+    # ------------------------------------------------------------------ stepping
+
+    def reset(self):
+        """Start again from the start pose; clears the cache."""
+        t = self._take0
+        self.controller = Controller(self.model, t.joints[0], self._root, t.sword[0],
+                                     t.sword_normal[0], attacker=t.attacker[0],
+                                     rigid_sword=self.rigid)
+        self.cache = [PoseResult(t.joints[0].copy(), t.sword[0].copy(), t.sword_normal[0].copy(),
+                                 False, "", 0)]
+        self.messages = []
+
+    def index(self, frame):
+        """The model step shown at scene ``frame`` (clamped to the range)."""
+        k = int(round((frame - self.frame_start) / self.step_frames))
+        return min(max(k, 0), len(self.frames) - 1)
+
+    def pose_at(self, k):
+        """The PoseResult of model step ``k`` of the attacker's track (cached)."""
+        while len(self.cache) <= k:
+            res = self.controller.step(*self.attacker[len(self.cache) - 1])
+            if res.held:
+                self.messages.append(res.message)
+            self.cache.append(res)
+        return self.cache[k]
+
+    def simulate(self):
+        """Every step of the range: the list of PoseResults, one per model frame."""
+        self.pose_at(len(self.frames) - 1)
+        return self.cache[:len(self.frames)]
+
+    def refresh_track(self):
+        """Re-read the attacker's track if its keys or transform changed; True if it did."""
+        digest = self._hash_attacker()
+        if digest == self._attacker_hash:
+            return False
+        take = read_take(self.scene, self.roles, frame_start=self.frames[0],
+                         frame_end=self.frames[0] + (max(len(self.frames), MIN_FRAMES) - 1)
+                         * self.step_frames, fps=self.model.layout.fps, method="fast",
+                         report=self.report)
+        self.attacker = take.attacker[:len(self.frames)]
+        self._attacker_hash = digest
+        self.reset()
+        return True
+
+    def show(self, result):
+        """Pose the character (and a free character sword) as ``result``."""
+        self.writer.write(np.linalg.inv(self.arm_world) @ result.joints)
+        if self.sword_obj is not None:
+            self.sword_obj.matrix_world = Matrix(
+                self.sword_matrix(result.sword, result.sword_normal).tolist())
+
+    def sword_matrix(self, sword, normal):
+        """World matrix (4, 4) of the free sword object for a hilt/tip and flat normal: the
+        object's start matrix turned as the blade turned (its scale kept)."""
+        m0 = self._sword0
+        t = self._take0
+        f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
+        f1 = orthonormal_frame(normal, sword[1] - sword[0])
+        out = np.eye(4)
+        out[:3, :3] = f1 @ f0.T @ m0[:3, :3]
+        out[:3, 3] = sword[0]
+        return out
+
+    def frame(self, frame):
+        """Playback: show the pose of scene ``frame``; returns its PoseResult."""
+        self.refresh_track()
+        res = self.pose_at(self.index(frame))
+        self.show(res)
+        return res
+
+    def read_attacker(self):
+        """The attacker sword's current hilt and tip (world), from its world matrix."""
+        a = self.roles.attacker
+        obj = self.scene.objects[a.object]
+        world = _matrix(obj.matrix_world)
+        if a.kind == 'BONE':
+            world = world @ _matrix(obj.pose.bones[a.bone].matrix)
+        axis = world[:3, 1] / max(np.linalg.norm(world[:3, 1]), 1e-12)
+        return world[:3, 3], world[:3, 3] + self.attacker_length * axis
+
+    def step(self, attacker_hilt=None, attacker_tip=None):
+        """Interactive: one model step from the attacker's current position (or the given
+        hilt and tip), shown at once; returns the PoseResult."""
+        if attacker_hilt is None:
+            attacker_hilt, attacker_tip = self.read_attacker()
+        res = self.controller.step(attacker_hilt, attacker_tip)
+        if res.held:
+            self.messages.append(res.message)
+        self.show(res)
+        return res
+
+    def restore(self):
+        """Put the character and its sword back as they were before the drive."""
+        for saved in self._saved:
+            saved.restore()
+
+
+# ---------------------------------------------------------------------- the model
+
+_MODELS = {}
+
+
+def scene_model_path(scene):
+    """The model file the Preview section names (absolute), or the bundled model."""
+    path = scene.swordblock_preview.model_path
+    if path:
+        return bpy.path.abspath(path)
+    bundled = bundled_model_path()
+    if os.path.isfile(bundled):
+        return bundled
+    raise SwordBlockError("no model file is set (SwordBlock > Preview: Model)")
+
+
+def load_model(path):
+    """Model.load, cached by path and modification time."""
+    key = (os.path.abspath(path), os.path.getmtime(path) if os.path.exists(path) else 0)
+    if key not in _MODELS:
+        _MODELS.clear()
+        _MODELS[key] = Model.load(path)
+    return _MODELS[key]
+
+
+# ---------------------------------------------------------------------- playback
+
+_PLAYBACK = {}      # scene name -> LiveDrive
+
+
+def playback_drive(scene):
+    """The scene's running playback drive, or None."""
+    return _PLAYBACK.get(scene.name)
+
+
+def start_playback(scene, model, report=print):
+    """Drive the character from the attacker's animation while the timeline plays."""
+    stop_playback(scene)
+    drive = LiveDrive(scene, model, report=report)
+    _PLAYBACK[scene.name] = drive
+    drive.frame(scene.frame_current)
+    return drive
+
+
+def stop_playback(scene):
+    """End the playback drive and restore the character."""
+    drive = _PLAYBACK.pop(scene.name, None)
+    if drive is not None:
+        drive.restore()
+
+
+@persistent
+def _on_frame_change(scene, _depsgraph=None):
+    drive = _PLAYBACK.get(scene.name)
+    if drive is None:
+        return
+    try:
+        drive.frame(scene.frame_current + scene.frame_subframe)
+    except (SwordBlockError, ReferenceError) as err:
+        _PLAYBACK.pop(scene.name, None)
+        print(f"SwordBlock preview stopped: {err}")
+
+
+@persistent
+def _on_load_pre(*_args):
+    _PLAYBACK.clear()       # the objects are about to go away
+    _MODELS.clear()
+
+
+# ---------------------------------------------------------------------- UI
+
+class SWORDBLOCK_PG_preview(bpy.types.PropertyGroup):
+    """Preview settings of a scene."""
+
+    model_path: StringProperty(
+        name="Model", subtype='FILE_PATH',
+        description="SwordBlock model file (.onnx); empty uses the bundled model")
+
+
+class SWORDBLOCK_OT_use_bundled_model(bpy.types.Operator):
+    """Use the model that ships with SwordBlock"""
+
+    bl_idname = "swordblock.use_bundled_model"
+    bl_label = "Use Bundled Model"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        if not os.path.isfile(bundled_model_path()):
+            cls.poll_message_set("This build of SwordBlock has no bundled model")
+            return False
+        return True
+
+    def execute(self, context):
+        context.scene.swordblock_preview.model_path = bundled_model_path()
+        return {'FINISHED'}
+
+
+class SWORDBLOCK_OT_preview_playback(bpy.types.Operator):
+    """Drive the character from the attacker sword's animation while the timeline plays or
+    scrubs (click again to stop and restore the character)"""
+
+    bl_idname = "swordblock.preview_playback"
+    bl_label = "Playback Preview"
+
+    def execute(self, context):
+        scene = context.scene
+        if playback_drive(scene) is not None:
+            stop_playback(scene)
+            self.report({'INFO'}, "Playback preview stopped; the character is restored")
+            return {'FINISHED'}
+        try:
+            start_playback(scene, load_model(scene_model_path(scene)), report=print)
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class SWORDBLOCK_OT_preview_interactive(bpy.types.Operator):
+    """Step the character at the model's frame rate while you move the attacker sword
+    (G, R); Esc ends and restores the character"""
+
+    bl_idname = "swordblock.preview_interactive"
+    bl_label = "Interactive Preview"
+
+    _drive = None
+    _timer = None
+
+    def invoke(self, context, event):
+        scene = context.scene
+        stop_playback(scene)
+        try:
+            model = load_model(scene_model_path(scene))
+            self._drive = LiveDrive(scene, model, frame_start=scene.frame_current,
+                                    frame_end=scene.frame_current)
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(1.0 / model.layout.fps, window=context.window)
+        wm.modal_handler_add(self)
+        self.report({'INFO'}, "Interactive preview: move the attacker sword; Esc ends")
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            context.window_manager.event_timer_remove(self._timer)
+            self._drive.restore()
+            held = len(self._drive.messages)
+            self.report({'WARNING'} if held else {'INFO'},
+                        f"Interactive preview ended; {held} unsafe predictions were held"
+                        if held else "Interactive preview ended; the character is restored")
+            return {'CANCELLED'}
+        if event.type == 'TIMER':
+            try:
+                self._drive.step()
+            except (SwordBlockError, ReferenceError) as err:
+                context.window_manager.event_timer_remove(self._timer)
+                self.report({'ERROR'}, str(err))
+                return {'CANCELLED'}
+        return {'PASS_THROUGH'}
+
+
+class SWORDBLOCK_PT_preview(bpy.types.Panel):
+    bl_label = "Preview"
+    bl_idname = "SWORDBLOCK_PT_preview"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = 'SwordBlock'
+    bl_parent_id = 'SWORDBLOCK_PT_main'
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        scene = context.scene
+        row = layout.row(align=True)
+        row.prop(scene.swordblock_preview, "model_path", text="Model")
+        if os.path.isfile(bundled_model_path()):
+            row.operator(SWORDBLOCK_OT_use_bundled_model.bl_idname, text="", icon='PACKAGE')
+        running = playback_drive(scene) is not None
+        layout.operator(SWORDBLOCK_OT_preview_playback.bl_idname, depress=running,
+                        text="Stop Playback Preview" if running else "Playback Preview",
+                        icon='PAUSE' if running else 'PLAY')
+        layout.operator(SWORDBLOCK_OT_preview_interactive.bl_idname, icon='HAND')
+        layout.operator("swordblock.bake", icon='ACTION')
+
+
+CLASSES = (SWORDBLOCK_PG_preview, SWORDBLOCK_OT_use_bundled_model, SWORDBLOCK_OT_preview_playback,
+           SWORDBLOCK_OT_preview_interactive, SWORDBLOCK_PT_preview)
+
+
+def register():
+    bpy.types.Scene.swordblock_preview = bpy.props.PointerProperty(type=SWORDBLOCK_PG_preview)
+    bpy.app.handlers.frame_change_pre.append(_on_frame_change)
+    bpy.app.handlers.load_pre.append(_on_load_pre)
+
+
+def unregister():
+    for scene_name in list(_PLAYBACK):
+        _PLAYBACK.pop(scene_name)
+    if _on_frame_change in bpy.app.handlers.frame_change_pre:
+        bpy.app.handlers.frame_change_pre.remove(_on_frame_change)
+    if _on_load_pre in bpy.app.handlers.load_pre:
+        bpy.app.handlers.load_pre.remove(_on_load_pre)
+    del bpy.types.Scene.swordblock_preview

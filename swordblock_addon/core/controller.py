@@ -1,0 +1,253 @@
+"""The runtime controller: steps the character one model frame at a time from the attacker
+sword, autoregressively, with no Blender.
+
+State: the feature joints' world matrices at t (and their heads at t-1), the character
+sword (hilt, tip, flat normal) and the last 7 tips of both swords. ``step`` builds the input
+(``features.step_input``) in the root frame fixed when the drive started (the character
+does not step), predicts t+1, and rebuilds a rigid pose from it:
+
+- every joint's rotation from its predicted X/Y axes (``skeleton.orthonormal_frame``);
+- feature roots take the predicted position; every other joint sits at its fixed offset in
+  its parent's frame (position = parent matrix @ offset, offsets read from the starting
+  pose, so bone lengths never change and the pose writer reproduces it exactly);
+- the character sword's hilt is put back in the sword hand's grip point; its direction and
+  normal come from the prediction (or, for a sword rigidly parented to the hand, from the
+  hand).
+
+A step whose input or output is non-finite, whose features lie far outside the training
+range, or whose joints move implausibly far is refused: the last good pose is held and the
+result says why (``held``, ``message``; ``Controller.held_count``).
+
+The predictor is any object with ``.layout`` (features.Layout) and
+``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)`` (core.model.Model).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import features
+from .errors import SwordBlockError
+from .skeleton import orthonormal_frame
+
+HISTORY = 7               # frames of sword tips kept: t .. t-6
+MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is an explosion
+MAX_FEATURE_Z = 60.0      # input values this many training stds from the mean are refused
+
+
+@dataclass
+class PoseResult:
+    """One controller step: the character at the new frame, in world space.
+
+    ``joints`` (J, 4, 4) world matrices of the feature joints; ``sword`` (2, 3) hilt and tip;
+    ``sword_normal`` (3,) unit flat normal; ``held``: the prediction was refused and the
+    previous pose kept, ``message`` says why ('' otherwise); ``frame``: steps taken so far.
+    """
+
+    joints: np.ndarray
+    sword: np.ndarray
+    sword_normal: np.ndarray
+    held: bool
+    message: str
+    frame: int
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _history(tips, fallback, what):
+    if tips is None:
+        return np.repeat(np.asarray(fallback, dtype=np.float64)[None], HISTORY, axis=0)
+    tips = np.array(tips, dtype=np.float64)
+    if tips.shape != (HISTORY, 3):
+        raise ValueError(f"{what} history must be ({HISTORY}, 3) tips t-6..t, not {tips.shape}")
+    return tips
+
+
+class Controller:
+    """Drives the feature joints from the attacker sword, one model frame per ``step``.
+
+    Args:
+        model: the predictor (``.layout``, ``.predict``).
+        joints: (J, 4, 4) world matrices of the feature joints at the start (frame t).
+        root_frame: (4, 4) world matrix of the root frame, kept for the whole drive.
+        sword: (2, 3) the character sword's hilt and tip at t (its grip in the hand and its
+            length are taken from here).
+        sword_normal: (3,) its flat normal at t.
+        prev_joints: (J, 4, 4) at t-1 (default: ``joints``, the character at rest).
+        sword_history, attacker_history: (7, 3) tips at t-6..t (default: the current tip
+            repeated; the attacker's last entry is replaced by each ``step``'s tip).
+        attacker: (2, 3) attacker hilt and tip at t, for the default attacker history.
+        rigid_sword: the sword is parented to the hand and turns with it (its direction is
+            not taken from the prediction).
+        max_heights_per_s: joint speed limit in body heights per second.
+        max_feature_z: input limit in training standard deviations (used when the model
+            has ``x_mean``/``x_std``).
+    """
+
+    def __init__(self, model, joints, root_frame, sword, sword_normal, *, prev_joints=None,
+                 sword_history=None, attacker_history=None, attacker=None, rigid_sword=False,
+                 max_heights_per_s=MAX_HEIGHTS_PER_S, max_feature_z=MAX_FEATURE_Z):
+        self.model = model
+        self.layout = layout = model.layout
+        J = layout.num_joints
+        joints = np.array(joints, dtype=np.float64)
+        if joints.shape != (J, 4, 4):
+            raise SwordBlockError(
+                f"the model has {J} joints, the character pose has {joints.shape[0]}")
+        self.root = np.array(root_frame, dtype=np.float64)
+        self.parents = np.array(layout.parents, dtype=int)
+        self.hand = layout.roles["hand"]
+        self.centre = layout.roles["centre"]
+        self.rigid_sword = bool(rigid_sword)
+        self.max_feature_z = float(max_feature_z)
+        self._x_mean = getattr(model, "x_mean", None)
+        self._x_std = getattr(model, "x_std", None)
+
+        # rigid structure, from the starting pose
+        self.scale = np.linalg.norm(joints[:, :3, :3], axis=-2)         # (J, 3) column norms
+        self.offsets = np.zeros((J, 4))
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
+        self._levels = self._fk_levels()
+        heads = joints[:, :3, 3]
+        self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
+        self.max_step = max_heights_per_s * self.height / layout.fps
+
+        sword = np.array(sword, dtype=np.float64)
+        hand_inv = np.linalg.inv(joints[self.hand])
+        self.sword_length = float(np.linalg.norm(sword[1] - sword[0]))
+        self.grip = hand_inv @ np.append(sword[0], 1.0)                 # hilt in the hand
+        self.grip_dir = hand_inv[:3, :3] @ _unit(sword[1] - sword[0])   # for a rigid sword
+        self.grip_normal = hand_inv[:3, :3] @ _unit(np.asarray(sword_normal, dtype=np.float64))
+
+        self.joints = joints
+        self.prev_heads = (heads if prev_joints is None
+                           else np.array(prev_joints, dtype=np.float64)[:, :3, 3])
+        self.sword = sword
+        self.sword_normal = _unit(np.array(sword_normal, dtype=np.float64))
+        self.sword_tips = _history(sword_history, sword[1], "sword")
+        att_tip = sword[1] if attacker is None else np.asarray(attacker, dtype=np.float64)[1]
+        self.attacker_tips = _history(attacker_history, att_tip, "attacker")
+        self.frame = 0
+        self.held_count = 0
+
+    @classmethod
+    def from_take(cls, model, take, row, **kwargs):
+        """A controller that starts at row ``row`` (>= 6) of ``take``, with its recorded
+        history, root frame and sword grip (for replaying held-out takes)."""
+        if not features.HISTORY[-1] <= row < take.num_frames:
+            raise SwordBlockError(f"take '{take.name}' has no row {row} with 6 rows of history")
+        root = features.root_frames(take.slice(row, row + 1))[0]
+        hist = slice(row - HISTORY + 1, row + 1)
+        return cls(model, take.joints[row], root, take.sword[row], take.sword_normal[row],
+                   prev_joints=take.joints[row - 1], sword_history=take.sword[hist, 1],
+                   attacker_history=take.attacker[hist, 1], **kwargs)
+
+    def _fk_levels(self):
+        depth = np.zeros(len(self.parents), dtype=int)
+        for j, p in enumerate(self.parents):
+            depth[j] = depth[p] + 1 if p >= 0 else 0
+        return [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)]
+
+    # ------------------------------------------------------------------ stepping
+
+    def _input(self, attacker_seg):
+        R, o = self.root[:3, :3], self.root[:3, 3]
+
+        def pts(p):
+            return (p - o) @ R
+
+        pos = pts(self.joints[:, :3, 3])
+        rot_xy = np.swapaxes(self.joints[:, :3, :2], -1, -2) @ R
+        pick = [-1 - h for h in features.HISTORY]
+        return features.step_input(
+            self.layout, pos, pts(self.prev_heads), rot_xy, pts(self.sword_tips[pick]),
+            pts(self.attacker_tips[pick]), pts(self.sword), pts(attacker_seg),
+            pos[self.centre])
+
+    def _check_input(self, x):
+        if not np.all(np.isfinite(x)):
+            return "the input features are not finite"
+        if self._x_mean is not None and self._x_std is not None:
+            z = np.abs(x - self._x_mean) / np.maximum(self._x_std, 1e-12)
+            worst = int(np.argmax(z))
+            if z[worst] > self.max_feature_z:
+                name = next(g for g, a, b in self.layout.inputs if a <= worst < b)
+                return (f"input '{name}' is {z[worst]:.0f} standard deviations outside the "
+                        "training data (is the attacker sword far away?)")
+        return ""
+
+    def _pose(self, d):
+        """World joints, sword segment and normal from a decoded prediction."""
+        R, o = self.root[:3, :3], self.root[:3, 3]
+        rot = R @ orthonormal_frame(d["x_axis"], d["y_axis"])          # (J, 3, 3)
+        joints = np.zeros_like(self.joints)
+        joints[:, :3, :3] = rot * self.scale[:, None, :]
+        joints[:, 3, 3] = 1.0
+        roots = self.parents < 0
+        joints[roots, :3, 3] = o + d["pos"][roots] @ R.T
+        for level in self._levels:
+            parent = joints[self.parents[level]]
+            joints[level, :3, 3] = (parent @ self.offsets[level][..., None])[..., :3, 0]
+        hand = joints[self.hand]
+        hilt = (hand @ self.grip)[:3]
+        if self.rigid_sword:
+            blade = _unit(hand[:3, :3] @ self.grip_dir)
+            normal = hand[:3, :3] @ self.grip_normal
+        else:
+            blade = _unit(R @ d["sword_dir"])
+            normal = R @ d["sword_normal"]
+        normal = orthonormal_frame(normal, blade)[:, 0]
+        return joints, np.stack([hilt, hilt + self.sword_length * blade]), normal
+
+    def step(self, attacker_hilt, attacker_tip):
+        """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
+        attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
+        attacker_seg = np.array([attacker_hilt, attacker_tip], dtype=np.float64)
+        self.attacker_tips[-1] = attacker_seg[1]
+        message = ""
+        x, theta = self._input(attacker_seg)
+        message = self._check_input(x)
+        if not message:
+            y = np.asarray(self.model.predict(x[None], np.array([theta], dtype=np.float32)))[0]
+            if not np.all(np.isfinite(y)):
+                message = "the model predicted NaN or infinite values"
+        if not message:
+            joints, sword, normal = self._pose(features.decode_output(self.layout,
+                                                                      y.astype(np.float64)))
+            if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(sword))):
+                message = "the predicted pose is not finite"
+            else:
+                moved = float(np.linalg.norm(joints[:, :3, 3] - self.joints[:, :3, 3],
+                                             axis=-1).max())
+                if moved > self.max_step:
+                    message = (f"a joint jumped {moved:.3g} in one frame (limit "
+                               f"{self.max_step:.3g}); the prediction is exploding")
+        held = bool(message)
+        if held:
+            self.held_count += 1
+            joints, sword, normal = self.joints, self.sword, self.sword_normal
+            self.prev_heads = joints[:, :3, 3]
+        else:
+            self.prev_heads = self.joints[:, :3, 3]
+        self.joints, self.sword, self.sword_normal = joints, sword, normal
+        self.sword_tips = np.concatenate([self.sword_tips[1:], sword[1][None]])
+        self.attacker_tips = np.concatenate([self.attacker_tips[1:], attacker_seg[1][None]])
+        self.frame += 1
+        return PoseResult(joints=joints.copy(), sword=sword.copy(), sword_normal=normal.copy(),
+                          held=held, message=message and f"frame {self.frame}: {message}; "
+                          "holding the last good pose", frame=self.frame)
+
+    def run(self, attacker):
+        """Step through attacker segments (N, 2, 3) (frames t..t+N-1); returns a dict of
+        stacked results: joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3), held (N,)
+        bool, messages (list of the non-empty messages)."""
+        out = [self.step(a[0], a[1]) for a in np.asarray(attacker, dtype=np.float64)]
+        return {"joints": np.array([r.joints for r in out]),
+                "sword": np.array([r.sword for r in out]),
+                "sword_normal": np.array([r.sword_normal for r in out]),
+                "held": np.array([r.held for r in out], dtype=bool),
+                "messages": [r.message for r in out if r.message]}

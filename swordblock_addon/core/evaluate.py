@@ -1,0 +1,252 @@
+"""Evaluate a model on a dataset's held-out takes: the figures of core/metrics, the MLP
+comparison, the robustness run and ``python -m swordblock_addon evaluate``. No bpy.
+
+A dataset's held-out part is the examples the trainer kept for validation (core/train's
+split by time blocks); each contiguous run of them becomes a segment, a Take slice with its
+6 rows of history, that is replayed against the model: one step from the recorded pose,
+autoregressive windows restarted from the recorded pose every few seconds, and one free
+rollout through the whole segment for the block rate, jitter and sword-in-hand figures.
+"""
+
+import json
+import math
+import os
+import sys
+
+import numpy as np
+
+from . import metrics
+from .controller import Controller
+from .errors import SwordBlockError
+from .features import HISTORY, root_frames
+from .files import write_text
+
+FORMAT = "swordblock-evaluation"
+VERSION = 1
+WINDOW_S = 3.0          # autoregressive error windows, restarted from the recorded pose
+MIN_SEGMENT_ROWS = 16   # shorter held-out runs are not replayed
+
+
+def validation_mask(dataset, model=None):
+    """(N,) bool: the dataset's examples in the trainer's validation split (core/train's time
+    blocks, with the block settings the model was trained with when its metadata says)."""
+    from .train import TrainConfig, time_block_split
+
+    cfg = dict(vars(TrainConfig()))
+    cfg.update((getattr(model, "meta", None) or {}).get("training", {}).get("config", {}))
+    _, val = time_block_split(dataset.take, dataset.row, cfg["block"], cfg["val_every"],
+                              cfg["gap"])
+    mask = np.zeros(len(dataset.row), bool)
+    mask[val] = True
+    return mask
+
+
+def held_out_segments(dataset, mask):
+    """The held-out parts of ``dataset`` as Take slices (with 6 rows of history before the
+    first held-out example and the row after the last); ``mask``: (N,) bool over the
+    dataset's examples (``validation_mask``)."""
+    mask = np.asarray(mask, dtype=bool)
+    segments = []
+    for i, take in enumerate(dataset.takes):
+        rows = np.sort(dataset.row[mask & (dataset.take == i)].astype(int))
+        if not rows.size:
+            continue
+        breaks = np.flatnonzero(np.diff(rows) != 1)
+        for first, last in zip(np.r_[rows[0], rows[breaks + 1]], np.r_[rows[breaks], rows[-1]]):
+            start, stop = first - HISTORY[-1], min(last + 2, take.num_frames)
+            if stop - start >= MIN_SEGMENT_ROWS:
+                segments.append(take.slice(start, stop))
+    return segments
+
+
+def rollout(model, take, row, steps, **controller_args):
+    """Drive the controller from the recorded pose at ``row`` of ``take`` with the recorded
+    attacker sword for ``steps`` frames; returns Controller.run's dict for rows row+1 ..
+    row+steps."""
+    ctrl = Controller.from_take(model, take, row, **controller_args)
+    return ctrl.run(take.attacker[row:row + steps])
+
+
+def segment_figures(model, take, *, window_s=WINDOW_S):
+    """Raw error arrays and outcomes of one segment (a Take), for ``evaluate`` to pool."""
+    first = HISTORY[-1]
+    T = take.num_frames
+    out = {"one_step": metrics.one_step_errors(model, take), "windows": []}
+    window = max(int(round(window_s * take.fps)), 1)
+    for row in range(first, T - 1, window):
+        steps = min(window, T - 1 - row)
+        run = rollout(model, take, row, steps)
+        truth = slice(row + 1, row + 1 + steps)
+        out["windows"].append(metrics.pose_errors(run["joints"], run["sword"],
+                                                  take.joints[truth], take.sword[truth]))
+    free = rollout(model, take, first, T - 1 - first)
+    # the free rollout's motion, with the recorded start row in front
+    joints = np.concatenate([take.joints[first:first + 1], free["joints"]])
+    sword = np.concatenate([take.sword[first:first + 1], free["sword"]])
+    rows = slice(first, T)
+    out["free"] = {"joints": joints, "sword": sword, "held": int(np.sum(free["held"]))}
+    out["jitter_rollout"] = metrics.jitter(joints[:, :, :3, 3], take.fps)
+    out["jitter_mocap"] = metrics.jitter(take.joints[rows, :, :3, 3], take.fps)
+    hand = take.roles["hand"]
+    offset = metrics.grip_offset(take.joints[first], take.sword[first], hand)
+    out["sword_in_hand_m"] = metrics.sword_in_hand(free["joints"], free["sword"], hand, offset)
+    recorded = take.slice(first, T)
+    strikes = metrics.detect_strikes(recorded)
+    out["strike_theta"] = np.array([s["theta"] for s in strikes])
+    out["strike_stab"] = np.array([s["stab"] for s in strikes], dtype=bool)
+    out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, strikes)
+    return out
+
+
+def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=print):
+    """Figures of ``model`` on ``dataset``'s held-out segments (or on ``takes``, a list of
+    Take, instead) as a JSON-serialisable dict: one-step and rollout errors (cm, degrees),
+    block rate overall and per direction bin, jitter, sword-in-hand error (mm).
+
+    ``model``: any predictor with ``.layout`` and ``.predict(X, direction)``.
+    """
+    layout = model.layout
+    if takes is None:
+        if dataset is None:
+            raise SwordBlockError("nothing to evaluate: give a dataset or takes")
+        problem = layout.mismatch(dataset.layout, "the model", "the dataset")
+        if problem:
+            raise SwordBlockError(f"the model does not fit the dataset: {problem}")
+        takes = held_out_segments(dataset, validation_mask(dataset, model))
+        if not takes:
+            raise SwordBlockError("the dataset has no held-out frames to evaluate on (it is "
+                                  "too short for a validation block)")
+    parts = []
+    for i, take in enumerate(takes):
+        report(f"evaluate: segment {i + 1}/{len(takes)}: take '{take.name}', "
+               f"{take.num_frames} rows")
+        parts.append(segment_figures(model, take, window_s=window_s))
+    fig = {"format": FORMAT, "version": VERSION, "arch": getattr(model, "arch", None),
+           "segments": [{"take": t.name, "frames": [float(t.frames[0]), float(t.frames[-1])],
+                         "rows": t.num_frames} for t in takes],
+           "frames": int(sum(t.num_frames for t in takes)), "rollout_window_s": float(window_s)}
+    fig.update(metrics.block_rates(*(np.concatenate([p[k] for p in parts]) for k in (
+        "strike_theta", "strike_blocked", "strike_stab"))))
+    fig.update(metrics.error_figures([p["one_step"] for p in parts], "one_step"))
+    fig.update(metrics.error_figures([w for p in parts for w in p["windows"]], "rollout"))
+    weights = [t.num_frames for t in takes]
+    jr = [p["jitter_rollout"] for p in parts]
+    jm = [p["jitter_mocap"] for p in parts]
+    fig["jitter_rollout"] = float(np.average(jr, weights=weights))
+    fig["jitter_mocap"] = float(np.average(jm, weights=weights))
+    fig["jitter_ratio"] = fig["jitter_rollout"] / fig["jitter_mocap"] if fig["jitter_mocap"] else None
+    hand = metrics.summary(np.concatenate([p["sword_in_hand_m"] for p in parts]), 1000.0)
+    fig["sword_in_hand_mm_mean"], fig["sword_in_hand_mm_max"] = hand["mean"], hand["max"]
+    fig["held_frames"] = int(sum(p["free"]["held"] for p in parts))
+    return fig
+
+
+# Figures of the side-by-side table, in order, with how they read.
+TABLE = (("block_rate", "block rate", "{:.1%}"),
+         ("one_step_joint_pos_cm", "one-step joint position (cm)", "{:.2f}"),
+         ("one_step_joint_angle_deg", "one-step joint angle (deg)", "{:.2f}"),
+         ("one_step_sword_tip_cm", "one-step sword tip (cm)", "{:.2f}"),
+         ("rollout_joint_pos_cm", "rollout joint position (cm)", "{:.2f}"),
+         ("rollout_joint_angle_deg", "rollout joint angle (deg)", "{:.2f}"),
+         ("rollout_sword_tip_cm", "rollout sword tip (cm)", "{:.2f}"),
+         ("jitter_rollout", "jitter (m/s^2)", "{:.2f}"),
+         ("jitter_ratio", "jitter vs mocap", "{:.2f}"),
+         ("sword_in_hand_mm_max", "sword in hand, max (mm)", "{:.2f}"))
+
+
+def compare(models, dataset, *, takes=None, report=print):
+    """Evaluate several models on the same held-out data; ``models``: {name: predictor}.
+
+    Returns {"models": [names], "figures": {name: evaluate dict}, "table": {figure: {name:
+    value}}, "better": {figure: name of the best model}} (lower is better except block rate).
+    """
+    results = {}
+    for name, model in models.items():
+        report(f"evaluate: model '{name}'")
+        results[name] = evaluate(model, dataset, takes=takes, report=report)
+    table, better = {}, {}
+    for key, _label, _fmt in TABLE:
+        row = {name: results[name].get(key) for name in results}
+        table[key] = row
+        known = {n: v for n, v in row.items() if v is not None}
+        if known:
+            if key == "block_rate":
+                better[key] = max(known, key=known.get)
+            elif key == "jitter_ratio":
+                better[key] = min(known, key=lambda n: abs(math.log(max(known[n], 1e-12))))
+            else:
+                better[key] = min(known, key=known.get)
+    table["block_rate_by_direction"] = {n: r["block_rate_by_direction"] for n, r in results.items()}
+    return {"models": list(results), "figures": results, "table": table, "better": better}
+
+
+def format_table(comparison):
+    """The comparison as aligned text lines."""
+    names = comparison["models"]
+    width = max(len(label) for _k, label, _f in TABLE)
+    lines = [" " * width + "".join(f"{n:>14}" for n in names)]
+    for key, label, fmt in TABLE:
+        cells = []
+        for n in names:
+            v = comparison["table"][key][n]
+            cell = "-" if v is None else fmt.format(v)
+            cells.append(f"{cell + ('*' if comparison['better'].get(key) == n else ''):>14}")
+        lines.append(f"{label:<{width}}" + "".join(cells))
+    lines.append("(* the better of the models)")
+    return lines
+
+
+def format_summary(fig):
+    """A readable summary of an ``evaluate`` dict, as lines."""
+    def f(v, fmt):
+        return "-" if v is None else fmt.format(v)
+
+    lines = [f"held-out: {len(fig['segments'])} segment(s), {fig['frames']} frames",
+             f"block rate: {f(fig['block_rate'], '{:.1%}')} of {fig['strikes']} strikes"]
+    per = ", ".join(f"{int(d)}deg {f(r, '{:.0%}')} ({n})" for d, r, n in zip(
+        fig["direction_bin_degrees"], fig["block_rate_by_direction"], fig["strikes_by_direction"]))
+    lines.append(f"  by direction: {per}")
+    for key, label, fmt in TABLE[1:]:
+        lines.append(f"{label}: {f(fig.get(key), fmt)}")
+    lines.append(f"jitter of the mocap (m/s^2): {f(fig['jitter_mocap'], '{:.2f}')}")
+    lines.append(f"sword in hand, mean (mm): {f(fig['sword_in_hand_mm_mean'], '{:.2f}')}")
+    if fig.get("held_frames"):
+        lines.append(f"frames held by the controller's safety checks: {fig['held_frames']}")
+    return lines
+
+
+def write_report(fig, folder, *, name="evaluation"):
+    """Write ``folder``/name.json and name_directions.png (polar block rates) atomically;
+    returns the paths. ``fig`` is an ``evaluate`` or ``compare`` dict."""
+    os.makedirs(folder, exist_ok=True)
+    json_path = os.path.join(folder, f"{name}.json")
+    png_path = os.path.join(folder, f"{name}_directions.png")
+    if "table" in fig:
+        rates = fig["table"]["block_rate_by_direction"]
+    else:
+        rates = {fig.get("arch") or "model": fig["block_rate_by_direction"]}
+    metrics.polar_plot(rates, png_path)
+    write_text(json_path, json.dumps(fig, indent=1))
+    return [json_path, png_path]
+
+
+def cli_evaluate(args):
+    """``evaluate MODEL DATASET [--json] [--report DIR]``."""
+    from .dataset import Dataset
+    from .model import Model
+
+    model = Model.load(args.model)
+    dataset = Dataset.load(args.dataset)
+
+    def report(message):
+        print(message, file=sys.stderr if args.json else sys.stdout)
+
+    fig = evaluate(model, dataset, report=report)
+    if args.report:
+        write_report(fig, args.report)
+    if args.json:
+        print(json.dumps(fig))
+    else:
+        for line in format_summary(fig):
+            print(line)
+    return 0

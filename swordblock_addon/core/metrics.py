@@ -1,0 +1,252 @@
+"""Evaluation figures on plain arrays: how close a model's motion is to the mocap, and how
+often the character blocks. No bpy.
+
+Units: positions in metres in, errors out in cm (joints, sword tip) or mm (sword in hand);
+angles out in degrees; accelerations in m/s^2. Every figure is a plain float (or a list of
+floats, None where a bin is empty), so the dicts are JSON-serialisable.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .body import CONTACT, strike_outcomes
+from .features import (decode_output, root_frames, strike_direction, take_features,
+                       to_root_dirs)
+from .skeleton import orthonormal_frame
+
+DIRECTION_BINS = 8  # strike direction bins of 45 degrees, bin k centred at k * 45 degrees
+
+
+def _mean(values):
+    values = np.asarray(values, dtype=np.float64)
+    return float(values.mean()) if values.size else None
+
+
+def _max(values):
+    values = np.asarray(values, dtype=np.float64)
+    return float(values.max()) if values.size else None
+
+
+def distances(pred, true):
+    """(...,) Euclidean distances between points (..., 3)."""
+    return np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(true, np.float64), axis=-1)
+
+
+def rotation_angles(pred_rot, true_rot):
+    """(...,) angle in radians of the rotation taking ``true_rot`` to ``pred_rot`` (..., 3, 3).
+
+    atan2 of the sine (from the skew part) and cosine (from the trace) of R = P^T T, which
+    stays accurate near zero and near pi where arccos of the trace alone does not.
+    """
+    p = np.asarray(pred_rot, np.float64)[..., :3, :3]
+    t = np.asarray(true_rot, np.float64)[..., :3, :3]
+    r = np.swapaxes(p, -1, -2) @ t
+    cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
+    skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                     r[..., 1, 0] - r[..., 0, 1]], -1)
+    sin = np.linalg.norm(skew, axis=-1) / 2.0
+    return np.arctan2(sin, cos)
+
+
+def axes_angles(pred_x, pred_y, true_x, true_y):
+    """(...,) angle in radians between two orientations given as X and Y bone axes (..., 3)."""
+    return rotation_angles(orthonormal_frame(pred_x, pred_y), orthonormal_frame(true_x, true_y))
+
+
+def accelerations(positions, fps):
+    """(T-2, ..., 3) second differences of ``positions`` (T, ..., 3) in m/s^2."""
+    p = np.asarray(positions, np.float64)
+    return (p[2:] - 2.0 * p[1:-1] + p[:-2]) * float(fps) ** 2
+
+
+def jitter(positions, fps):
+    """Mean joint acceleration magnitude (m/s^2) of a (T, J, 3) motion; None under 3 frames."""
+    if len(positions) < 3:
+        return None
+    return _mean(np.linalg.norm(accelerations(positions, fps), axis=-1))
+
+
+def direction_bins(theta, bins=DIRECTION_BINS):
+    """(N,) int bin of each strike direction theta (radians); bin k is centred on k*2pi/bins."""
+    width = 2.0 * math.pi / bins
+    return (np.floor(np.mod(np.asarray(theta, np.float64) + width / 2, 2 * math.pi) / width)
+            .astype(int) % bins)
+
+
+def block_rates(theta, blocked, stab=None, bins=DIRECTION_BINS):
+    """Block rate overall, of the stabs, and of the cuts per direction bin.
+
+    ``stab``: (N,) bool, strikes that are stabs (not binned by direction; default none).
+    Returns {"block_rate", "strikes", "block_rate_stab", "stabs", "block_rate_by_direction"
+    (list, None for empty bins), "strikes_by_direction", "direction_bin_degrees" (centres)}.
+    """
+    blocked = np.asarray(blocked, dtype=bool)
+    stab = np.zeros(blocked.shape, bool) if stab is None else np.asarray(stab, dtype=bool)
+    cut = ~stab
+    which = direction_bins(np.asarray(theta)[cut], bins) if blocked.size else np.zeros(0, int)
+    counts = np.bincount(which, minlength=bins)
+    hits = np.bincount(which, weights=blocked[cut].astype(np.float64), minlength=bins)
+    return {
+        "block_rate": _mean(blocked),
+        "strikes": int(blocked.size),
+        "block_rate_stab": _mean(blocked[stab]),
+        "stabs": int(stab.sum()),
+        "block_rate_by_direction": [float(h / c) if c else None for h, c in zip(hits, counts)],
+        "strikes_by_direction": [int(c) for c in counts],
+        "direction_bin_degrees": [360.0 * k / bins for k in range(bins)],
+    }
+
+
+def detect_strikes(take, *, near=0.9, far=1.2, stab_offset=0.3):
+    """Strikes of a recorded take, found from its attacker tip's motion around the centre
+    joint: each excursion of the tip from farther than ``far`` to nearer than ``near``
+    metres and back out (or to the end of the take) is one strike.
+
+    Returns a list of dicts {"start", "stop" (rows, stop exclusive), "theta" (strike
+    direction, radians, where the tip first comes nearer than ``near``), "stab" (the tip
+    came straight at the centre: less than ``stab_offset`` off the forward axis then)}.
+    """
+    root = root_frames(take)
+    centre = take.joints[:, take.roles["centre"], :3, 3]
+    local = to_root_dirs(root, (np.asarray(take.attacker[:, 1], np.float64) - centre)[:, None])[:, 0]
+    d = np.linalg.norm(local, axis=-1)
+    out, start, enter, last_far = [], None, None, None
+    for t in range(take.num_frames):
+        if d[t] > far:
+            if start is not None:
+                out.append((start, t + 1, enter))
+                start = None
+            last_far = t
+        elif d[t] < near and start is None and last_far is not None:
+            start, enter = last_far, t
+    if start is not None:
+        out.append((start, take.num_frames, enter))
+    return [{"start": int(a), "stop": int(b),
+             "theta": float(strike_direction(local[e])),
+             "stab": bool(np.hypot(local[e, 0], local[e, 2]) < stab_offset)} for a, b, e in out]
+
+
+def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
+    """Blocked (S,) bool of each strike of a recorded take when the character moves as
+    ``joints`` (T, J, 4, 4) / ``sword`` (T, 2, 3) instead (a rollout; same rows): the
+    blades met before the attacker tip entered the body volume (core/body).
+    ``strikes``: ``detect_strikes`` dicts (default: detected on the take)."""
+    strikes = detect_strikes(take) if strikes is None else strikes
+    moved = dataclasses.replace(take, joints=np.asarray(joints), sword=np.asarray(sword))
+    outcomes = strike_outcomes(moved, [(s["start"], s["stop"]) for s in strikes],
+                               contact=contact)
+    return np.array([o[0] for o in outcomes], dtype=bool)
+
+
+def polar_plot(rates, path, *, title="Block rate by strike direction", labels=None):
+    """Write a polar bar plot (PNG, atomically) of block rates per direction bin.
+
+    ``rates``: {label: list of per-bin rates (None = no strikes)}, one bar set per label, or a
+    single list. Direction 0 is the character's right, 90 degrees overhead.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .files import atomic_path
+
+    if not isinstance(rates, dict):
+        rates = {labels or "block rate": rates}
+    fig = plt.figure(figsize=(5, 5), dpi=100)
+    try:
+        ax = fig.add_subplot(projection="polar")
+        n_sets = len(rates)
+        for i, (label, values) in enumerate(rates.items()):
+            bins = len(values)
+            width = 2 * math.pi / bins
+            centres = np.arange(bins) * width + (i - (n_sets - 1) / 2) * width / max(n_sets, 1)
+            heights = [0.0 if v is None else v for v in values]
+            ax.bar(centres, heights, width=width / max(n_sets, 1) * 0.9, alpha=0.7, label=label)
+        ax.set_ylim(0, 1)
+        ax.set_yticks([0.25, 0.5, 0.75, 1.0])
+        ax.set_xticks(np.radians([0, 45, 90, 135, 180, 225, 270, 315]))
+        ax.set_xticklabels(["right", "", "overhead", "", "left", "", "low", ""])
+        ax.set_title(title)
+        if n_sets > 1:
+            ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.12), fontsize="small")
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
+
+
+def summary(values, scale=1.0):
+    """{"mean", "p95", "max"} of an array of errors times ``scale`` (None when empty)."""
+    v = np.asarray(values, dtype=np.float64).ravel() * scale
+    if not v.size:
+        return {"mean": None, "p95": None, "max": None}
+    return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def predict(predictor, X, direction, batch=4096):
+    """``predictor.predict`` over (N, Din) in batches; (N, Dout) float64."""
+    out = [np.asarray(predictor.predict(X[i:i + batch], direction[i:i + batch]), np.float64)
+           for i in range(0, len(X), batch)]
+    return np.concatenate(out) if out else np.zeros((0, predictor.layout.out_dim))
+
+
+def output_errors(layout, pred, true):
+    """Per-example errors between output vectors (N, Dout): joint_pos_m (N, J), joint_angle_rad
+    (N, J), sword_tip_m (N,)."""
+    p, t = decode_output(layout, pred), decode_output(layout, true)
+    return {"joint_pos_m": distances(p["pos"], t["pos"]),
+            "joint_angle_rad": axes_angles(p["x_axis"], p["y_axis"], t["x_axis"], t["y_axis"]),
+            "sword_tip_m": distances(p["sword_tip"], t["sword_tip"])}
+
+
+def one_step_errors(predictor, take):
+    """Errors of predicting row t+1 from the true row t over every example of ``take``
+    (see ``output_errors``)."""
+    X, Y, direction, _rows = take_features(take)
+    return output_errors(predictor.layout, predict(predictor, X, direction), Y)
+
+
+def pose_errors(joints, sword, true_joints, true_sword):
+    """Per-frame errors of world poses against the recorded ones: joint_pos_m (T, J) between
+    joint heads, joint_angle_rad (T, J) between bone orientations (scale removed),
+    sword_tip_m (T,)."""
+    joints = np.asarray(joints, np.float64)
+    true_joints = np.asarray(true_joints, np.float64)
+    return {"joint_pos_m": distances(joints[..., :3, 3], true_joints[..., :3, 3]),
+            "joint_angle_rad": axes_angles(joints[..., :3, 0], joints[..., :3, 1],
+                                           true_joints[..., :3, 0], true_joints[..., :3, 1]),
+            "sword_tip_m": distances(np.asarray(sword)[..., 1, :], np.asarray(true_sword)[..., 1, :])}
+
+
+def error_figures(errors, prefix):
+    """Flat figures {prefix_joint_pos_cm, prefix_joint_angle_deg, prefix_sword_tip_cm} (means)
+    and their p95 from a list of error dicts (``output_errors`` / ``pose_errors``)."""
+    def cat(key):
+        parts = [np.ravel(e[key]) for e in errors]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    out = {}
+    for key, name, scale in (("joint_pos_m", "joint_pos_cm", 100.0),
+                             ("joint_angle_rad", "joint_angle_deg", 180.0 / math.pi),
+                             ("sword_tip_m", "sword_tip_cm", 100.0)):
+        s = summary(cat(key), scale)
+        out[f"{prefix}_{name}"] = s["mean"]
+        out[f"{prefix}_{name}_p95"] = s["p95"]
+    return out
+
+
+def grip_offset(joints, sword, hand):
+    """The sword hilt in the hand joint's local frame (3,), from one frame's world matrices
+    (J, 4, 4) and sword segment (2, 3)."""
+    m = np.asarray(joints, np.float64)[hand]
+    return (np.linalg.inv(m) @ np.append(np.asarray(sword, np.float64)[0], 1.0))[:3]
+
+
+def sword_in_hand(joints, sword, hand, offset):
+    """(T,) distance in metres of each frame's sword hilt from the hand's grip point (the hand
+    joint's world matrix applied to the local ``offset``)."""
+    m = np.asarray(joints, np.float64)[:, hand]
+    grip = m[:, :3, :3] @ np.asarray(offset, np.float64) + m[:, :3, 3]
+    return distances(np.asarray(sword)[:, 0], grip)

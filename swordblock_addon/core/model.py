@@ -1,0 +1,96 @@
+"""Read a SwordBlock model file back: check it, describe it, run it with onnxruntime."""
+
+import json
+import os
+
+import numpy as np
+
+from . import features
+from .errors import SwordBlockError
+from .onnx_export import DIRECTION, FORMAT, FORMAT_VERSION, INPUT, OUTPUT
+
+
+def bundled_model_path():
+    """The model shipped with the extension (``swordblock_addon/assets/model.onnx``): inside
+    the package, because the extension zip holds only the package folder."""
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                        "assets", "model.onnx")
+
+
+class Model:
+    """A loaded model: ``layout`` (features.Layout), ``meta`` (dict of the metadata, with
+    ``training`` parsed), ``arch``, ``sets``, ``hidden``, ``path``; ``predict``."""
+
+    def __init__(self, path, session, layout, meta):
+        self.path = path
+        self._session = session
+        self.layout = layout
+        self.meta = meta
+        self.arch = meta["arch"]
+        self.sets = int(meta.get("sets", 1))
+        self.hidden = int(meta.get("hidden", 0))
+
+    @classmethod
+    def load(cls, path, threads=1):
+        """Load and check ``path``; SwordBlockError for a missing, corrupt, foreign or newer
+        file. ``threads``: onnxruntime intra-op threads (1: best for batch-1 steps)."""
+        import onnx
+        import onnxruntime as ort
+
+        path = os.fspath(path)
+        name = os.path.basename(path)
+        if not os.path.isfile(path):
+            raise SwordBlockError(f"model file {path} does not exist")
+        try:
+            with open(path, "rb") as f:
+                data = f.read()
+            proto = onnx.load_from_string(data)
+        except Exception as err:  # protobuf raises its own DecodeError; any failure = not ONNX
+            raise SwordBlockError(f"model {name} is not an ONNX file or is damaged ({err})") from None
+        meta = {p.key: p.value for p in proto.metadata_props}
+        if meta.get("format") != FORMAT:
+            raise SwordBlockError(
+                f"model {name} is an ONNX file but not a SwordBlock model (no SwordBlock metadata)")
+        try:
+            version = int(meta.get("format_version", ""))
+        except ValueError:
+            raise SwordBlockError(f"model {name} has no valid format version") from None
+        if version > FORMAT_VERSION:
+            raise SwordBlockError(
+                f"model {name} has format version {version}, newer than this SwordBlock reads "
+                f"({FORMAT_VERSION}); update the extension")
+        if "arch" not in meta or "layout" not in meta:
+            raise SwordBlockError(f"model {name} lacks its architecture or layout metadata")
+        layout = features.Layout.from_json(meta["layout"])
+        try:
+            meta["training"] = json.loads(meta.get("training") or "{}")
+        except ValueError:
+            raise SwordBlockError(f"model {name} has damaged training metadata") from None
+        try:
+            onnx.checker.check_model(proto)
+            options = ort.SessionOptions()
+            options.intra_op_num_threads = int(threads)
+            options.inter_op_num_threads = 1
+            session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+        except Exception as err:
+            raise SwordBlockError(f"model {name} is damaged and cannot run ({err})") from None
+        names_in = [i.name for i in session.get_inputs()]
+        names_out = [o.name for o in session.get_outputs()]
+        if names_in != [INPUT, DIRECTION] or names_out != [OUTPUT]:
+            raise SwordBlockError(
+                f"model {name} has inputs {names_in} and outputs {names_out}; a SwordBlock model "
+                f"has inputs ['{INPUT}', '{DIRECTION}'] and output ['{OUTPUT}']")
+        return cls(path, session, layout, meta)
+
+    def predict(self, x, direction):
+        """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,)."""
+        x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
+        d = np.ascontiguousarray(direction, dtype=np.float32).reshape(-1)
+        return self._session.run(None, {INPUT: x, DIRECTION: d})[0]
+
+    def fits(self, layout):
+        """None if this model can drive a character of ``layout``; else SwordBlockError naming
+        what differs (joints, parents, fps, layout version, roles)."""
+        problem = self.layout.mismatch(layout, mine="the model", theirs="the character")
+        if problem:
+            raise SwordBlockError(f"model {os.path.basename(self.path)} does not fit: {problem}")

@@ -1,0 +1,490 @@
+"""The trainer: mini-batch Adam on a dataset, early stopping, checkpoints, ONNX export.
+
+Defaults for about 26,000 frames (15 minutes at 30 fps): batch 256 (about 90 steps an epoch,
+large enough for efficient GEMMs, small enough to keep Adam's noise useful), learning rate
+1e-3 halved when the validation loss has not improved for 3 epochs, dropout 0.2 on each
+layer's input, no weight decay (dropout and early stopping regularise; the sets start equal,
+see network.py), at most 40 epochs, stopping after 8 without improvement. The loss is the
+MSE in normalised (z-scored) space.
+
+Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
+take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
+their t-6 history and t+1 target, so a random frame split would leak.
+
+Every epoch writes a checkpoint beside the model (``MODEL.onnx.ckpt.npz``, atomic) that
+``resume`` continues from, exactly (weights, Adam state and random generator state); every
+improvement exports the best model (atomic), so a cancel or crash leaves the last good model.
+A finished run removes its checkpoint and writes the report (report.py).
+
+Progress: one JSON object per line on stdout (``emit``): ``epoch, epochs, train_loss,
+val_loss, best_val_loss, samples_per_s, eta_s``; at the end ``{"done": true, ...}``.
+"""
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+from .errors import SwordBlockError
+from .files import atomic_path
+from .network import Network
+from .onnx_export import export_onnx
+
+CHECKPOINT_SUFFIX = ".ckpt.npz"
+CHECKPOINT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Training settings; None for ``hidden`` / ``sets`` takes the architecture's default."""
+
+    arch: str = "direction"
+    hidden: int = None
+    sets: int = None
+    epochs: int = 40
+    batch: int = 256
+    lr: float = 1e-3
+    dropout: float = 0.2
+    patience: int = 8
+    lr_patience: int = 3
+    val_every: int = 7       # every seventh time block is validation
+    block: int = 240         # rows per time block
+    gap: int = 8             # rows left out of training on each side of a validation block
+    seed: int = 0
+
+
+def checkpoint_path(model_path):
+    """Where the checkpoint of a training run that writes ``model_path`` lives."""
+    return os.fspath(model_path) + CHECKPOINT_SUFFIX
+
+
+def time_block_split(take, row, block=240, every=7, gap=8):
+    """(train indices, validation indices) of examples, by contiguous time blocks per take.
+
+    Block b of the whole dataset (counted over takes in order) is validation when
+    b % every == every // 2; training leaves out rows within ``gap`` of a validation row.
+    At least one block is validation.
+    """
+    take = np.asarray(take)
+    row = np.asarray(row)
+    val = np.zeros(len(row), bool)
+    near = np.zeros(len(row), bool)
+    base = 0
+    takes = np.unique(take)
+    blocks_of = {}
+    for t in takes:
+        sel = np.flatnonzero(take == t)
+        r = row[sel] - row[sel].min()
+        blocks_of[t] = (sel, r, r // block)
+    total = sum(int(b.max()) + 1 for _, _, b in blocks_of.values())
+    every = max(2, min(every, total))
+    for t in takes:
+        sel, r, b = blocks_of[t]
+        is_val = (b + base) % every == every // 2
+        base += int(b.max()) + 1
+        val[sel] = is_val
+        vr = r[is_val]
+        if len(vr):
+            # Distance from each row to the nearest validation row of the same take.
+            vs = np.sort(vr)
+            pos = np.clip(np.searchsorted(vs, r), 1, len(vs)) - 1
+            dist = np.minimum(np.abs(r - vs[pos]), np.abs(r - vs[np.minimum(pos + 1, len(vs) - 1)]))
+            near[sel] = dist <= gap
+    if not val.any():
+        raise SwordBlockError("the dataset is too small to hold out a validation block")
+    train = np.flatnonzero(~val & ~near)
+    if len(train) == 0:
+        raise SwordBlockError("the dataset is too small to train on after holding out validation")
+    return train, np.flatnonzero(val)
+
+
+class _Adam:
+    """Adam over a network's canonical parameter views, in place, float32.
+
+    The update runs in chunks that stay in the CPU cache, so each parameter, gradient and
+    moment is read and written once per step (about twice as fast as whole-array ops)."""
+
+    CHUNK = 1 << 17
+
+    def __init__(self, pairs, lr, b1=0.9, b2=0.999, eps=1e-8):
+        self.flat = [(p.reshape(-1), g.reshape(-1)) for p, g in pairs]
+        self.lr, self.b1, self.b2, self.eps = lr, b1, b2, eps
+        self.m = [np.zeros_like(p) for p, _ in self.flat]
+        self.v = [np.zeros_like(p) for p, _ in self.flat]
+        self.tmp = np.empty(self.CHUNK, np.float32 if not self.flat else self.flat[0][0].dtype)
+        self.t = 0
+
+    def step(self):
+        self.t += 1
+        b1, b2 = self.b1, self.b2
+        scale = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
+        for (p, g), m, v in zip(self.flat, self.m, self.v):
+            for s in range(0, p.shape[0], self.CHUNK):
+                e = min(s + self.CHUNK, p.shape[0])
+                pc, gc, mc, vc, tmp = p[s:e], g[s:e], m[s:e], v[s:e], self.tmp[:e - s]
+                np.subtract(gc, mc, out=tmp)          # m += (1 - b1) (g - m)
+                tmp *= 1 - b1
+                mc += tmp
+                np.multiply(gc, gc, out=tmp)          # v += (1 - b2) (g^2 - v)
+                tmp -= vc
+                tmp *= 1 - b2
+                vc += tmp
+                np.sqrt(vc, out=tmp)
+                tmp += self.eps
+                np.divide(mc, tmp, out=tmp)
+                tmp *= scale
+                pc -= tmp
+
+
+class Trainer:
+    """One training run of a dataset into a model file, an epoch per ``step()``.
+
+    ``dataset``: anything with ``X, Y, direction, take, row, x_mean, x_std, y_mean, y_std,
+    layout`` (a dataset.Dataset). ``emit(dict)`` receives the progress records.
+    """
+
+    def __init__(self, dataset, out, config=TrainConfig(), *, resume=False, emit=None,
+                 source=None):
+        self.out = os.fspath(out)
+        if not self.out.lower().endswith(".onnx"):
+            raise SwordBlockError(f"model file {self.out} must end in .onnx")
+        self.config = config
+        self.layout = dataset.layout
+        self.emit = emit or (lambda record: None)
+        self.source = source
+        self._cancel = threading.Event()
+        cfg = config
+        X = np.asarray(dataset.X, np.float32)
+        Y = np.asarray(dataset.Y, np.float32)
+        if len(X) < 2:
+            raise SwordBlockError("the dataset has too few examples to train on")
+        self.net = Network(cfg.arch, X.shape[1], Y.shape[1], hidden=cfg.hidden, sets=cfg.sets,
+                           x_mean=dataset.x_mean, x_std=dataset.x_std, y_mean=dataset.y_mean,
+                           y_std=dataset.y_std, seed=cfg.seed)
+        direction = np.asarray(dataset.direction, np.float32)
+        self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
+        self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
+        self.seg, self.coef = self.net.blend_of(direction)
+        self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
+                                                        cfg.val_every, cfg.gap)
+        self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
+                                     float(Y[:, 0].sum())], np.float64)
+        mean = self.Yn[self.train_idx].mean(axis=0)
+        self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
+        self.adam = _Adam(self.net.parameters(), cfg.lr)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.epoch = 0
+        self.best_val = math.inf
+        self.best_epoch = 0
+        self.best_state = None
+        self.bad_epochs = 0
+        self.since_lr = 0
+        self.history = []
+        self.epoch_times = []
+        self.done = False
+        self.cancelled = False
+        if resume:
+            self._load_checkpoint()
+
+    # ---- control ----
+    def cancel(self):
+        """Stop at the next mini-batch; the best model so far stays on disk. Thread-safe."""
+        self._cancel.set()
+
+    @property
+    def checkpoint(self):
+        return checkpoint_path(self.out)
+
+    # ---- one epoch ----
+    def step(self):
+        """Train one epoch, validate, checkpoint, export on improvement; return the record,
+        or None when the run is over (finished, stopped early or cancelled)."""
+        if self.done:
+            return None
+        cfg, net = self.config, self.net
+        t0 = time.perf_counter()
+        order = self.rng.permutation(self.train_idx)
+        total, seen = 0.0, 0
+        for start in range(0, len(order), cfg.batch):
+            if self._cancel.is_set():
+                return self._stop(cancelled=True)
+            idx = order[start:start + cfg.batch]
+            idx = idx[np.argsort(self.seg[idx], kind="stable")]
+            y = net.forward(self.Xn[idx], self.seg[idx], self.coef[idx], dropout=cfg.dropout,
+                            rng=self.rng, keep=True)
+            err = y - self.Yn[idx]
+            n = len(idx)
+            total += float(np.dot(err.ravel(), err.ravel()))
+            seen += n
+            err *= np.float32(2.0 / (n * err.shape[1]))
+            net.backward(err)
+            self.adam.step()
+            net.sync()
+        train_time = time.perf_counter() - t0
+        train_loss = total / (seen * self.Yn.shape[1])
+        val_loss = self.validation_loss()
+        self.epoch += 1
+        improved = val_loss < self.best_val
+        if improved:
+            self.best_val, self.best_epoch, self.bad_epochs, self.since_lr = val_loss, self.epoch, 0, 0
+            self.best_state = net.state()
+            self._export()
+        else:
+            self.bad_epochs += 1
+            self.since_lr += 1
+            if self.since_lr >= cfg.lr_patience:
+                self.adam.lr *= 0.5
+                self.since_lr = 0
+        self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
+                             "lr": self.adam.lr})
+        self.epoch_times.append(time.perf_counter() - t0)
+        if self.epoch >= cfg.epochs or self.bad_epochs >= cfg.patience:
+            self.done = True
+        self._save_checkpoint()
+        record = {"epoch": self.epoch, "epochs": cfg.epochs, "train_loss": train_loss,
+                  "val_loss": val_loss, "best_val_loss": self.best_val, "improved": improved,
+                  "samples_per_s": seen / train_time,
+                  "eta_s": 0.0 if self.done else float(np.median(self.epoch_times))
+                  * (cfg.epochs - self.epoch)}
+        self.emit(record)
+        if self.done:
+            self._stop(cancelled=False)
+        return record
+
+    def run(self):
+        """Train to the end (or a cancel); return the final record."""
+        while self.step() is not None:
+            pass
+        return self.final
+
+    def validation_loss(self, state=None):
+        """MSE (normalised) of the current (or ``state``'s) weights on the validation rows."""
+        return float(np.mean(self.validation_errors(state) ** 2))
+
+    def validation_errors(self, state=None):
+        """Normalised errors (n_val, out) on the validation rows."""
+        net = self.net
+        if state is not None:
+            net = Network.from_state(state)
+        idx = self.val_idx
+        idx = idx[np.argsort(self.seg[idx], kind="stable")]
+        out = np.empty((len(idx), self.Yn.shape[1]), np.float32)
+        for s in range(0, len(idx), 4096):
+            part = idx[s:s + 4096]
+            out[s:s + len(part)] = net.forward(self.Xn[part], self.seg[part], self.coef[part])
+            out[s:s + len(part)] -= self.Yn[part]
+        return out
+
+    # ---- files ----
+    def figures(self):
+        """The final figures (JSON-able): losses, per output group errors of the best epoch."""
+        from .report import group_errors
+        figures = {"arch": self.net.arch, "sets": self.net.K, "hidden": self.net.hidden,
+                   "parameters": self.net.num_parameters(), "epochs_run": self.epoch,
+                   "best_epoch": self.best_epoch, "best_val_loss": self.best_val,
+                   "mean_predictor_val_loss": self.mean_val_loss,
+                   "train_examples": int(len(self.train_idx)),
+                   "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
+                   "dataset": self.source, "cancelled": self.cancelled}
+        if self.best_state is not None:
+            errors = self.validation_errors(self.best_state)
+            figures["val_groups"] = group_errors(errors, self.net.y_std, self.layout.outputs)
+        return figures
+
+    def _export(self):
+        meta = {"epoch": self.best_epoch, "val_loss": self.best_val,
+                "mean_predictor_val_loss": self.mean_val_loss,
+                "train_loss": self.history[-1]["train_loss"] if self.history else None,
+                "train_examples": int(len(self.train_idx)),
+                "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
+                "dataset": self.source, "config": dataclasses.asdict(self.config)}
+        try:
+            export_onnx(Network.from_state(self.best_state), self.layout, self.out, meta)
+        except OSError as err:
+            raise SwordBlockError(f"could not write model {self.out}: {err.strerror or err}") from None
+
+    def _stop(self, cancelled):
+        from .report import write_report
+        self.done = True
+        self.cancelled = cancelled
+        figures = self.figures()
+        paths = write_report(self.out, self.history, figures) if self.history else {}
+        if not cancelled and os.path.exists(self.checkpoint):
+            os.remove(self.checkpoint)
+        self.final = {"done": True, "cancelled": cancelled, "model": self.out
+                      if self.best_state is not None else None, "epochs_run": self.epoch,
+                      "best_epoch": self.best_epoch, "best_val_loss": self.best_val,
+                      "mean_predictor_val_loss": self.mean_val_loss, **paths}
+        self.emit(self.final)
+        return None
+
+    def _save_checkpoint(self):
+        arrays = {"version": np.array(CHECKPOINT_VERSION), "fingerprint": self.fingerprint,
+                  "config": np.array(json.dumps(dataclasses.asdict(self.config))),
+                  "progress": np.array(json.dumps({
+                      "epoch": self.epoch, "best_val": self.best_val, "best_epoch": self.best_epoch,
+                      "bad_epochs": self.bad_epochs, "since_lr": self.since_lr,
+                      "history": self.history, "epoch_times": self.epoch_times,
+                      "adam_t": self.adam.t, "lr": self.adam.lr, "done": self.done,
+                      "rng": self.rng.bit_generator.state}))}
+        for k, v in self.net.state().items():
+            arrays[f"net/{k}"] = v
+        for k, v in (self.best_state or {}).items():
+            arrays[f"best/{k}"] = v
+        for i, (m, v) in enumerate(zip(self.adam.m, self.adam.v)):
+            arrays[f"adam/m{i}"], arrays[f"adam/v{i}"] = m, v
+        try:
+            with atomic_path(self.checkpoint) as tmp:
+                np.savez(tmp, **arrays)
+        except OSError as err:
+            raise SwordBlockError(f"could not write checkpoint {self.checkpoint}: "
+                                  f"{err.strerror or err}") from None
+
+    def _load_checkpoint(self):
+        path = self.checkpoint
+        if not os.path.isfile(path):
+            raise SwordBlockError(f"no checkpoint {path} to resume from")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                if int(npz["version"]) > CHECKPOINT_VERSION:
+                    raise SwordBlockError(f"checkpoint {path} is newer than this SwordBlock")
+                config = json.loads(str(npz["config"]))
+                progress = json.loads(str(npz["progress"]))
+                fingerprint = npz["fingerprint"]
+                net = {k[4:]: npz[k] for k in npz.files if k.startswith("net/")}
+                best = {k[5:]: npz[k] for k in npz.files if k.startswith("best/")}
+                adam = {k[5:]: npz[k] for k in npz.files if k.startswith("adam/")}
+        except SwordBlockError:
+            raise
+        except Exception as err:
+            raise SwordBlockError(f"checkpoint {path} is damaged ({err})") from None
+        mine = dataclasses.asdict(self.config)
+        shape_keys = ("arch", "hidden", "sets")
+        if any(config[k] != mine[k] for k in shape_keys):
+            raise SwordBlockError(
+                f"checkpoint {path} is of another network ("
+                + ", ".join(f"{k} {config[k]}" for k in shape_keys) + "); train without resume")
+        if not np.array_equal(fingerprint, self.fingerprint):
+            raise SwordBlockError(f"checkpoint {path} was trained on another dataset")
+        self.net.load_weights(net)
+        self.best_state = best or None
+        for i in range(len(self.adam.m)):
+            self.adam.m[i][...] = adam[f"m{i}"]
+            self.adam.v[i][...] = adam[f"v{i}"]
+        self.adam.t, self.adam.lr = progress["adam_t"], progress["lr"]
+        self.epoch, self.best_val = progress["epoch"], progress["best_val"]
+        self.best_epoch, self.bad_epochs = progress["best_epoch"], progress["bad_epochs"]
+        self.since_lr, self.history = progress["since_lr"], progress["history"]
+        self.epoch_times = progress["epoch_times"]
+        self.rng.bit_generator.state = progress["rng"]
+        if self.epoch >= self.config.epochs or self.bad_epochs >= self.config.patience:
+            self.done = True
+
+
+def _print_json(record):
+    sys.stdout.write(json.dumps(record) + "\n")
+    sys.stdout.flush()
+
+
+def _watch_stdin(trainer):
+    """Cancel the trainer when standard input closes or reads 'cancel' (the Blender job)."""
+    def watch():
+        for line in sys.stdin:
+            if line.strip() == "cancel":
+                break
+        trainer.cancel()
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def cli_train(args):
+    """``swordblock train DATASET --out MODEL.onnx ...``: train and export; JSON lines out."""
+    import signal
+
+    from .dataset import Dataset
+
+    ds = Dataset.load(args.dataset)
+    overrides = {k: getattr(args, k) for k in ("epochs", "hidden") if getattr(args, k, None)}
+    if getattr(args, "sets", None):
+        overrides["sets"] = args.sets
+    config = TrainConfig(arch=args.arch, seed=args.seed, **overrides)
+    trainer = Trainer(ds, args.out, config, resume=args.resume, emit=_print_json,
+                      source=os.path.basename(args.dataset))
+    if getattr(args, "stdin_cancel", False):
+        _watch_stdin(trainer)
+    if hasattr(signal, "SIGTERM"):
+        signal.signal(signal.SIGTERM, lambda *_: trainer.cancel())
+    try:
+        final = trainer.run()
+    except KeyboardInterrupt:
+        trainer.cancel()
+        final = trainer.run()
+    if final.get("model") is None:
+        raise SwordBlockError("training stopped before the first epoch finished; no model written")
+    return 130 if final["cancelled"] else 0
+
+
+def bench(args):
+    """``bench train``: training samples/s (default network, one epoch on 26,000 random
+    frames of the default rig's shape; speed does not depend on the values) and batch-1
+    inference ms (onnxruntime, one thread); medians."""
+    import tempfile
+
+    from .model import Model
+
+    rng = np.random.default_rng(0)
+    N, din, dout = 26000, 315, 297
+
+    class Data:
+        X = rng.standard_normal((N, din), dtype=np.float32)
+        Y = rng.standard_normal((N, dout), dtype=np.float32)
+        direction = rng.uniform(0, 2 * math.pi, N).astype(np.float32)
+        take = np.zeros(N, np.int32)
+        row = np.arange(N, dtype=np.int32)
+        x_mean, x_std = np.zeros(din, np.float32), np.ones(din, np.float32)
+        y_mean, y_std = np.zeros(dout, np.float32), np.ones(dout, np.float32)
+        layout = None
+
+    from .features import Layout
+    Data.layout = _bench_layout(Layout)
+    repeat = max(1, getattr(args, "repeat", 1))
+    speeds = []
+    with tempfile.TemporaryDirectory() as folder:
+        out = os.path.join(folder, "bench.onnx")
+        for _ in range(min(repeat, 3)):
+            trainer = Trainer(Data, out, TrainConfig(epochs=1))
+            speeds.append(trainer.step()["samples_per_s"])
+        model = Model.load(out)
+        times = []
+        x = Data.X[:1].copy()
+        for i in range(200 * repeat):
+            d = Data.direction[i % N: i % N + 1]
+            t0 = time.perf_counter()
+            model.predict(x, d)
+            times.append(time.perf_counter() - t0)
+    figures = {"train_samples_per_s": float(np.median(speeds)),
+               "infer_ms_p50": float(np.median(times[20:]) * 1e3),
+               "train_data": "random arrays of the default rig's shape (26000 x 315 -> 297)"}
+    if getattr(args, "json", False):
+        print(json.dumps(figures))
+    else:
+        for k, v in figures.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+def _bench_layout(Layout):
+    """A layout of 24 joints (315 inputs, 297 outputs) for the bench's random data."""
+    from types import SimpleNamespace
+
+    from .take import ROLE_NAMES
+    J = 24
+    rig = SimpleNamespace(num_joints=J, joint_names=[f"joint{j}" for j in range(J)],
+                          parents=[-1] + list(range(J - 1)), fps=30.0,
+                          roles={r: i for i, r in enumerate(ROLE_NAMES)},
+                          rest=np.repeat(np.eye(4)[None], J, axis=0), lengths=np.full(J, 0.1))
+    return Layout.for_take(rig)

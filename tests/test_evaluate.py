@@ -1,0 +1,148 @@
+"""core/evaluate on a small hand-made take with stand-in predictors (no bpy)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swordblock_addon import cli
+from swordblock_addon.core import evaluate as ev
+from swordblock_addon.core import features, skeleton
+from swordblock_addon.core.dataset import Dataset
+from swordblock_addon.core.take import Take
+
+# (name, parent, head at rest); rest axes are world axes, so basis rotations are world turns.
+RIG = (("pelvis", -1, (0.0, 0.0, 1.0)), ("thigh_l", 0, (-0.1, 0.0, 0.95)),
+       ("foot_l", 1, (-0.1, 0.0, 0.1)), ("thigh_r", 0, (0.1, 0.0, 0.95)),
+       ("foot_r", 3, (0.1, 0.0, 0.1)), ("chest", 0, (0.0, 0.0, 1.35)),
+       ("hand_r", 5, (0.3, 0.3, 1.2)))
+ROLES = {"left_foot": 2, "right_foot": 4, "left_hip": 1, "right_hip": 3, "centre": 5, "hand": 6}
+
+
+def rot_x(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def small_take(T=120, fps=30.0, name="small"):
+    """The chest sways and the hand swings its sword (rigidly held: hilt 5 cm along the
+    hand's Y axis, blade along its X axis), the feet and hips still, so the root frame is
+    fixed; an attacker tip circles in front."""
+    names = tuple(n for n, _, _ in RIG)
+    parents = np.array([p for _, p, _ in RIG])
+    J = len(names)
+    rest = np.tile(np.eye(4), (J, 1, 1))
+    rest[:, :3, 3] = [h for _, _, h in RIG]
+    t = np.arange(T) / fps
+    basis = np.tile(np.eye(4), (T, J, 1, 1))
+    for i in range(T):
+        basis[i, 5, :3, :3] = rot_x(0.2 * math.sin(2.0 * t[i]))
+        basis[i, 6, :3, :3] = rot_x(0.8 * math.sin(3.0 * t[i] + 0.5))
+    joints = skeleton.forward_kinematics(rest, parents, basis)
+    hand = joints[:, 6]
+    hilt = (hand @ [0.0, 0.05, 0.0, 1.0])[:, :3]
+    sword = np.stack([hilt, hilt + 0.9 * hand[:, :3, 0]], axis=1)
+    angle = 1.5 * t
+    tip = np.stack([0.6 * np.cos(angle), np.full(T, 0.8), 1.3 + 0.6 * np.sin(angle)], -1)
+    attacker = np.stack([tip + [0.0, 0.9, 0.0], tip], axis=1)
+    lengths = np.full(J, 0.2)
+    return Take(name=name, fps=fps, joint_names=names, parents=parents, rest=rest,
+                lengths=lengths, roles=dict(ROLES), joints=joints, armature=np.tile(np.eye(4), (T, 1, 1)),
+                sword=sword, sword_normal=hand[:, :3, 2].copy(), attacker=attacker,
+                frames=np.arange(T, dtype=float), source={}).validate()
+
+
+class Oracle:
+    """Answers each input with the recorded output of its nearest recorded input (so, on
+    the recorded motion, the truth), optionally with every joint position moved."""
+
+    def __init__(self, take, shift=(0.0, 0.0, 0.0)):
+        self.layout = features.Layout.for_take(take)
+        X, Y, _, _ = features.take_features(take)
+        self.X, self.Y = X.astype(np.float64), Y.copy()
+        pos = self.layout.group("outputs", "joint_pos")
+        self.Y[:, pos] += np.tile(np.asarray(shift, np.float32), self.layout.num_joints)
+        self.scale = np.maximum(self.X.std(axis=0), 1e-3)
+
+    def predict(self, X, direction):
+        d = (((np.asarray(X, np.float64)[:, None] - self.X[None]) / self.scale) ** 2).sum(-1)
+        return self.Y[np.argmin(d, axis=1)]
+
+
+def test_oracle_has_zero_one_step_and_rollout_errors():
+    take = small_take()
+    fig = ev.evaluate(Oracle(take), None, takes=[take], window_s=1.0, report=lambda m: None)
+    json.dumps(fig)
+    for key in ("one_step_joint_pos_cm", "rollout_joint_pos_cm", "one_step_sword_tip_cm",
+                "rollout_sword_tip_cm"):
+        assert fig[key] == pytest.approx(0.0, abs=1e-3), key
+    for key in ("one_step_joint_angle_deg", "rollout_joint_angle_deg"):
+        assert fig[key] == pytest.approx(0.0, abs=0.01), key
+    assert fig["sword_in_hand_mm_max"] == pytest.approx(0.0, abs=1e-3)
+    assert fig["jitter_ratio"] == pytest.approx(1.0, abs=1e-3)
+    assert fig["held_frames"] == 0
+
+
+def test_shifted_prediction_gives_that_one_step_error():
+    take = small_take()
+    fig = ev.evaluate(Oracle(take, shift=(0.0, 0.03, 0.04)), None, takes=[take],
+                      report=lambda m: None)
+    assert fig["one_step_joint_pos_cm"] == pytest.approx(5.0, abs=1e-3)
+
+
+def test_held_out_segments_follow_the_mask():
+    take = small_take(T=120)
+    ds = Dataset.from_takes([take], report=lambda *a: None)
+    mask = (ds.row >= 40) & (ds.row < 70) | (ds.row >= 100)
+    segments = ev.held_out_segments(ds, mask)
+    assert [(s.frames[0], s.frames[-1]) for s in segments] == [(34, 70), (94, 119)]
+    np.testing.assert_array_equal(segments[0].joints, take.joints[34:71])
+
+
+def still_take(T=60, tip_from=(0.0, 2.4, 1.35), tip_to=(0.0, -0.6, 1.35), sword=None):
+    """The character standing still (row 0 of ``small_take``), the attacker blade moving in
+    a straight line with its tip from ``tip_from`` to ``tip_to`` (world = root: the
+    character's right is +x, forward +y), pointing along its motion; ``sword``: the
+    character's blade (hilt, tip) held fixed, if given."""
+    base = small_take(T=8)
+    tip = np.linspace(tip_from, tip_to, T)
+    along = np.subtract(tip_to, tip_from) / np.linalg.norm(np.subtract(tip_to, tip_from))
+    attacker = np.stack([tip - 0.9 * along, tip], axis=1)
+    blade = np.tile(base.sword[0], (T, 1, 1)) if sword is None else np.tile(sword, (T, 1, 1))
+    return Take(name="still", fps=30.0, joint_names=base.joint_names, parents=base.parents,
+                rest=base.rest, lengths=base.lengths, roles=dict(ROLES),
+                joints=np.repeat(base.joints[:1], T, axis=0), armature=base.armature[:1].repeat(T, 0),
+                sword=blade, sword_normal=np.tile([1.0, 0.0, 0.0], (T, 1)), attacker=attacker,
+                frames=np.arange(T, dtype=float)).validate()
+
+
+def test_detect_strikes_direction_and_stab():
+    from swordblock_addon.core import metrics
+    centre = np.array([0.0, 0.0, 1.35])
+    right = still_take(tip_from=centre + [2.0, 0.6, 0.0], tip_to=centre + [-0.3, 0.0, 0.0])
+    over = still_take(tip_from=centre + [0.0, 0.6, 2.0], tip_to=centre + [0.0, 0.0, -0.3])
+    stab = still_take()
+    for take, degrees, is_stab in ((right, 0.0, False), (over, 90.0, False), (stab, None, True)):
+        found = metrics.detect_strikes(take)
+        assert len(found) == 1
+        assert found[0]["stab"] is is_stab
+        d = np.linalg.norm(take.attacker[:, 1] - centre, axis=1)   # approaching throughout
+        assert found[0]["start"] == np.flatnonzero(d > 1.2)[-1]
+        assert found[0]["stop"] == take.num_frames
+        if degrees is not None:
+            assert math.degrees(found[0]["theta"]) == pytest.approx(degrees, abs=3.0)
+
+
+def test_strike_blocked_in_front_and_not_behind_or_aside():
+    from swordblock_addon.core import metrics
+    # a blade across the stab's path 60 cm in front of the chest: met long before the body
+    front = still_take(sword=[[-0.4, 0.6, 1.35], [0.4, 0.6, 1.35]])
+    # the same blade 30 cm behind the chest: the tip is in the body first
+    behind = still_take(sword=[[-0.4, -0.3, 1.35], [0.4, -0.3, 1.35]])
+    # held out to the side: never met
+    aside = still_take(sword=[[1.5, 0.0, 1.0], [1.5, 0.0, 1.9]])
+    got = [bool(metrics.strike_outcomes_for(t, t.joints, t.sword)[0]) for t in (front, behind, aside)]
+    assert got == [True, False, False]
+    fig = ev.evaluate(Oracle(front), None, takes=[front], report=lambda m: None)
+    assert fig["strikes"] == 1 and fig["stabs"] == 1 and fig["block_rate"] == 1.0

@@ -1,0 +1,210 @@
+"""Dataset export (blender/export.py): round trips on the shared BVH clips checked against
+pose.bones read with mathutils, operator vs API vs command line, appending, bad inputs."""
+
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+from mathutils import Matrix, Vector  # noqa: E402
+
+from swordblock_addon import cli  # noqa: E402
+from swordblock_addon.blender import export, mocap_import, roles  # noqa: E402
+from swordblock_addon.core.dataset import Dataset  # noqa: E402
+from swordblock_addon.core.errors import SwordBlockError  # noqa: E402
+
+
+def _quiet(*_args):
+    pass
+
+
+def _mocap_scene(scene, path):
+    """Import, roles by auto-detection, a sword on the hand, a keyed attacker sword."""
+    mocap_import.import_mocap(scene, [path], report=_quiet)
+    roles.add_sword_to_hand(scene, report=_quiet)
+    attacker = export.key_attacker(scene, scene.frame_start, scene.frame_end)
+    scene.swordblock.attacker.kind = 'OBJECT'
+    scene.swordblock.attacker.object = attacker
+    scene.swordblock.attacker.length = 0.9
+    return roles.read_roles(scene)
+
+
+def _state(scene):
+    """What an export must leave as it was."""
+    return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
+            scene.frame_current, [tuple(o.matrix_world.col[3]) for o in scene.objects])
+
+
+def _root(arm, params):
+    """Root frame of the current frame, by hand: feet midpoint, world up, hips made level."""
+    def head(role):
+        return (arm.matrix_world @ arm.pose.bones[params.joints[params.roles[role]]].matrix).translation
+    origin = (head("left_foot") + head("right_foot")) / 2
+    x = head("right_hip") - head("left_hip")
+    x.z = 0.0
+    x.normalize()
+    z = Vector((0.0, 0.0, 1.0))
+    rot = Matrix((x, z.cross(x), z)).transposed()  # columns x, y, z
+    return lambda p: rot.transposed() @ (p - origin), rot
+
+
+def _check_against_pose_bones(scene, params, ds, step):
+    """Dataset rows against an independent computation from pose.bones at a few frames."""
+    arm = scene.objects[params.armature]
+    sword = scene.objects[params.sword.object]
+    layout = ds.layout
+    hand = params.roles["hand"]
+    pos = layout.group("inputs", "joint_pos")
+    rot = layout.group("inputs", "joint_rot")
+    tips = layout.group("inputs", "sword_tips")
+    out_pos = layout.group("outputs", "joint_pos")
+    for i in (0, len(ds) // 2, len(ds) - 1):
+        t = int(ds.row[i])
+        frame = scene.frame_start + step * t
+        assert ds.takes[0].frames[t] == frame
+        scene.frame_set(frame)
+        local, root_rot = _root(arm, params)
+        bone = arm.matrix_world @ arm.pose.bones[params.joints[hand]].matrix
+        np.testing.assert_allclose(ds.X[i, pos][3 * hand:3 * hand + 3], local(bone.translation),
+                                   atol=2e-5)
+        x_axis = root_rot.transposed() @ bone.col[0].xyz.normalized()
+        np.testing.assert_allclose(ds.X[i, rot][6 * hand:6 * hand + 3], x_axis, atol=2e-5)
+        world = sword.matrix_world
+        tip = world.translation + world.col[1].xyz.normalized() * params.sword.length
+        np.testing.assert_allclose(ds.X[i, tips][:3], local(tip), atol=2e-5)
+        scene.frame_set(frame + step)  # the output is frame t+1 in the root of frame t
+        bone = arm.matrix_world @ arm.pose.bones[params.joints[hand]].matrix
+        np.testing.assert_allclose(ds.Y[i, out_pos][3 * hand:3 * hand + 3],
+                                   local(bone.translation), atol=2e-5)
+
+
+def test_cmu_round_trip(scene, cmu_bvh, tmp_path):
+    params = _mocap_scene(scene, cmu_bvh)
+    assert scene.render.fps == 60
+    path = tmp_path / "cmu.npz"
+    export.export_takes([scene], path, report=_quiet)
+    ds = Dataset.load(path)
+    J = len(params.joints)
+    assert ds.X.shape[1] == 12 * J + 27 and ds.Y.shape[1] == 12 * J + 9
+    if J == 24:
+        assert (ds.X.shape[1], ds.Y.shape[1]) == (315, 297)
+    T = ds.takes[0].num_frames
+    assert T == (scene.frame_end - scene.frame_start) // 2 + 1  # 60 fps sampled at 30
+    assert len(ds) == T - 7 and np.all(np.isfinite(ds.X)) and np.all(np.isfinite(ds.Y))
+    source = ds.meta["takes"][0]["source"]
+    assert source["armature"] == params.armature and source["fps"] == 30.0
+    assert source["blender_version"] == bpy.app.version_string and source["scene_fps"] == 60
+    _check_against_pose_bones(scene, params, ds, step=2)
+
+
+def test_bandai_round_trip_operator_cli_and_append(scene, bandai_bvh, tmp_path):
+    params = _mocap_scene(scene, bandai_bvh)
+    assert scene.render.fps == 30
+    api = tmp_path / "api.npz"
+    ds = export.export_takes([scene], api, report=_quiet)
+    J = len(params.joints)
+    assert ds.X.shape == (ds.takes[0].num_frames - 7, 12 * J + 27)
+    assert ds.Y.shape[1] == 12 * J + 9 and np.all(np.isfinite(ds.X))
+    _check_against_pose_bones(scene, params, ds, step=1)
+
+    # the operator writes the same examples
+    op = tmp_path / "op.npz"
+    assert bpy.ops.swordblock.export_dataset(filepath=str(op)) == {'FINISHED'}
+    np.testing.assert_array_equal(Dataset.load(op).X, ds.X)
+
+    # so does the command line on the saved .blend
+    blend = tmp_path / "bandai.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = tmp_path / "cli.npz"
+    assert cli.main(["export", str(blend), "--out", str(out)]) == 0
+    from_cli = Dataset.load(out)
+    np.testing.assert_array_equal(from_cli.X, ds.X)
+    assert from_cli.meta["takes"][0]["source"]["file"] == str(blend.resolve())
+
+    # appending the take again doubles the examples and keeps the first ones
+    assert cli.main(["export", str(blend), "--out", str(out), "--append"]) == 0
+    both = Dataset.load(out)
+    assert len(both.takes) == 2 and len(both) == 2 * len(ds)
+    np.testing.assert_array_equal(both.X[both.take == 0], ds.X)
+    np.testing.assert_array_equal(both.X[both.take == 1], ds.X)
+
+
+def test_append_with_another_layout_is_refused(scene, bandai_bvh, tmp_path):
+    _mocap_scene(scene, bandai_bvh)
+    path = tmp_path / "data.npz"
+    export.export_takes([scene], path, report=_quiet)
+    before = path.read_bytes()
+    joints, keep = scene.swordblock.joints, _role_bones(scene)
+    joints.remove(next(i for i, j in enumerate(joints) if j.name not in keep))
+    state = _state(scene)
+    with pytest.raises(SwordBlockError, match="joint names differ"):
+        export.export_takes([scene], path, append=True, report=_quiet)
+    assert path.read_bytes() == before and _state(scene) == state
+    result = bpy.ops.swordblock.export_dataset(filepath=str(path), append=True)
+    assert result == {'CANCELLED'} and path.read_bytes() == before
+
+
+def _role_bones(scene):
+    s = scene.swordblock
+    params = roles.read_roles(scene)
+    hips = {params.joints[params.roles[r]] for r in ("left_hip", "right_hip")}
+    return {s.left_foot, s.right_foot, s.centre, s.hand} | hips
+
+
+@pytest.mark.parametrize("problem, message", [
+    ("few_frames", r"give 6 samples at 30 fps; at least 8"),
+    ("scale", r"non-uniform scale"),
+    ("no_roles", r"No character armature"),
+    ("no_hand", r"Sword hand bone is not set"),
+])
+def test_bad_scene_leaves_file_and_scene(scene, bandai_bvh, tmp_path, problem, message):
+    _mocap_scene(scene, bandai_bvh)
+    path = tmp_path / "data.npz"
+    path.write_bytes(b"old contents")
+    arm = scene.swordblock.armature
+    if problem == "few_frames":
+        scene.frame_end = scene.frame_start + 5
+    elif problem == "scale":
+        arm.scale = (1.0, 2.0, 1.0)
+    elif problem == "no_roles":
+        scene.swordblock.armature = None
+    else:
+        scene.swordblock.hand = ""
+    scene.frame_set(scene.frame_start + 3)
+    state = _state(scene)
+    with pytest.raises(SwordBlockError, match=message):
+        export.export_takes([scene], path, report=_quiet)
+    assert path.read_bytes() == b"old contents" and _state(scene) == state
+    if problem != "no_roles":  # with no armature the operator is greyed out instead
+        assert bpy.ops.swordblock.export_dataset(filepath=str(path)) == {'CANCELLED'}
+        assert path.read_bytes() == b"old contents" and _state(scene) == state
+
+
+def test_operator_poll_says_what_is_missing(scene):
+    assert not bpy.ops.swordblock.export_dataset.poll()
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("missing.bvh", None, "not found"),
+    ("broken.bvh", "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n", "BVH"),
+    ("notes.txt", "hello", "expected a .blend, .bvh or .fbx"),
+    ("broken.blend", "not a blend file", "could not be opened"),
+])
+def test_cli_bad_input_is_one_line_and_exit_1(scene, tmp_path, capsys, name, content, message):
+    path = tmp_path / name
+    if content is not None:
+        path.write_text(content)
+    out = tmp_path / "data.npz"
+    out.write_bytes(b"old contents")
+    capsys.readouterr()
+    assert cli.main(["export", str(path), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("swordblock export: error:") and message in err[0]
+    assert out.read_bytes() == b"old contents"
+
+
+def test_export_needs_npz_path(scene, tmp_path):
+    with pytest.raises(SwordBlockError, match="must end in .npz"):
+        export.export_takes([scene], tmp_path / "data.csv")
+    assert not os.listdir(tmp_path)

@@ -1,0 +1,114 @@
+"""core/metrics against hand-worked cases (no bpy)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swordblock_addon.core import metrics
+
+
+def rot_z(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_axis(axis, angle):
+    """Rodrigues' formula, written out independently of the code under test."""
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def test_equal_motion_has_zero_errors():
+    rng = np.random.default_rng(1)
+    joints = np.tile(np.eye(4), (5, 3, 1, 1))
+    joints[..., :3, 3] = rng.normal(size=(5, 3, 3))
+    sword = rng.normal(size=(5, 2, 3))
+    errors = metrics.pose_errors(joints, sword, joints.copy(), sword.copy())
+    figures = metrics.error_figures([errors], "rollout")
+    assert figures["rollout_joint_pos_cm"] == 0.0
+    assert figures["rollout_joint_angle_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert figures["rollout_sword_tip_cm"] == 0.0
+
+
+def test_known_offset_gives_that_error_in_cm():
+    joints = np.tile(np.eye(4), (4, 2, 1, 1))
+    moved = joints.copy()
+    moved[..., :3, 3] += [0.03, 0.0, 0.04]                 # 5 cm (3-4-5)
+    sword = np.zeros((4, 2, 3))
+    sword[:, 1] = [0.0, 1.0, 0.0]
+    sword_moved = sword.copy()
+    sword_moved[:, 1, 2] += 0.02                           # tip 2 cm up
+    figures = metrics.error_figures([metrics.pose_errors(moved, sword_moved, joints, sword)], "x")
+    assert figures["x_joint_pos_cm"] == pytest.approx(5.0)
+    assert figures["x_joint_pos_cm_p95"] == pytest.approx(5.0)
+    assert figures["x_sword_tip_cm"] == pytest.approx(2.0)
+    assert figures["x_joint_angle_deg"] == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("degrees", [0.001, 1.0, 30.0, 90.0, 179.0])
+def test_angle_of_known_rotation(degrees):
+    base = rot_axis([0.3, -0.5, 0.8], 1.1)
+    turned = base @ rot_axis([1.0, 2.0, -0.5], math.radians(degrees))
+    got = math.degrees(float(metrics.rotation_angles(turned, base)))
+    assert got == pytest.approx(degrees, rel=1e-6, abs=1e-7)
+    # the same from the X and Y axes, with the matrices scaled as a scaled armature's are
+    got_axes = math.degrees(float(metrics.axes_angles(
+        2.0 * turned[:, 0], 2.0 * turned[:, 1], base[:, 0], base[:, 1])))
+    assert got_axes == pytest.approx(degrees, rel=1e-6, abs=1e-6)
+
+
+def test_jitter_of_constant_acceleration():
+    fps = 30.0
+    t = np.arange(20) / fps
+    a = np.array([0.0, 3.0, 4.0])                          # |a| = 5 m/s^2
+    pos = 0.5 * a * t[:, None] ** 2 + [1.0, 2.0, 3.0]
+    motion = np.stack([pos, pos + 0.1], axis=1)            # two joints, same acceleration
+    assert metrics.jitter(motion, fps) == pytest.approx(5.0)
+    assert metrics.jitter(np.zeros((10, 2, 3)), fps) == 0.0
+    assert metrics.jitter(motion[:2], fps) is None
+
+
+def test_direction_bins_are_centred_on_multiples_of_45_degrees():
+    deg = np.array([0.0, 22.4, 22.6, 90.0, 180.0, 337.4, 337.6, 359.9])
+    got = metrics.direction_bins(np.radians(deg))
+    assert got.tolist() == [0, 0, 1, 2, 4, 7, 0, 0]
+
+
+def test_block_rates_overall_and_by_direction():
+    theta = np.radians([0, 5, 90, 90, 90, 180, 270])
+    blocked = [True, False, True, True, False, True, True]
+    rates = metrics.block_rates(theta, blocked)
+    assert rates["block_rate"] == pytest.approx(5 / 7)
+    assert rates["strikes"] == 7
+    assert rates["block_rate_by_direction"] == [0.5, None, pytest.approx(2 / 3), None, 1.0,
+                                                None, 1.0, None]
+    assert rates["strikes_by_direction"] == [2, 0, 3, 0, 1, 0, 1, 0]
+    json.dumps(rates)
+    empty = metrics.block_rates([], [])
+    assert empty["block_rate"] is None and empty["strikes"] == 0
+
+
+def test_sword_in_hand_error_in_metres():
+    hand = np.eye(4)
+    hand[:3, :3] = rot_z(math.pi / 2)
+    hand[:3, 3] = [1.0, 0.0, 1.0]
+    joints = np.stack([np.stack([np.eye(4), hand])] * 3)   # (3 frames, 2 joints)
+    grip = hand[:3, :3] @ [0.0, 0.1, 0.0] + hand[:3, 3]    # 10 cm along the hand's Y
+    sword = np.zeros((3, 2, 3))
+    sword[:, 0] = grip
+    sword[1, 0] += [0.0, 0.0, 0.002]                       # 2 mm off in frame 1
+    offset = metrics.grip_offset(joints[0], sword[0], 1)
+    np.testing.assert_allclose(offset, [0.0, 0.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(metrics.sword_in_hand(joints, sword, 1, offset), [0, 0.002, 0],
+                               atol=1e-12)
+
+
+def test_polar_plot_writes_a_png(tmp_path):
+    path = tmp_path / "polar.png"
+    metrics.polar_plot({"direction": [1, 0.9, None, 0.5, 1, 1, 1, 0.2],
+                        "mlp": [0.8] * 8}, path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["polar.png"]
