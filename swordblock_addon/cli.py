@@ -32,7 +32,8 @@ def _add_export(sub):
     p.add_argument("inputs", nargs="+", help=".blend files with roles set, or .bvh/.fbx mocap")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
     p.add_argument("--append", action="store_true", help="add the takes to an existing dataset")
-    p.add_argument("--fps", type=float, default=30.0, help="model frame rate (default 30)")
+    p.add_argument("--fps", type=float,
+                   help="model frame rate (default: the scene's model fps, 30 for mocap)")
     p.add_argument("--hand", help="sword hand bone for mocap without a sword (default: auto)")
     p.set_defaults(run="blender.export:cli_export")
 
@@ -63,10 +64,14 @@ def _add_train(sub):
     p.add_argument("--out", required=True, help="model file to write (.onnx)")
     p.add_argument("--arch", choices=("direction", "mlp"), default="direction")
     p.add_argument("--epochs", type=int)
-    p.add_argument("--hidden", type=int)
-    p.add_argument("--sets", type=int, help="weight sets K of the direction network")
+    p.add_argument("--hidden", type=int,
+                   help="hidden width (default 512; for mlp: the width matching the default "
+                        "direction network's parameter count)")
+    p.add_argument("--sets", type=int, help="weight sets K of the direction network (default 8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument("--stdin-cancel", action="store_true",
+                   help="stop cleanly when standard input closes (the Blender training job)")
     p.set_defaults(run="core.train:cli_train")
 
 

@@ -140,6 +140,20 @@ def test_load_refuses_bad_files(tmp_path):
         dsm.Dataset.load(rewrite("noraw.npz", drop="take0/joints"))
     with pytest.raises(SwordBlockError, match=r"badlayout\.npz: feature layout"):
         dsm.Dataset.load(rewrite("badlayout.npz", lambda m: m["layout"].update(inputs=[])))
+    def rewrite_array(name, key, value):
+        out = tmp_path / name
+        with np.load(good) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        arrays[key] = value
+        np.savez(out, **arrays)
+        return out
+
+    with pytest.raises(SwordBlockError, match=r"shortY\.npz is damaged: arrays Y do not fit"):
+        dsm.Dataset.load(rewrite_array("shortY.npz", "Y", np.zeros((4, 297), np.float32)))
+    with pytest.raises(SwordBlockError, match=r"badrow\.npz is damaged: its examples name"):
+        dsm.Dataset.load(rewrite_array("badrow.npz", "row", np.arange(5, dtype=np.int32) + 7))
+    with pytest.raises(SwordBlockError, match=r"badtake\.npz is damaged: its examples name"):
+        dsm.Dataset.load(rewrite_array("badtake.npz", "take", np.ones(5, np.int32)))
     with pytest.raises(SwordBlockError, match=r"badjson\.npz is damaged"):
         bad = tmp_path / "badjson.npz"
         with np.load(good) as npz:
@@ -164,7 +178,7 @@ def test_failed_save_leaves_old_file(tmp_path):
     ds = dsm.Dataset.from_takes([make_take(14, name="new")], report=quiet)
     # an array that cannot be written makes numpy fail half way through the archive
     ds.takes[0].frames = np.array([lambda: 0], dtype=object)
-    with pytest.raises(Exception):
+    with pytest.raises((AttributeError, TypeError, ValueError), match="pickle"):
         ds.save(path)
     assert path.read_bytes() == before and sorted(os.listdir(tmp_path)) == ["data.npz"]
     assert dsm.Dataset.load(path).takes[0].name == "old"

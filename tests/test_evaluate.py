@@ -146,3 +146,19 @@ def test_strike_blocked_in_front_and_not_behind_or_aside():
     assert got == [True, False, False]
     fig = ev.evaluate(Oracle(front), None, takes=[front], report=lambda m: None)
     assert fig["strikes"] == 1 and fig["stabs"] == 1 and fig["block_rate"] == 1.0
+
+
+def test_robustness_short_run():
+    take = still_take()
+    fig = ev.robustness(Oracle(take), take, minutes=0.25, seed=3, report=lambda m: None)
+    json.dumps(fig)
+    assert fig["ok"] and fig["problems"] == []
+    assert fig["finite"] and fig["max_bone_stretch_m"] < 1e-9
+    assert fig["guard_distance_cm"] == pytest.approx(0.0, abs=1e-3)
+    assert fig["strikes"] >= 3 and fig["steps"] == 450
+    # a character that stands 10 cm off its guard is not back in guard
+    off = ev.robustness(Oracle(take, shift=(0.0, 0.1, 0.0)), take, minutes=0.25, seed=3,
+                        report=lambda m: None)
+    assert not off["ok"] and "from guard" in off["problems"][0]
+    assert off["guard_distance_cm"] == pytest.approx(10.0, abs=1e-3)
+    assert off["max_bone_stretch_m"] < 1e-9

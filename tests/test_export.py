@@ -39,7 +39,8 @@ def _state(scene):
 def _root(arm, params):
     """Root frame of the current frame, by hand: feet midpoint, world up, hips made level."""
     def head(role):
-        return (arm.matrix_world @ arm.pose.bones[params.joints[params.roles[role]]].matrix).translation
+        bone = arm.pose.bones[params.joints[params.roles[role]]]
+        return (arm.matrix_world @ bone.matrix).translation
     origin = (head("left_foot") + head("right_foot")) / 2
     x = head("right_hip") - head("left_hip")
     x.z = 0.0
@@ -102,7 +103,7 @@ def test_bandai_round_trip_operator_cli_and_append(scene, bandai_bvh, tmp_path):
     params = _mocap_scene(scene, bandai_bvh)
     assert scene.render.fps == 30
     api = tmp_path / "api.npz"
-    ds = export.export_takes([scene], api, report=_quiet)
+    ds = export.export_takes([scene], api, append=True, report=_quiet)  # a new file: created
     J = len(params.joints)
     assert ds.X.shape == (ds.takes[0].num_frames - 7, 12 * J + 27)
     assert ds.Y.shape[1] == 12 * J + 9 and np.all(np.isfinite(ds.X))
@@ -141,8 +142,9 @@ def test_append_with_another_layout_is_refused(scene, bandai_bvh, tmp_path):
     with pytest.raises(SwordBlockError, match="joint names differ"):
         export.export_takes([scene], path, append=True, report=_quiet)
     assert path.read_bytes() == before and _state(scene) == state
-    result = bpy.ops.swordblock.export_dataset(filepath=str(path), append=True)
-    assert result == {'CANCELLED'} and path.read_bytes() == before
+    with pytest.raises(RuntimeError, match="joint names differ"):  # the operator's report
+        bpy.ops.swordblock.export_dataset(filepath=str(path), append=True)
+    assert path.read_bytes() == before
 
 
 def _role_bones(scene):
@@ -177,7 +179,8 @@ def test_bad_scene_leaves_file_and_scene(scene, bandai_bvh, tmp_path, problem, m
         export.export_takes([scene], path, report=_quiet)
     assert path.read_bytes() == b"old contents" and _state(scene) == state
     if problem != "no_roles":  # with no armature the operator is greyed out instead
-        assert bpy.ops.swordblock.export_dataset(filepath=str(path)) == {'CANCELLED'}
+        with pytest.raises(RuntimeError, match=message):  # the operator's error report
+            bpy.ops.swordblock.export_dataset(filepath=str(path))
         assert path.read_bytes() == b"old contents" and _state(scene) == state
 
 
@@ -208,3 +211,16 @@ def test_export_needs_npz_path(scene, tmp_path):
     with pytest.raises(SwordBlockError, match="must end in .npz"):
         export.export_takes([scene], tmp_path / "data.csv")
     assert not os.listdir(tmp_path)
+
+
+def test_cli_on_mocap_synthesizes_the_attacker(scene, bandai_bvh, tmp_path, capsys):
+    from swordblock_addon.blender import strikes
+    if not hasattr(strikes, "synthesize_attacker"):
+        pytest.skip("blender/strikes.py has no synthesize_attacker yet")
+    out = tmp_path / "bandai.npz"
+    assert cli.main(["export", str(bandai_bvh), "--out", str(out), "--hand", "Hand_L"]) == 0
+    assert "frames sampled at 30 fps" in capsys.readouterr().out
+    ds = Dataset.load(out)
+    assert ds.takes[0].joint_names[ds.takes[0].roles["hand"]] == "Hand_L"
+    assert ds.meta["takes"][0]["source"]["file"] == str(bandai_bvh.resolve())
+    assert np.all(np.isfinite(ds.X)) and ds.X.shape[1] == 12 * ds.layout.num_joints + 27

@@ -1,6 +1,6 @@
 """The extension as a user gets it: tools/build.py builds the linux-x64 zip with Blender's own
 blender_ext.py, the zip validates, and it installs, enables, registers and uninstalls in a
-throwaway Blender user folder.
+throwaway Blender user folder, with its SwordBlock sidebar panel.
 
 Blender runs in a subprocess with its own bpy (this process's bpy has the package registered
 directly as ``swordblock_addon`` by the ``addon`` fixture, with the same class names), with
@@ -8,14 +8,20 @@ BLENDER_USER_RESOURCES and HOME pointing into a temporary folder, so the user's 
 configuration is never read or written. The first run downloads the wheels into wheels/.
 """
 
+import importlib.util
 import json
+import os
 import pathlib
 import subprocess
 import sys
 import tomllib
 import zipfile
 
+import numpy
 import pytest
+
+if importlib.util.find_spec("bpy") is None:
+    pytest.skip("the bpy module is not installed", allow_module_level=True)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MANIFEST = ROOT / "blender_manifest.toml"
@@ -44,6 +50,9 @@ classes = [cls for m in blender.MODULES for cls in m.CLASSES] if blender else []
 out["classes"] = [c.__name__ for c in classes]
 out["not_registered"] = [c.__name__ for c in classes if not c.is_registered]
 out["panels"] = sorted(n for n in dir(bpy.types) if n.startswith("SWORDBLOCK_PT_"))
+main = getattr(bpy.types, "SWORDBLOCK_PT_main", None)
+out["main_panel"] = [getattr(main, key, None)
+                     for key in ("bl_space_type", "bl_region_type", "bl_category")]
 settings = getattr(bpy.context.scene, "swordblock", None)
 out["scene_settings"] = type(settings).__name__ if settings is not None else None
 site = [p for p in sys.path if p.startswith(out["user"]) and p.endswith("site-packages")]
@@ -90,10 +99,7 @@ print(session.run(None, {"x": np.ones((2, 3), np.float32)})[0].tolist())
 
 
 def _blender_ext():
-    import importlib.util
     spec = importlib.util.find_spec("bpy")
-    if spec is None:
-        pytest.skip("the bpy module is not installed")
     found = sorted(pathlib.Path(list(spec.submodule_search_locations)[0]).glob(
         "*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
     assert found, "blender_ext.py not found in the bpy package"
@@ -102,7 +108,6 @@ def _blender_ext():
 
 def _clean_env(tmp):
     """An environment whose Blender user folder and home are inside tmp."""
-    import os
     env = {k: v for k, v in os.environ.items() if not k.startswith(("BLENDER_", "PYTHON"))}
     env.update(BLENDER_USER_RESOURCES=str(tmp / "blender-user"), HOME=str(tmp / "home"))
     (tmp / "home").mkdir(exist_ok=True)
@@ -130,7 +135,6 @@ def installed(built, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("blender")
     numpy_only = tmp / "numpy-only"
     numpy_only.mkdir()
-    import numpy
     site = pathlib.Path(numpy.__file__).parents[1]
     for name in ("numpy", "numpy.libs"):
         if (site / name).exists():
@@ -191,6 +195,8 @@ def test_install_enable_register_uninstall(installed):
     assert out["install"] == ["FINISHED"] and out["enabled"]
     assert out["package_file"].startswith(out["repo"])
     assert out["classes"] and not out["not_registered"]
+    assert "SWORDBLOCK_PT_main" in out["panels"]
+    assert out["main_panel"] == ["VIEW_3D", "UI", "SwordBlock"]   # the 3D viewport's sidebar tab
     assert out["scene_settings"] == "SWORDBLOCK_PG_settings"
     # Blender installed the wheels for its own Python (3.11) only, on its sys.path.
     assert out["site"] and set(out["installed_wheels"]) >= set(BUNDLED)
@@ -207,8 +213,22 @@ def test_bundled_wheels_alone_run_onnx(installed):
     assert json.loads(stdout.splitlines()[-1]) == [[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]]
 
 
-def test_main_panel_registered(installed):
-    out, _tmp = installed
-    if "class SWORDBLOCK_PT_main" not in (ROOT / "swordblock_addon/blender/panel.py").read_text():
-        pytest.skip("blender/panel.py defines no SWORDBLOCK_PT_main yet")
-    assert "SWORDBLOCK_PT_main" in out["panels"]
+def test_wheel_selection_rules():
+    """Hand-picked wheel names: which Blender platform and Python each one suits."""
+    spec = importlib.util.spec_from_file_location("swordblock_build", ROOT / "tools" / "build.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    fits = build.wheel_fits
+    onnx_abi3 = "onnx-1.23.2-cp312-abi3-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl"
+    assert fits(onnx_abi3, "linux-x64", "3.13") and not fits(onnx_abi3, "linux-x64", "3.11")
+    assert fits("protobuf-7.37.0-cp310-abi3-manylinux2014_x86_64.whl", "linux-x64", "3.11")
+    assert not fits("x-1.0-cp311-cp311-manylinux_2_34_x86_64.whl", "linux-x64", "3.11")  # glibc
+    assert not fits("x-1.0-cp311-cp311-manylinux_2_28_aarch64.whl", "linux-x64", "3.11")
+    assert not fits("x-1.0-cp313-cp313-win_amd64.whl", "windows-x64", "3.11")
+    assert not fits("x-1.0-cp311-cp311-win32.whl", "windows-x64", "3.11")
+    assert fits("x-1.0-cp311-cp311-macosx_10_9_universal2.whl", "macos-arm64", "3.11")
+    assert fits("x-1.0-cp313-cp313-macosx_14_0_arm64.whl", "macos-arm64", "3.13")
+    assert not fits("x-1.0-cp313-cp313-macosx_15_0_arm64.whl", "macos-arm64", "3.13")
+    assert not fits("x-1.0-cp311-cp311-macosx_11_0_x86_64.whl", "macos-arm64", "3.11")
+    assert all(fits("typing_extensions-4.16.0-py3-none-any.whl", p, v)
+               for p in ("linux-x64", "windows-x64", "macos-arm64") for v in ("3.11", "3.13"))

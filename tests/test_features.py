@@ -94,7 +94,8 @@ def make_take(T=40, seed=0, name="synthetic", scale=1.5, yaw=0.7, fps=30.0):
     ang = 2 * np.pi * 0.5 * t[:, 0]
     fwd, right = arm[:3, 1] / scale, arm[:3, 0] / scale
     centre = arm[:3, 3] + 1.3 * scale * np.array([0, 0, 1.0])
-    a_tip = (centre + 0.8 * fwd)[None] + 0.6 * (np.cos(ang)[:, None] * right + np.sin(ang)[:, None] * [0, 0, 1])
+    circle = np.cos(ang)[:, None] * right + np.sin(ang)[:, None] * [0, 0, 1]
+    a_tip = (centre + 0.8 * fwd)[None] + 0.6 * circle
     attacker = np.stack([a_tip + 1.0 * fwd, a_tip], axis=1)
     return Take(name=name, fps=fps, joint_names=names, parents=parents, rest=rest,
                 lengths=lengths, roles=_roles(names), joints=joints, armature=armature,
@@ -262,7 +263,9 @@ def test_tiny_take_features_by_hand():
     layout = ft.Layout.for_take(take)
     assert X.shape == (3, 12 * 3 + 27) and Y.shape == (3, 12 * 3 + 9)
     np.testing.assert_array_equal(rows, [6, 7, 8])
-    g = lambda kind, name, r=0: (X if kind == "inputs" else Y)[r, layout.group(kind, name)]
+    def g(kind, name, r=0):
+        return (X if kind == "inputs" else Y)[r, layout.group(kind, name)]
+
     # root: origin between the feet, right = world +y, forward = world -x; in root coords a
     # world point (wx, wy, wz) relative to the origin is (wy, -wx, wz)
     np.testing.assert_allclose(g("inputs", "joint_pos"), [-0.15, 0, 0, 0.15, 0, 0, 0, 0, 1.2], atol=1e-6)
@@ -276,16 +279,17 @@ def test_tiny_take_features_by_hand():
                                atol=1e-6)
     np.testing.assert_allclose(g("inputs", "attacker_tips"), [0.4, 0, 1.2, 0.4, -0.3, 1.2, 0.4, -0.6, 1.2],
                                atol=1e-6)
-    # blades in root: char from (0.3, 0, 1.2) to (0.3, 0.5, 1.7); attacker from (0.4, 1, 1.2) to
-    # (0.4, 0, 1.2). Both lie in the planes x=0.3 and x=0.4; in (y, z) the attacker line z=1.2
-    # meets the char line only at its hilt (y=0, z=1.2): distance 0.1 between the two hilt-ish points
+    # blades in root: char (0.3, 0, 1.2)-(0.3, 0.5, 1.7) in the plane x=0.3, attacker
+    # (0.4, 1, 1.2)-(0.4, 0, 1.2) in the plane x=0.4. Seen along x they touch only at
+    # (y, z) = (0, 1.2): the char hilt and the attacker tip, 0.1 apart
     gap = g("inputs", "sword_gap")
     np.testing.assert_allclose(gap, [0.1, 0.3, 0, 1.2, 0.4, 0, 1.2], atol=1e-6)
     # attacker tip relative to centre: (0.4, 0, 0): yaw pi/2, pitch 0, direction 0
     np.testing.assert_allclose(g("inputs", "yaw_pitch"), [np.pi / 2, 0], atol=1e-6)
     np.testing.assert_allclose(direction, 0, atol=1e-6)
     # outputs: frame t+1 in root(t): one step forward
-    np.testing.assert_allclose(g("outputs", "joint_pos"), [-0.15, 0.1, 0, 0.15, 0.1, 0, 0, 0.1, 1.2], atol=1e-6)
+    np.testing.assert_allclose(g("outputs", "joint_pos"), [-0.15, 0.1, 0, 0.15, 0.1, 0, 0, 0.1, 1.2],
+                               atol=1e-6)
     np.testing.assert_allclose(g("outputs", "joint_vel"), [0, 0.1, 0] * 3, atol=1e-6)
     np.testing.assert_allclose(g("outputs", "joint_rot"), [1, 0, 0, 0, 0, 1] * 3, atol=1e-6)
     np.testing.assert_allclose(g("outputs", "sword_tip"), [0.3, 0.6, 1.7], atol=1e-6)
@@ -302,7 +306,7 @@ def test_velocity_uses_root_of_t_for_both_positions():
     take = _tiny_take(10)
     ang = 0.2 * np.arange(take.num_frames)
     spin = np.tile(np.eye(4), (take.num_frames, 1, 1))
-    spin[:, 0, 0], spin[:, 0, 1], spin[:, 1, 0], spin[:, 1, 1] = np.cos(ang), -np.sin(ang), np.sin(ang), np.cos(ang)
+    spin[:, :2, :2] = np.stack([np.cos(ang), -np.sin(ang), np.sin(ang), np.cos(ang)], -1).reshape(-1, 2, 2)
     centre = np.array([5.0, 0.0, 0.0])
     still = take.joints[[0] * take.num_frames].copy()       # no walking
     still[..., :3, 3] -= centre
@@ -361,7 +365,10 @@ def test_step_input_equals_take_features_row():
         t = rows[i]
         r = root[t]
         inv = np.linalg.inv(r)                      # a second way to go to root coordinates
-        to = lambda p: (np.c_[p, np.ones(len(p))] @ inv.T)[:, :3]
+
+        def to(p, inv=inv):
+            return (np.c_[p, np.ones(len(p))] @ inv.T)[:, :3]
+
         axes = np.stack([take.joints[t, :, :3, 0], take.joints[t, :, :3, 1]], axis=1)
         rot_xy = (axes.reshape(-1, 3) @ inv[:3, :3].T).reshape(-1, 2, 3)
         x, theta = ft.step_input(
@@ -372,8 +379,25 @@ def test_step_input_equals_take_features_row():
         np.testing.assert_allclose(x, X[i], atol=1e-5)
         assert theta == pytest.approx(float(direction[i]), abs=1e-5)
     with pytest.raises(ValueError):
-        ft.step_input(layout, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 2, 3)), *np.zeros((4, 3, 3))[:2],
-                      np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(3))
+        ft.step_input(layout, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 2, 3)), np.zeros((3, 3)),
+                      np.zeros((3, 3)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(3))
+
+
+def test_outputs_against_a_row_by_row_reference():
+    take = make_take(16, seed=6)
+    _, Y, _, rows = ft.take_features(take)
+    root = ft.root_frames(take)
+    for i, t in enumerate(rows):
+        inv = np.linalg.inv(root[t])
+        m = inv[None] @ take.joints[t + 1]                       # joints at t+1 seen from root(t)
+        pos = m[:, :3, 3]
+        prev = (inv[None] @ take.joints[t])[:, :3, 3]
+        ax = m[:, :3, :2] / np.linalg.norm(m[:, :3, :2], axis=1, keepdims=True)
+        hilt, tip = (inv @ np.r_[take.sword[t + 1, 0], 1])[:3], (inv @ np.r_[take.sword[t + 1, 1], 1])[:3]
+        normal = inv[:3, :3] @ take.sword_normal[t + 1]
+        expect = np.concatenate([pos.ravel(), (pos - prev).ravel(), np.swapaxes(ax, 1, 2).ravel(), tip,
+                                 (tip - hilt) / np.linalg.norm(tip - hilt), normal / np.linalg.norm(normal)])
+        np.testing.assert_allclose(Y[i], expect, atol=1e-5)
 
 
 def test_outputs_of_row_t_are_next_rows_frame_seen_from_t():
@@ -392,8 +416,8 @@ def test_outputs_of_row_t_are_next_rows_frame_seen_from_t():
                                                      - X[i, lay.group("inputs", "joint_pos")])
     np.testing.assert_allclose(vel, 0, atol=1e-5)
     tip = Y[i, lay.group("outputs", "sword_tip")]
-    np.testing.assert_allclose(tip, X[i + 1, lay.group("inputs", "sword_tips")][:3] @ rel[:3, :3].T + rel[:3, 3],
-                               atol=1e-5)
+    next_tip = X[i + 1, lay.group("inputs", "sword_tips")][:3]
+    np.testing.assert_allclose(tip, next_tip @ rel[:3, :3].T + rel[:3, 3], atol=1e-5)
 
 
 def test_take_features_refuses_short_take():
@@ -470,4 +494,5 @@ def test_layout_mismatch_names_the_difference():
     e = make_take(10)
     e.parents = e.parents.copy()
     e.parents[7] = 5
-    assert "parents" in lay.mismatch(ft.Layout.for_take(e)) and "HeadTop" in lay.mismatch(ft.Layout.for_take(e))
+    msg = lay.mismatch(ft.Layout.for_take(e))
+    assert msg.startswith("joint parents differ") and "HeadTop" in msg

@@ -49,7 +49,8 @@ MIXAMO = ",".join([
     *(f"mixamorig:Spine2>mixamorig:{s}Shoulder>mixamorig:{s}Arm>mixamorig:{s}ForeArm>"
       f"mixamorig:{s}Hand>mixamorig:{s}HandIndex1>mixamorig:{s}HandIndex2>mixamorig:{s}HandIndex3"
       f">mixamorig:{s}HandIndex4" for s in ("Left", "Right")),
-    *(f"mixamorig:{s}Hand>mixamorig:{s}HandThumb1>mixamorig:{s}HandThumb2" for s in ("Left", "Right")),
+    *(f"mixamorig:{s}Hand>mixamorig:{s}HandThumb1>mixamorig:{s}HandThumb2"
+      for s in ("Left", "Right")),
     *(f"mixamorig:Hips>mixamorig:{s}UpLeg>mixamorig:{s}Leg>mixamorig:{s}Foot>"
       f"mixamorig:{s}ToeBase>mixamorig:{s}Toe_End" for s in ("Left", "Right")),
 ])
@@ -74,11 +75,13 @@ CC = ",".join([
     *(f"CC_Base_Spine02>CC_Base_{s}_Clavicle>CC_Base_{s}_Upperarm>CC_Base_{s}_Forearm>"
       f"CC_Base_{s}_Hand>CC_Base_{s}_Mid1>CC_Base_{s}_Mid2" for s in "LR"),
     *(f"CC_Base_{s}_Upperarm>CC_Base_{s}_UpperarmTwist01>CC_Base_{s}_UpperarmTwist02,"
-      f"CC_Base_{s}_Forearm>CC_Base_{s}_ForearmTwist01,CC_Base_{s}_Forearm>CC_Base_{s}_ElbowShareBone,"
+      f"CC_Base_{s}_Forearm>CC_Base_{s}_ForearmTwist01,"
+      f"CC_Base_{s}_Forearm>CC_Base_{s}_ElbowShareBone,"
       f"CC_Base_{s}_Hand>CC_Base_{s}_Thumb1,CC_Base_{s}_Hand>CC_Base_{s}_Pinky1" for s in "LR"),
     *(f"CC_Base_Pelvis>CC_Base_{s}_Thigh>CC_Base_{s}_Calf>CC_Base_{s}_Foot>CC_Base_{s}_ToeBase>"
       f"CC_Base_{s}_BigToe1,CC_Base_{s}_Thigh>CC_Base_{s}_ThighTwist01,"
-      f"CC_Base_{s}_Calf>CC_Base_{s}_CalfTwist01,CC_Base_{s}_Calf>CC_Base_{s}_KneeShareBone" for s in "LR"),
+      f"CC_Base_{s}_Calf>CC_Base_{s}_CalfTwist01,CC_Base_{s}_Calf>CC_Base_{s}_KneeShareBone"
+      for s in "LR"),
     "CC_Base_Spine02>CC_Base_R_RibsTwist>CC_Base_R_Breast",
 ])
 CC_MAIN = ["CC_Base_Hip", "CC_Base_Pelvis", "CC_Base_Waist", "CC_Base_Spine01", "CC_Base_Spine02",

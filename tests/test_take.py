@@ -86,7 +86,8 @@ def _attacker(scene):
     """An attacker empty with quaternion keys, parented to a scaled, rotated empty."""
     pivot = bpy.data.objects.new("Pivot", None)
     scene.collection.objects.link(pivot)
-    pivot.location, pivot.rotation_euler, pivot.scale = (0.1, 0.2, 0.3), (0.1, 0.2, 0.3), (1.2,) * 3
+    pivot.location, pivot.rotation_euler = (0.1, 0.2, 0.3), (0.1, 0.2, 0.3)
+    pivot.scale = (1.2, 1.2, 1.2)
     obj = bpy.data.objects.new("Attacker", None)
     scene.collection.objects.link(obj)
     obj.rotation_mode = 'QUATERNION'
@@ -97,7 +98,8 @@ def _attacker(scene):
     for k, base in enumerate((0.3, 0.9, 1.3)):
         _key(bag, "location", k, frames, base + 0.2 * np.sin(frames + k))
     for k in range(4):
-        _key(bag, "rotation_quaternion", k, frames, (1.0, 0.9, 0.7, 0.8)[k] * np.cos(frames * (k + 1) * 0.1))
+        _key(bag, "rotation_quaternion", k, frames,
+             (1.0, 0.9, 0.7, 0.8)[k] * np.cos(frames * (k + 1) * 0.1))
     return obj
 
 
@@ -150,7 +152,8 @@ def test_values_match_pose_bones_read_with_mathutils(scene):
         blade = arm.matrix_world @ arm.pose.bones["blade"].matrix
         tip = blade.translation + blade.col[1].xyz.normalized() * params.sword.length
         np.testing.assert_allclose(result.sword[row, 1], tip, atol=1e-5)
-        np.testing.assert_allclose(result.sword_normal[row], blade.col[0].xyz.normalized(), atol=1e-5)
+        np.testing.assert_allclose(result.sword_normal[row], blade.col[0].xyz.normalized(),
+                                   atol=1e-5)
         att = attacker.matrix_world
         np.testing.assert_allclose(result.attacker[row, 0], att.translation, atol=1e-5)
         np.testing.assert_allclose(result.attacker[row, 1],
@@ -160,17 +163,24 @@ def test_values_match_pose_bones_read_with_mathutils(scene):
     np.testing.assert_allclose(result.lengths[4], arm.data.bones["hand.R"].length)
 
 
-def test_constraints_fall_back_to_frame_set(scene):
+@pytest.mark.parametrize("what", ["constraints", "drivers"])
+def test_constraints_and_drivers_fall_back_to_frame_set(scene, what):
     scene.render.fps = 30
     arm = _synthetic_rig(scene)
     params = _synthetic_roles(arm, _attacker(scene))
-    copy = arm.pose.bones["chest"].constraints.new('COPY_ROTATION')
-    copy.target = bpy.data.objects["Pivot"]
-    copy.influence = 0.5
+    if what == "constraints":
+        copy = arm.pose.bones["chest"].constraints.new('COPY_ROTATION')
+        copy.target = bpy.data.objects["Pivot"]
+        copy.influence = 0.5
+    else:
+        arm.pose.bones["chest"].rotation_mode = 'XYZ'
+        driver = arm.pose.bones["chest"].driver_add("rotation_euler", 1).driver
+        driver.type = 'SCRIPTED'
+        driver.expression = "frame * 0.05"
     messages = []
     result = take.read_take(scene, params, report=lambda kind, text: messages.append(text))
     assert result.source["sampling"] == "frame_set"
-    assert any("constraints" in m for m in messages)
+    assert any(what in m for m in messages)
     with pytest.raises(SwordBlockError, match="fast path does not apply"):
         take.read_take(scene, params, method="fast")
     scene.frame_set(9)
@@ -185,6 +195,7 @@ def test_sample_frames_rates(scene):
         scene.render.fps, scene.render.fps_base = fps, base
         frames = take.sample_frames(scene, 30.0)
         np.testing.assert_allclose(frames, 1 + step * np.arange(int(24 / step + 1e-9) + 1))
+    np.testing.assert_allclose(take.sample_frames(scene, 15.0, 5, 12), [5, 9])
 
 
 def test_too_few_frames_is_a_clear_error(scene):
@@ -217,9 +228,28 @@ def test_cmu_fast_path_equals_frame_set(scene, cmu_bvh):
     for row in (0, 100, fast.num_frames - 1):
         scene.frame_set(int(fast.frames[row]))
         hand = arm.matrix_world @ arm.pose.bones[params.joints[params.roles["hand"]]].matrix
-        np.testing.assert_allclose(fast.joints[row, params.roles["hand"]], np.array(hand), atol=1e-5)
+        np.testing.assert_allclose(fast.joints[row, params.roles["hand"]], np.array(hand),
+                                   atol=1e-5)
         world = sword.matrix_world
         tip = world.translation + world.col[1].xyz.normalized() * params.sword.length
         np.testing.assert_allclose(fast.sword[row, 1], tip, atol=1e-5)
         flat = world.to_3x3() @ Vector((1.0, 0.0, 0.0))
         np.testing.assert_allclose(fast.sword_normal[row], flat.normalized(), atol=1e-5)
+
+
+def test_fbx_rig_fast_path_equals_frame_set(scene, bandai_bvh, tmp_path):
+    """An FBX round trip of the Bandai clip (quaternion keys, the FBX importer's bone axes)."""
+    mocap_import.import_mocap(scene, [bandai_bvh], report=lambda *a: None)
+    fbx = tmp_path / "bandai.fbx"
+    bpy.ops.export_scene.fbx(filepath=str(fbx), bake_anim=True, add_leaf_bones=False)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    mocap_import.import_mocap(scene, [fbx], report=lambda *a: None)
+    roles.add_sword_to_hand(scene, report=lambda *a: None)
+    attacker = export.key_attacker(scene, scene.frame_start, scene.frame_end)
+    scene.swordblock.attacker.object = attacker
+    scene.swordblock.attacker.length = 0.9
+    params = roles.read_roles(scene)
+    fast = take.read_take(scene, params)
+    assert fast.source["sampling"] == "fast" and fast.num_frames == 402
+    _assert_same(fast, take.read_take(scene, params, method="frame_set"))

@@ -24,6 +24,7 @@ from ..core.errors import SwordBlockError
 from ..core.files import atomic_path
 from ..core.model import Model
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion, orthonormal_frame
+from .export import ensure_registered
 from .preview import LiveDrive, load_model, scene_model_path, stop_playback
 
 PREVIOUS_TRACK = "SwordBlock: previous"
@@ -253,6 +254,7 @@ def cli_bake(args):
     if not os.path.isfile(args.blend):
         raise SwordBlockError(f"scene file {args.blend} does not exist")
     model = Model.load(args.model)
+    ensure_registered()
     bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     scene = bpy.context.scene
     start, end = args.frames if args.frames else (scene.frame_start, scene.frame_end)
@@ -353,50 +355,40 @@ def bench(args):
     """``bench live``: one full live step (read the attacker from Blender, features, inference,
     pose write) and bake speed, 24 joints, hidden 512, K = 8; medians of ``args.repeat``."""
     import json
+    ensure_registered()
     bpy.ops.wm.read_homefile(use_empty=True)
-    try:
-        from .. import blender
-        blender.register()
-        registered = True
-    except ValueError:          # already registered (running inside Blender)
-        registered = False
-    try:
-        scene = bpy.context.scene
-        build_bench_scene(scene, frames=300)
-        with tempfile.TemporaryDirectory() as folder:
-            model = bench_model(scene, os.path.join(folder, "bench.onnx"))
-            drive = LiveDrive(scene, model, frame_start=1, frame_end=8, report=lambda *_: None)
-            for _ in range(20):
-                drive.step()
-            steps = []
-            for _ in range(max(args.repeat, 1) * 100):
-                t0 = time.perf_counter()
-                drive.step()
-                steps.append(time.perf_counter() - t0)
-            drive.restore()
-            infer = []
-            x = np.zeros((1, model.layout.in_dim), np.float32)
-            d = np.zeros(1, np.float32)
-            for _ in range(200):
-                t0 = time.perf_counter()
-                model.predict(x, d)
-                infer.append(time.perf_counter() - t0)
-            rates = []
-            for _ in range(max(args.repeat, 1)):
-                t0 = time.perf_counter()
-                action = bake(scene, model, 1, 300, report=lambda *_: None)
-                rates.append(300 / (time.perf_counter() - t0))
-                arm = scene.swordblock.armature
-                arm.animation_data.action = None
-                bpy.data.actions.remove(action)
-        figures = {"live_step_ms_p50": statistics.median(steps) * 1e3,
-                   "inference_ms_p50": statistics.median(infer) * 1e3,
-                   "bake_frames_per_s": statistics.median(rates),
-                   "joints": model.layout.num_joints, "hidden": model.hidden, "sets": model.sets}
-    finally:
-        if registered:
-            from .. import blender
-            blender.unregister()
+    scene = bpy.context.scene
+    arm = build_bench_scene(scene, frames=300)
+    repeat = max(args.repeat, 1)
+    with tempfile.TemporaryDirectory() as folder:
+        model = bench_model(scene, os.path.join(folder, "bench.onnx"))
+        drive = LiveDrive(scene, model, frame_start=1, frame_end=8, report=lambda *_: None)
+        for _ in range(20):
+            drive.step()
+        steps = []
+        for _ in range(repeat * 100):
+            t0 = time.perf_counter()
+            drive.step()
+            steps.append(time.perf_counter() - t0)
+        drive.restore()
+        x = np.zeros((1, model.layout.in_dim), np.float32)
+        d = np.zeros(1, np.float32)
+        infer = []
+        for _ in range(repeat * 100):
+            t0 = time.perf_counter()
+            model.predict(x, d)
+            infer.append(time.perf_counter() - t0)
+        rates = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            action = bake(scene, model, 1, 300, report=lambda *_: None)
+            rates.append(300 / (time.perf_counter() - t0))
+            arm.animation_data.action = None
+            bpy.data.actions.remove(action)
+    figures = {"live_step_ms_p50": statistics.median(steps) * 1e3,
+               "inference_ms_p50": statistics.median(infer) * 1e3,
+               "bake_frames_per_s": statistics.median(rates),
+               "joints": model.layout.num_joints, "hidden": model.hidden, "sets": model.sets}
     if args.json:
         print(json.dumps(figures))
     else:

@@ -1,3 +1,337 @@
-"""(being written)"""
+"""``python -m swordblock_addon demo --out DIR [--quick]``: the whole pipeline on the generated
+sparring session.
+
+Steps: generate the session (core/session), export its features (core/dataset), train the
+default model and the MLP baseline on them (core/train), evaluate and compare both on the
+held-out blocks and run the robustness rollout (core/evaluate), build a scene of the
+character at guard with a test sequence of strikes from 8 directions plus stabs keyed on the
+attacker sword, bake the character's reactions (blender/bake), measure the block rate of the
+bake, and render a contact sheet of the moments of contact (Workbench, headless).
+
+Writes into DIR (every file atomically): demo.blend, model.onnx (+ model.report.json,
+model.loss.png: the training report), model_mlp.onnx (+ its report), dataset.npz,
+evaluation.json, evaluation_directions.png, contact_sheet.png.
+"""
+
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from bpy_extras import anim_utils
+from mathutils import Matrix, Vector
+
+from ..core import evaluate as core_evaluate
+from ..core import features, metrics
+from ..core import session as core_session
+from ..core import strikes as core_strikes
+from ..core.body import strike_outcomes
+from ..core.dataset import Dataset
+from ..core.errors import SwordBlockError
+from ..core.files import atomic_path, write_text
+from ..core.model import Model
+from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
+from ..core.train import Trainer, TrainConfig
 
 CLASSES = ()
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """How big the demo is: session minutes, training overrides, robustness minutes."""
+
+    minutes: float
+    epochs: int = None
+    hidden: int = None
+    robust_minutes: float = 10.0
+
+
+QUICK = DemoSettings(minutes=2.0, epochs=3, hidden=64, robust_minutes=0.5)
+FULL = DemoSettings(minutes=15.0)
+GUARD_ROWS = 10           # the session's first rows (guard, before any strike) start the scene
+SHEET_SIZE = (320, 240)   # contact sheet frame size (Workbench)
+COLOURS = {"body": (0.75, 0.72, 0.66, 1.0), "sword": (0.15, 0.35, 0.95, 1.0),
+           "attacker": (0.9, 0.12, 0.1, 1.0)}
+
+
+def _progress(message):
+    print(f"demo: {message}", flush=True)
+
+
+def _ensure_registered():
+    if not hasattr(bpy.types.Scene, "swordblock"):
+        from .. import register
+        register()
+
+
+def train_model(dataset, path, config, *, label, report=_progress):
+    """Train ``config`` on ``dataset`` into ``path`` with one progress line an epoch."""
+    def emit(record):
+        if record.get("done"):
+            report(f"{label}: done after {record['epochs_run']} epochs, best validation loss "
+                   f"{record['best_val_loss']:.4f} (predicting the mean: "
+                   f"{record['mean_predictor_val_loss']:.4f})")
+        else:
+            report(f"{label}: epoch {record['epoch']}/{record['epochs']}, train loss "
+                   f"{record['train_loss']:.4f}, validation {record['val_loss']:.4f}, "
+                   f"{record['samples_per_s']:.0f} samples/s, about {record['eta_s']:.0f} s left")
+
+    final = Trainer(dataset, path, config, emit=emit, source="dataset.npz").run()
+    if final.get("model") is None:
+        raise SwordBlockError(f"{label}: training ended without a model")
+    return Model.load(path)
+
+
+# ------------------------------------------------------------------ the scene
+
+
+def _key(bag, path, group, frames, values):
+    """Bulk keys: one F-curve per column of ``values`` (N, k) at ``frames`` (N,)."""
+    co = np.empty((len(frames), 2), dtype=np.float32)
+    co[:, 0] = frames
+    for index in range(values.shape[1]):
+        fc = bag.fcurves.new(path, index=index, group_name=group)
+        fc.keyframe_points.add(len(frames))
+        co[:, 1] = values[:, index]
+        fc.keyframe_points.foreach_set("co", co.ravel())
+        fc.update()
+
+
+def key_test_strikes(scene, attacker, root, centre, sequence, *, frame_start=1):
+    """Key the attacker sword object with ``sequence`` ([(start s, StrikeSpec)], unblocked
+    core/strikes paths) from ``frame_start``, one key per frame, in a new action; ``root``
+    (4, 4) the character's root frame, ``centre`` its centre joint in root coordinates.
+    Returns the last keyed frame."""
+    fps = scene.render.fps / scene.render.fps_base
+    end = max(t + spec.total for t, spec in sequence) + 0.5
+    frames = np.arange(int(math.ceil(end * fps)) + 1)
+    hilt, rot = core_strikes.sequence_path(sequence, centre, frames / fps)
+    world_hilt = hilt @ root[:3, :3].T + root[:3, 3]
+    world_rot = root[:3, :3] @ rot
+    action = bpy.data.actions.new("SwordBlock test strikes")
+    slot = action.slots.new(id_type='OBJECT', name=attacker.name)
+    anim = attacker.animation_data_create()
+    anim.action, anim.action_slot = action, slot
+    bag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
+    attacker.rotation_mode = 'QUATERNION'
+    keyed = frames + frame_start
+    _key(bag, "location", "Object Transforms", keyed, world_hilt)
+    _key(bag, "rotation_quaternion", "Object Transforms", keyed,
+         continuous_quaternions(matrix_to_quaternion(world_rot), axis=0))
+    return int(keyed[-1])
+
+
+def _box(name, half, length, colour):
+    """A box mesh object from (-half, 0, -half) to (half, length, half) (bone space)."""
+    verts = [(x, y, z) for x in (-half, half) for y in (0.0, length) for z in (-half, half)]
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts, [], faces)
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    obj.color = colour
+    return obj
+
+
+def add_body(scene, arm, take):
+    """Simple box limbs parented to the feature bones, so that renders show the character."""
+    hand = take.roles["hand"]
+    for j, name in enumerate(take.joint_names):
+        length = float(take.lengths[j])
+        half = 0.03 if j == hand or length < 0.12 else 0.045
+        obj = _box(f"{arm.name} body {name}", half, length, COLOURS["body"])
+        scene.collection.objects.link(obj)
+        obj.parent, obj.parent_type, obj.parent_bone = arm, 'BONE', name
+        obj.matrix_parent_inverse = Matrix.Identity(4)
+        obj.location = (0.0, -length, 0.0)       # bone parents sit at the tail
+
+
+def _camera(scene, target, eye):
+    cam = bpy.data.objects.new("SwordBlock camera", bpy.data.cameras.new("SwordBlock camera"))
+    scene.collection.objects.link(cam)
+    cam.data.lens = 30.0
+    cam.location = eye
+    cam.rotation_euler = (Vector(target) - Vector(eye)).to_track_quat('-Z', 'Y').to_euler()
+    scene.camera = cam
+    return cam
+
+
+def setup_render(scene, root):
+    """Workbench, 320x240, object colours, a camera in front of the character (``root``)."""
+    R, o = root[:3, :3], root[:3, 3]
+    target = o + R @ np.array([0.0, 0.45, 1.1])
+    eye = o + R @ np.array([-1.7, 3.0, 1.5])
+    _camera(scene, target, eye)
+    scene.render.engine = 'BLENDER_WORKBENCH'
+    scene.display.shading.light = 'STUDIO'
+    scene.display.shading.color_type = 'OBJECT'
+    scene.render.resolution_x, scene.render.resolution_y = SHEET_SIZE
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = 'PNG'
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("SwordBlock world")
+    scene.world.color = (0.28, 0.3, 0.33)
+
+
+def render_frames(scene, frames, folder):
+    """Render ``frames`` to PNGs in ``folder``; returns the images as (H, W, 4) float arrays."""
+    import matplotlib.image
+
+    images = []
+    for frame in frames:
+        scene.frame_set(int(frame))
+        path = os.path.join(folder, f"frame_{int(frame):05d}.png")
+        scene.render.filepath = path
+        bpy.ops.render.render(write_still=True)
+        images.append(matplotlib.image.imread(path))
+    return images
+
+
+def contact_sheet(images, titles, path, *, columns=5):
+    """Tile ``images`` with ``titles`` into one PNG (atomically)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = max(1, math.ceil(len(images) / columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(columns * 3.2, rows * 2.65), dpi=100,
+                             squeeze=False)
+    try:
+        for ax in axes.ravel():
+            ax.axis("off")
+        for ax, image, title in zip(axes.ravel(), images, titles):
+            ax.imshow(image)
+            ax.set_title(title, fontsize=9, color="darkgreen" if "blocked" in title else "darkred")
+        fig.suptitle("SwordBlock demo: the moments of contact (blue: the character's sword, "
+                     "red: the attacker's)", fontsize=10)
+        fig.tight_layout()
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
+
+
+def _direction_name(theta, stab):
+    if stab:
+        return "stab"
+    names = ("right", "up-right", "overhead", "up-left", "left", "low left", "low", "low right")
+    return names[int(metrics.direction_bins([theta])[0])]
+
+
+# ------------------------------------------------------------------ the command
+
+
+def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
+    """The character at guard (``guard``, a short session take), the test strikes keyed on
+    the attacker sword, the reactions baked with ``model``. Returns (root (4, 4), last
+    frame)."""
+    from .bake import bake
+    from .session import build_session
+
+    build_session(guard, scene, name="SwordBlock", report=lambda *a: None)
+    root = features.root_frames(guard)[0]
+    centre = (guard.joints[0, guard.roles["centre"], :3, 3] - root[:3, 3]) @ root[:3, :3]
+    end = key_test_strikes(scene, scene.swordblock.attacker.object, root, centre, sequence,
+                           frame_start=scene.frame_start)
+    scene.frame_end = end
+    add_body(scene, scene.swordblock.armature, guard)
+    report(f"scene: {len(sequence)} test strikes keyed, frames {scene.frame_start}-{end}; baking")
+    bake(scene, model, scene.frame_start, end, report=lambda m: report(str(m)))
+    return root, end
+
+
+def test_block_rate(scene):
+    """Read the baked scene back (blender/take) and find its strikes and their outcomes."""
+    from .roles import read_roles
+    from .take import read_take
+
+    take = read_take(scene, read_roles(scene), report=lambda *a: None)
+    found = metrics.detect_strikes(take)
+    outcomes = strike_outcomes(take, [(s["start"], s["stop"]) for s in found])
+    rates = metrics.block_rates([s["theta"] for s in found], [o[0] for o in outcomes],
+                                [s["stab"] for s in found])
+    moments = []
+    for s, (blocked, contact, hit) in zip(found, outcomes):
+        row = contact if blocked else (hit if hit is not None else (s["start"] + s["stop"]) // 2)
+        moments.append({"frame": float(take.frames[row]), "blocked": bool(blocked),
+                        "theta_deg": math.degrees(s["theta"]), "stab": s["stab"]})
+    return rates, moments
+
+
+def save_blend(path):
+    """Save the open file as a copy at ``path`` atomically (no .blend1 backup left)."""
+    with atomic_path(path) as tmp:
+        os.remove(tmp)               # Blender would back an existing file up as .blend1
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+
+
+def cli_demo(args):
+    """``demo --out DIR [--quick] [--seed S]``: the whole pipeline; see the module doc."""
+    started = time.perf_counter()
+    out = os.path.abspath(args.out)
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise SwordBlockError(f"--out {out} is a file, not a folder")
+    os.makedirs(out, exist_ok=True)
+    settings = QUICK if args.quick else FULL
+    seed = int(args.seed)
+
+    take, info = core_session.generate_session(settings.minutes, seed)
+    _progress(f"generated a {settings.minutes:g}-minute sparring session (seed {seed}): "
+              f"{take.num_frames} frames, {len(info.strikes)} strikes")
+    dataset = Dataset.from_takes([take], report=lambda *a: None)
+    dataset.save(os.path.join(out, "dataset.npz"))
+    _progress(f"exported {len(dataset)} training examples to dataset.npz")
+
+    models = {}
+    for arch, name in (("direction", "model.onnx"), ("mlp", "model_mlp.onnx")):
+        config = TrainConfig(arch=arch, seed=seed, **{k: v for k, v in (
+            ("epochs", settings.epochs), ("hidden", settings.hidden)) if v is not None})
+        _progress(f"training the {arch} network into {name}")
+        models[arch] = train_model(dataset, os.path.join(out, name), config,
+                                   label=f"train {arch}")
+
+    comparison = core_evaluate.compare(models, dataset, report=_progress)
+    for line in core_evaluate.format_table(comparison):
+        _progress(line)
+    robust = core_evaluate.robustness(models["direction"], take,
+                                      minutes=settings.robust_minutes, seed=seed,
+                                      report=_progress)
+
+    _ensure_registered()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    sequence = core_evaluate.test_sequence()
+    root, _end = build_demo_scene(scene, take.slice(0, GUARD_ROWS), models["direction"],
+                                  sequence)
+    scene.swordblock_preview.model_path = os.path.join(out, "model.onnx")
+    rates, moments = test_block_rate(scene)
+    _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
+
+    setup_render(scene, root)
+    scene.swordblock.sword.object.color = COLOURS["sword"]
+    scene.swordblock.attacker.object.color = COLOURS["attacker"]
+    with tempfile.TemporaryDirectory() as folder:
+        images = render_frames(scene, [m["frame"] for m in moments], folder)
+    titles = [f"{_direction_name(math.radians(m['theta_deg']), m['stab'])}: "
+              f"{'blocked' if m['blocked'] else 'hit'} (frame {m['frame']:g})" for m in moments]
+    contact_sheet(images, titles, os.path.join(out, "contact_sheet.png"))
+    _progress(f"rendered contact_sheet.png ({len(images)} frames)")
+    scene.frame_set(scene.frame_start)
+    save_blend(os.path.join(out, "demo.blend"))
+    _progress("saved demo.blend")
+
+    report = {"format": "swordblock-demo", "quick": bool(args.quick), "seed": seed,
+              "session_minutes": settings.minutes, "comparison": comparison,
+              "robustness": robust, "test_sequence": {**rates, "moments": moments}}
+    metrics.polar_plot({"test sequence": rates["block_rate_by_direction"],
+                        **comparison["table"]["block_rate_by_direction"]},
+                       os.path.join(out, "evaluation_directions.png"))
+    write_text(os.path.join(out, "evaluation.json"), json.dumps(report, indent=1))
+    _progress(f"wrote evaluation.json and evaluation_directions.png; done in "
+              f"{time.perf_counter() - started:.0f} s: {out}")
+    return 0

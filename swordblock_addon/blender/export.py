@@ -130,6 +130,8 @@ def mocap_scene(path, *, hand=None, report=print):
         if hand not in armature.data.bones:
             raise SwordBlockError(f"--hand {hand}: no such bone in {pathlib.Path(path).name}")
         scene.swordblock.hand = hand
+        if hand not in {j.name for j in scene.swordblock.joints}:
+            scene.swordblock.joints.add().name = hand
     roles.add_sword_to_hand(scene, report=report)
     synthesize = getattr(strikes, "synthesize_attacker", None)
     if synthesize is None:

@@ -188,7 +188,7 @@ def _import_one(context, path, first, report):
             use_fps_scale=not first, update_scene_fps=False, update_scene_duration=False,
             rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y')
         units = {1.0: "m", 0.01: "cm", 0.001: "mm"}[header.scale]
-        note = f"{units} (scale {header.scale:g}), {1.0 / header.frame_time:g} fps"
+        note = f"{units} (scale {header.scale:g}), {1.0 / header.frame_time:.6g} fps in the file"
         if header.root_relative:
             shift = axis_conversion(from_forward='-Z', from_up='Y').to_4x4() @ Vector(
                 header.root_offset) * header.scale

@@ -21,6 +21,25 @@ from ..core.errors import SwordBlockError
 CLASSES = ()
 
 
+def _cross(u, v):
+    return np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
+                     u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+                     u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], axis=-1)
+
+
+def _affine_inverse(m):
+    """Inverse of affine matrices (..., 4, 4) (last row 0 0 0 1), by the adjugate of the 3x3
+    part: exact, and several times faster than np.linalg.inv on small batches."""
+    a, b, c = m[..., :3, 0], m[..., :3, 1], m[..., :3, 2]
+    rows = np.stack([_cross(b, c), _cross(c, a), _cross(a, b)], axis=-2)   # adj = det * inv
+    det = np.sum(a * rows[..., 0, :], axis=-1)
+    inv = np.zeros_like(m)
+    inv[..., :3, :3] = rows / det[..., None, None]
+    inv[..., :3, 3] = -(inv[..., :3, :3] @ m[..., :3, 3:])[..., 0]
+    inv[..., 3, 3] = 1.0
+    return inv
+
+
 def _get_matrices(collection, attr):
     flat = np.empty(len(collection) * 16, dtype=np.float32)
     collection.foreach_get(attr, flat)
@@ -92,16 +111,18 @@ class PoseWriter:
         self._inv_chain = np.linalg.inv(chain)
         self._translation = basis[self.feature, :3, 3].copy()
         self._is_root = fparent < 0
+        self._parent_index = np.maximum(fparent, 0)
 
     def bases(self, matrices):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``."""
         m = np.asarray(matrices, dtype=np.float64)
-        inv = np.linalg.inv(m)
-        parent_inv = np.where(self._is_root[:, None, None], np.eye(4),
-                              inv[..., np.maximum(self.feature_parents, 0), :, :])
+        inv = _affine_inverse(m)
+        parent_inv = inv[..., self._parent_index, :, :]
+        parent_inv[..., self._is_root, :, :] = np.eye(4)
         out = self._inv_chain @ parent_inv @ m
         keep = ~self._is_root
-        out[..., keep, :3, 3] = self._translation[keep]
+        heads = out[..., :3, 3]                 # a view: (..., J, 3)
+        heads[..., keep, :] = self._translation[keep]
         return out
 
     def all_bases(self, matrices):
@@ -124,12 +145,6 @@ class PoseWriter:
         """Like ``write`` from world matrices (J, 4, 4)."""
         inv = np.linalg.inv(np.array(self.object.matrix_world, dtype=np.float64))
         self.write(inv @ np.asarray(world, dtype=np.float64))
-
-    def restore(self):
-        """Put back the bases the writer last read (``refresh`` or construction)."""
-        self.object.pose.bones.foreach_set(
-            "matrix_basis", self.basis.transpose(0, 2, 1).astype(np.float32).ravel())
-        self.object.update_tag()
 
     def read(self):
         """The feature bones' current armature-space matrices (J, 4, 4) (evaluated pose)."""

@@ -55,20 +55,26 @@ def _channelbag_keys(id_data):
     return b"".join(out)
 
 
+_CHANNELS = (("location", 3), ("rotation_quaternion", 4), ("rotation_euler", 3),
+             ("rotation_axis_angle", 4), ("scale", 3))
+
+
 class _Saved:
-    """What a drive changes on an object, to put back: pose bases (armature), transform,
-    active action and slot."""
+    """What a drive changes on an object, to put back exactly: its transform channels and
+    its pose bones' (an armature), its active action and slot."""
 
     def __init__(self, obj):
         self.obj = obj
-        self.matrix_basis = obj.matrix_basis.copy()
+        self.channels = {name: tuple(getattr(obj, name)) for name, _ in _CHANNELS}
         anim = obj.animation_data
         self.action = anim.action if anim else None
         self.slot = anim.action_slot if anim and anim.action else None
-        self.bases = None
+        self.bones = {}
         if obj.type == 'ARMATURE':
-            self.bases = np.empty(len(obj.pose.bones) * 16, dtype=np.float32)
-            obj.pose.bones.foreach_get("matrix_basis", self.bases)
+            for name, size in _CHANNELS:
+                values = np.empty(len(obj.pose.bones) * size, dtype=np.float32)
+                obj.pose.bones.foreach_get(name, values)
+                self.bones[name] = values
 
     def detach(self):
         """Unassign the active action (keys would overwrite the driven transform)."""
@@ -81,9 +87,10 @@ class _Saved:
             anim.action = self.action
             if self.slot is not None:
                 anim.action_slot = self.slot
-        if self.bases is not None:
-            self.obj.pose.bones.foreach_set("matrix_basis", self.bases)
-        self.obj.matrix_basis = self.matrix_basis
+        for name, values in self.bones.items():
+            self.obj.pose.bones.foreach_set(name, values)
+        for name, values in self.channels.items():
+            setattr(self.obj, name, values)
         self.obj.update_tag()
 
 
@@ -104,14 +111,15 @@ class LiveDrive:
     """Drives the scene's character from its attacker sword with ``model``.
 
     ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
-    the frame whose pose the drive starts from. Raises SwordBlockError, before changing
-    anything, when the roles are incomplete or the model does not fit the character.
+    the frame whose pose the drive starts from. The scene is sampled at its Model fps
+    setting. Raises SwordBlockError, before changing anything, when the roles are incomplete
+    or the model does not fit the character (joints, parents, roles, fps, layout version).
     """
 
     def __init__(self, scene, model, *, frame_start=None, frame_end=None, report=print):
         self.scene, self.model, self.report = scene, model, report
         self.roles = roles = read_roles(scene)
-        fps = model.layout.fps
+        fps = roles.fps                 # the scene's model rate: a model at another is refused
         start = scene.frame_start if frame_start is None else int(frame_start)
         end = scene.frame_end if frame_end is None else int(frame_end)
         scene_fps = scene.render.fps / scene.render.fps_base
@@ -126,6 +134,7 @@ class LiveDrive:
         self.attacker = take.attacker[:len(self.frames)]
         self.arm = scene.objects[roles.armature]
         self.arm_world = _matrix(self.arm.matrix_world)
+        self._arm_inv = np.linalg.inv(self.arm_world)
         self._take0 = take.slice(0, 1)
         self._root = features.root_frames(self._take0)[0]
         self.attacker_length = float(np.linalg.norm(take.attacker[0, 1] - take.attacker[0, 0]))
@@ -136,9 +145,11 @@ class LiveDrive:
         current, sub = scene.frame_current, scene.frame_subframe
         scene.frame_set(start)
         self.writer = PoseWriter(self.arm, roles.joints)     # other bones keep the start pose
-        self._sword0 = _matrix(self.sword_obj.matrix_world) if self.sword_obj else None
-        for saved in self._saved:
-            saved.detach()
+        if self.sword_obj is not None:      # start blade frame -> the object's rotation
+            t = self._take0
+            f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
+            self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
+        self.detach()
         scene.frame_set(current, subframe=sub)
         self.reset()
 
@@ -211,7 +222,7 @@ class LiveDrive:
             return False
         take = read_take(self.scene, self.roles, frame_start=self.frames[0],
                          frame_end=self.frames[0] + (max(len(self.frames), MIN_FRAMES) - 1)
-                         * self.step_frames, fps=self.model.layout.fps, method="fast",
+                         * self.step_frames, fps=self.roles.fps, method="fast",
                          report=self.report)
         self.attacker = take.attacker[:len(self.frames)]
         self._attacker_hash = digest
@@ -220,7 +231,7 @@ class LiveDrive:
 
     def show(self, result):
         """Pose the character (and a free character sword) as ``result``."""
-        self.writer.write(np.linalg.inv(self.arm_world) @ result.joints)
+        self.writer.write(self._arm_inv @ result.joints)
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = Matrix(
                 self.sword_matrix(result.sword, result.sword_normal).tolist())
@@ -228,12 +239,9 @@ class LiveDrive:
     def sword_matrix(self, sword, normal):
         """World matrix (4, 4) of the free sword object for a hilt/tip and flat normal: the
         object's start matrix turned as the blade turned (its scale kept)."""
-        m0 = self._sword0
-        t = self._take0
-        f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
         f1 = orthonormal_frame(normal, sword[1] - sword[0])
         out = np.eye(4)
-        out[:3, :3] = f1 @ f0.T @ m0[:3, :3]
+        out[:3, :3] = f1 @ self._sword_turn
         out[:3, 3] = sword[0]
         return out
 
@@ -264,6 +272,11 @@ class LiveDrive:
             self.messages.append(res.message)
         self.show(res)
         return res
+
+    def detach(self):
+        """Unassign the character's (and a free sword's) actions while driving."""
+        for saved in self._saved:
+            saved.detach()
 
     def restore(self):
         """Put the character and its sword back as they were before the drive."""
@@ -332,6 +345,23 @@ def _on_frame_change(scene, _depsgraph=None):
     except (SwordBlockError, ReferenceError) as err:
         _PLAYBACK.pop(scene.name, None)
         print(f"SwordBlock preview stopped: {err}")
+
+
+@persistent
+def _on_save_pre(*_args):
+    # a detached action has no user and would not be saved: put everything back for the save
+    for drive in _PLAYBACK.values():
+        drive.restore()
+
+
+@persistent
+def _on_save_post(*_args):
+    for name, drive in list(_PLAYBACK.items()):
+        try:
+            drive.detach()
+            drive.frame(drive.scene.frame_current)
+        except (SwordBlockError, ReferenceError):
+            _PLAYBACK.pop(name, None)
 
 
 @persistent
@@ -467,13 +497,21 @@ def register():
     bpy.types.Scene.swordblock_preview = bpy.props.PointerProperty(type=SWORDBLOCK_PG_preview)
     bpy.app.handlers.frame_change_pre.append(_on_frame_change)
     bpy.app.handlers.load_pre.append(_on_load_pre)
+    bpy.app.handlers.save_pre.append(_on_save_pre)
+    bpy.app.handlers.save_post.append(_on_save_post)
 
 
 def unregister():
-    for scene_name in list(_PLAYBACK):
-        _PLAYBACK.pop(scene_name)
-    if _on_frame_change in bpy.app.handlers.frame_change_pre:
-        bpy.app.handlers.frame_change_pre.remove(_on_frame_change)
-    if _on_load_pre in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.remove(_on_load_pre)
+    for drive in list(_PLAYBACK.values()):
+        try:
+            drive.restore()
+        except ReferenceError:
+            pass
+    _PLAYBACK.clear()
+    for handlers, func in ((bpy.app.handlers.frame_change_pre, _on_frame_change),
+                           (bpy.app.handlers.load_pre, _on_load_pre),
+                           (bpy.app.handlers.save_pre, _on_save_pre),
+                           (bpy.app.handlers.save_post, _on_save_post)):
+        if func in handlers:
+            handlers.remove(func)
     del bpy.types.Scene.swordblock_preview

@@ -83,14 +83,19 @@ def problems(scene):
     elif arm.type != 'ARMATURE':
         out.append(f"'{arm.name}' is not an armature")
     else:
-        scale = arm.matrix_world.to_scale()
-        if max(scale) - min(scale) > SCALE_TOLERANCE:
+        # The object's own scale too: the world matrix lags behind until the next update.
+        scales = (arm.matrix_world.to_scale(), arm.scale * arm.delta_scale)
+        scale = next((v for v in scales if max(v) - min(v) > SCALE_TOLERANCE), None)
+        if scale is not None:
             out.append(
                 f"Armature '{arm.name}' has a non-uniform scale ({scale.x:g}, {scale.y:g}, "
                 f"{scale.z:g}); apply the scale or make it the same on every axis")
         bones = arm.data.bones
         joints = [j.name for j in s.joints]
-        unknown = [n for n in joints if n not in bones]
+        if "" in joints:
+            out.append(f"Feature joint row {joints.index('') + 1} has no bone: pick one or "
+                       "remove the row")
+        unknown = [n for n in joints if n and n not in bones]
         if unknown:
             out.append(f"Feature joint bone '{unknown[0]}' is not in armature '{arm.name}'"
                        + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""))

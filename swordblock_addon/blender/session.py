@@ -1,3 +1,191 @@
-"""(being written)"""
+"""The generated sparring session as Blender data: an armature with its action, the
+character's sword in its right hand and the attacker's keyed sword, roles assigned. Also the
+``sample`` command and ``bench sample``."""
+
+import json
+import statistics
+import sys
+import time
+
+import bpy
+import numpy as np
+from bpy_extras import anim_utils
+from mathutils import Matrix
+
+from ..core import session as core_session
+from ..core.errors import SwordBlockError
+from ..core.files import atomic_path
+from ..core.skeleton import (continuous_quaternions, local_basis, matrix_to_quaternion,
+                             orthonormal_frame)
+from .roles import blade_mesh
 
 CLASSES = ()
+
+
+def _key_channels(bag, path, group, frames, values):
+    """One F-curve per column of ``values`` (N, k) at ``frames`` (N,), bulk-written."""
+    n = len(frames)
+    co = np.empty((n, 2), dtype=np.float32)
+    co[:, 0] = frames
+    for index in range(values.shape[1]):
+        fc = bag.fcurves.new(path, index=index, group_name=group)
+        fc.keyframe_points.add(n)
+        co[:, 1] = values[:, index]
+        fc.keyframe_points.foreach_set("co", co.ravel())
+        fc.update()
+
+
+def _new_action(obj, name):
+    """A fresh slotted action on ``obj`` and the channel bag of its slot."""
+    action = bpy.data.actions.new(name)
+    slot = action.slots.new(id_type='OBJECT', name=obj.name)
+    obj.animation_data_create()
+    obj.animation_data.action = action
+    obj.animation_data.action_slot = slot
+    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
+
+
+def _build_armature(take, scene, name):
+    data = bpy.data.armatures.new(name)
+    arm = bpy.data.objects.new(name, data)
+    scene.collection.objects.link(arm)
+    view_layer = scene.view_layers[0]
+    with bpy.context.temp_override(scene=scene, view_layer=view_layer, active_object=arm,
+                                   object=arm, selected_objects=[arm]):
+        view_layer.objects.active = arm
+        bpy.ops.object.mode_set(mode='EDIT')
+        bones = []
+        for j, bone_name in enumerate(take.joint_names):
+            eb = data.edit_bones.new(bone_name)
+            eb.head, eb.tail = (0.0, 0.0, 0.0), (0.0, float(take.lengths[j]), 0.0)
+            eb.matrix = Matrix(take.rest[j].tolist())
+            if take.parents[j] >= 0:
+                eb.parent = bones[take.parents[j]]
+            eb.use_connect = False
+            bones.append(eb)
+        bpy.ops.object.mode_set(mode='OBJECT')
+    for pb in arm.pose.bones:
+        pb.rotation_mode = 'QUATERNION'
+    return arm
+
+
+def _key_pose(arm, take):
+    """Key the take's joints as the armature's action (root location, bone quaternions)."""
+    basis = local_basis(take.rest, take.parents, take.joints)
+    quats = continuous_quaternions(matrix_to_quaternion(basis[..., :3, :3]), axis=0)
+    bag = _new_action(arm, f"{take.name} motion")
+    for j, bone_name in enumerate(take.joint_names):
+        path = f'pose.bones["{bpy.utils.escape_identifier(bone_name)}"]'
+        if take.parents[j] < 0:
+            _key_channels(bag, path + ".location", bone_name, take.frames, basis[:, j, :3, 3])
+        _key_channels(bag, path + ".rotation_quaternion", bone_name, take.frames, quats[:, j])
+
+
+def _attacker_rotation(take, info):
+    if info is not None and info.attacker_rotation is not None:
+        return info.attacker_rotation
+    blade = take.attacker[:, 1] - take.attacker[:, 0]
+    return orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], blade.shape), blade)
+
+
+def build_session(take, scene, name="SwordBlock session", *, info=None, report=print):
+    """Make ``take`` (a generated session) Blender data in ``scene``: an armature whose action
+    plays the take back, the character sword parented to the hand bone, the attacker sword
+    keyed from the take (its roll from ``info.attacker_rotation`` when given), the roles set,
+    scene fps and frame range matching. Returns the armature object."""
+    if np.any(take.armature != np.eye(4)):
+        raise SwordBlockError("build_session needs a take whose armature is at the origin")
+    blade = float(np.linalg.norm(take.sword[0, 1] - take.sword[0, 0]))
+    arm = _build_armature(take, scene, name)
+    _key_pose(arm, take)
+
+    hand = take.joint_names[take.roles["hand"]]
+    sword = bpy.data.objects.new(f"{name} sword", blade_mesh(f"{name} sword", blade))
+    scene.collection.objects.link(sword)
+    sword.parent = arm
+    sword.parent_type = 'BONE'
+    sword.parent_bone = hand
+    sword.matrix_parent_inverse = Matrix.Identity(4)
+    grip = np.eye(4)
+    grip[:3, :3], grip[:3, 3] = core_session.GRIP_ROTATION, core_session.GRIP
+    to_head = np.eye(4)
+    to_head[1, 3] = -float(take.lengths[take.roles["hand"]])
+    sword.matrix_basis = Matrix((to_head @ grip).tolist())
+
+    length = float(np.linalg.norm(take.attacker[0, 1] - take.attacker[0, 0]))
+    attacker = bpy.data.objects.new(f"{name} attacker sword",
+                                    blade_mesh(f"{name} attacker sword", length))
+    scene.collection.objects.link(attacker)
+    attacker.rotation_mode = 'QUATERNION'
+    rot = _attacker_rotation(take, info)
+    bag = _new_action(attacker, f"{take.name} attacker")
+    _key_channels(bag, "location", "Object Transforms", take.frames, take.attacker[:, 0])
+    _key_channels(bag, "rotation_quaternion", "Object Transforms", take.frames,
+                  continuous_quaternions(matrix_to_quaternion(rot), axis=0))
+
+    s = scene.swordblock
+    s.armature = arm
+    s.joints.clear()
+    for bone_name in take.joint_names:
+        s.joints.add().name = bone_name
+    for role, j in take.roles.items():
+        if role not in ("left_hip", "right_hip"):
+            setattr(s, role, take.joint_names[j])
+    for prop, obj, size in ((s.sword, sword, blade), (s.attacker, attacker, length)):
+        prop.kind, prop.object, prop.bone, prop.length = 'OBJECT', obj, "", size
+    s.fps = take.fps
+    scene.render.fps, scene.render.fps_base = int(round(take.fps)), round(take.fps) / take.fps
+    scene.frame_start, scene.frame_end = int(take.frames[0]), int(take.frames[-1])
+    scene.frame_set(scene.frame_start)
+    report({'INFO'}, f"Built '{name}': {take.num_frames} frames, {take.num_joints} joints")
+    return arm
+
+
+def _ensure_registered():
+    if not hasattr(bpy.types.Scene, "swordblock"):
+        from .. import register
+        register()
+
+
+def _progress(message):
+    print(f"SwordBlock: {message}", file=sys.stderr, flush=True)
+
+
+def cli_sample(args):
+    """``sample``: generate a session; write it as a .blend (--out) and/or a dataset."""
+    if not args.out and not args.dataset:
+        raise SwordBlockError("sample needs --out FILE.blend and/or --dataset FILE.npz")
+    if args.out and not args.out.lower().endswith(".blend"):
+        raise SwordBlockError(f"--out must be a .blend file, not '{args.out}'")
+    start = time.perf_counter()
+    take, info = core_session.generate_session(args.minutes, args.seed, args.fps)
+    _progress(f"generated {take.num_frames} frames, {len(info.strikes)} strikes "
+              f"in {time.perf_counter() - start:.1f} s")
+    if args.dataset:
+        from ..core.dataset import Dataset
+        Dataset.from_takes([take], report=lambda *a: None).save(args.dataset)
+        _progress(f"wrote {args.dataset}")
+    if args.out:
+        _ensure_registered()
+        bpy.ops.wm.read_homefile(use_empty=True)
+        build_session(take, bpy.context.scene, info=info, report=lambda *a: None)
+        with atomic_path(args.out) as tmp:
+            bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+        _progress(f"wrote {args.out}")
+    return 0
+
+
+def bench(args):
+    """``bench sample``: session generation speed (frames per second of compute, median of
+    ``args.repeat`` one-minute sessions at 30 fps)."""
+    rates = []
+    for k in range(max(1, args.repeat)):
+        start = time.perf_counter()
+        take, _ = core_session.generate_session(1.0, k, 30.0)
+        rates.append(take.num_frames / (time.perf_counter() - start))
+    figures = {"sample_frames_per_s": statistics.median(rates), "repeat": len(rates)}
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        print(f"sample: {figures['sample_frames_per_s']:.0f} frames/s (median of {len(rates)})")
+    return 0

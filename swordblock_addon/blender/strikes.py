@@ -1,3 +1,325 @@
-"""(being written)"""
+"""Strike authoring: key the attacker sword for one strike or a random sequence (the Strikes
+section of the panel), the ``strikes`` command, and attack synthesis for defender-only
+mocap. The trajectories are core's (``core.strikes``, ``core.synthesis``); this module reads
+the character's frame from the scene and writes plain, editable F-curve keys."""
 
-CLASSES = ()
+import math
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy_extras import anim_utils
+from mathutils import Matrix
+
+from ..core import strikes as core_strikes
+from ..core.errors import SwordBlockError
+from ..core.features import root_frame
+from ..core.files import atomic_path
+from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
+from .roles import read_roles
+
+GROUP = "Object Transforms"
+
+
+# ---------------------------------------------------------------- reading the character
+
+def scene_fps(scene):
+    return scene.render.fps / scene.render.fps_base
+
+
+def character_frame(scene, roles, frame):
+    """World root frame (4, 4) and centre bone head (3,) of the character at ``frame``."""
+    current = scene.frame_current
+    scene.frame_set(int(frame))
+    try:
+        arm = bpy.data.objects[roles.armature]
+        mw = np.array(arm.matrix_world)
+        pbones = arm.pose.bones
+
+        def head(role):
+            return mw[:3, :3] @ np.array(pbones[roles.joints[roles.roles[role]]].head) + mw[:3, 3]
+
+        root = root_frame(head("left_foot"), head("right_foot"), head("left_hip"),
+                          head("right_hip"))
+        return root, head("centre")
+    finally:
+        scene.frame_set(current)
+
+
+# ---------------------------------------------------------------- writing keys
+
+def _channelbag(obj):
+    """The channel bag of ``obj``'s action slot, creating the action and slot if needed."""
+    ad = obj.animation_data or obj.animation_data_create()
+    if ad.action is None:
+        ad.action = bpy.data.actions.new(f"{obj.name} strikes")
+    if ad.action_slot is None:
+        slot = ad.action.slots.new(id_type='OBJECT', name=obj.name)
+        ad.action_slot = slot
+    return anim_utils.action_ensure_channelbag_for_slot(ad.action, ad.action_slot)
+
+
+_POINT_ATTRS = (("co", 2, np.float32), ("handle_left", 2, np.float32),
+                ("handle_right", 2, np.float32), ("interpolation", 1, np.int32),
+                ("handle_left_type", 1, np.int32), ("handle_right_type", 1, np.int32))
+
+
+def _point_arrays(points):
+    out = {}
+    for attr, width, dtype in _POINT_ATTRS:
+        buf = np.empty(len(points) * width, dtype=dtype)
+        points.foreach_get(attr, buf)
+        out[attr] = buf.reshape(len(points), width) if width > 1 else buf
+    return out
+
+
+def replace_keys(fcurve, frames, values):
+    """Key ``values`` at ``frames`` on ``fcurve``: keys inside [first, last] frame are
+    replaced, keys outside it are kept as they were (values, handles, interpolation)."""
+    points = fcurve.keyframe_points
+    old = _point_arrays(points)
+    keep = (old["co"][:, 0] < frames[0] - 0.5) | (old["co"][:, 0] > frames[-1] + 0.5)
+    old = {k: v[keep] for k, v in old.items()}
+    co = np.stack([frames, values], axis=1).astype(np.float32)
+    points.clear()
+    points.add(len(co) + int(keep.sum()))
+    merged = _point_arrays(points)            # defaults (the user's key preferences)
+    fresh = {"co": co, "handle_left": co, "handle_right": co}
+    n = len(co)
+    for attr in merged:
+        merged[attr][:n] = fresh.get(attr, merged[attr][:n])
+        merged[attr][n:] = old[attr]
+    order = np.argsort(merged["co"][:, 0], kind="stable")
+    for attr, values_ in merged.items():
+        points.foreach_set(attr, np.ascontiguousarray(values_[order]).ravel())
+    fcurve.update()
+
+
+def key_object(obj, frames, world):
+    """Key ``obj``'s location and rotation so that its world matrix follows ``world``
+    (N, 4, 4) at ``frames``, keeping its scale and keys outside the frame range."""
+    world = np.asarray(world, dtype=np.float64)
+    if obj.parent is not None:
+        parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
+        world = np.linalg.inv(parent) @ world
+    loc = world[:, :3, 3]
+    rot = world[:, :3, :3] / np.linalg.norm(world[:, :3, :3], axis=1, keepdims=True)
+    if obj.rotation_mode == 'AXIS_ANGLE':
+        obj.rotation_mode = 'QUATERNION'
+    if obj.rotation_mode == 'QUATERNION':
+        path, values = "rotation_quaternion", continuous_quaternions(matrix_to_quaternion(rot))
+    else:
+        path, values, prev = "rotation_euler", np.empty((len(rot), 3)), None
+        for k, m in enumerate(rot):
+            e = Matrix(m.tolist()).to_euler(obj.rotation_mode, *([prev] if prev else []))
+            values[k], prev = tuple(e), e
+    bag = _channelbag(obj)
+    frames = np.asarray(frames, dtype=np.float32)
+    for prop, data in (("location", loc), (path, values)):
+        for index in range(data.shape[1]):
+            fc = bag.fcurves.find(prop, index=index) or bag.fcurves.new(
+                prop, index=index, group_name=GROUP)
+            replace_keys(fc, frames, data[:, index].astype(np.float32))
+
+
+@dataclass(frozen=True)
+class StrikeParams:
+    """Settings of the Strikes section, frozen: one strike's shape, and the sequence's."""
+
+    kind: str
+    theta: float
+    height: float
+    duration: float
+    windup: float
+    recovery: float
+    count: int
+    seed: int
+
+    def spec(self):
+        """The one strike as a core StrikeSpec."""
+        return core_strikes.StrikeSpec(kind=self.kind, theta=self.theta, height=self.height,
+                                       duration=self.duration, windup=self.windup,
+                                       recovery=self.recovery)
+
+
+def _attacker_object(roles):
+    if roles.attacker.kind != 'OBJECT':
+        raise SwordBlockError("Strikes key an attacker sword object; the attacker is a bone")
+    return bpy.data.objects[roles.attacker.object]
+
+
+def key_sequence(scene, sequence, frame, *, report=print):
+    """Key the attacker sword for ``sequence`` [(start seconds, StrikeSpec)] from ``frame``;
+    the character's root frame is read at ``frame``. Returns (first, last) keyed frame."""
+    roles = read_roles(scene)
+    obj = _attacker_object(roles)
+    root, centre = character_frame(scene, roles, frame)
+    offsets, hilt, rot = core_strikes.world_path(sequence, root, centre, scene_fps(scene),
+                                                 blade=roles.attacker.length)
+    world = np.zeros((len(offsets), 4, 4))
+    scale = np.array(obj.matrix_world.to_scale())
+    world[:, :3, :3], world[:, :3, 3], world[:, 3, 3] = rot * scale, hilt, 1.0
+    frames = frame + offsets
+    key_object(obj, frames, world)
+    first, last = int(frames[0]), int(frames[-1])
+    report({'INFO'}, f"Keyed {len(sequence)} strike(s) on '{obj.name}', frames {first}-{last}")
+    return first, last
+
+
+def add_strike(scene, spec, frame=None, *, report=print):
+    """Key one strike (StrikeSpec) on the attacker sword starting at ``frame`` (default the
+    current frame). Returns (first, last) keyed frame."""
+    frame = scene.frame_current if frame is None else int(frame)
+    return key_sequence(scene, [(0.0, spec)], frame, report=report)
+
+
+def strike_sequence(scene, count, seed, frame=None, *, report=print):
+    """Key ``count`` random strikes (with idle gaps, from ``seed``) from ``frame``."""
+    frame = scene.frame_current if frame is None else int(frame)
+    return key_sequence(scene, core_strikes.random_sequence(count, seed), frame, report=report)
+
+
+# ---------------------------------------------------------------- UI
+
+class SWORDBLOCK_PG_strikes(bpy.types.PropertyGroup):
+    """Settings of the Strikes section."""
+
+    kind: EnumProperty(name="Kind", items=(
+        ('cut', "Cut", "A swing in the plane of its direction"),
+        ('stab', "Stab", "A thrust straight at the centre")), default='cut')
+    direction: FloatProperty(
+        name="Direction", subtype='ANGLE', default=math.pi / 2, min=0.0, max=2 * math.pi,
+        description="Where the cut comes from, around the character's centre: 0 its right, "
+                    "90 degrees overhead, 180 its left, 270 from below")
+    height: FloatProperty(name="Height", default=0.0, min=-0.6, max=0.6, unit='LENGTH',
+                          description="Target height above the centre bone")
+    duration: FloatProperty(name="Swing", default=0.5, min=0.15, max=3.0, unit='TIME_ABSOLUTE',
+                            description="Time of the swing (speed)")
+    windup: FloatProperty(name="Wind-up", default=0.45, min=0.05, max=3.0, unit='TIME_ABSOLUTE')
+    recovery: FloatProperty(name="Recovery", default=0.7, min=0.05, max=3.0,
+                            unit='TIME_ABSOLUTE')
+    count: IntProperty(name="Strikes", default=10, min=1, max=1000)
+    seed: IntProperty(name="Seed", default=0, min=0)
+
+
+def _params(scene):
+    p = scene.swordblock_strikes
+    return StrikeParams(p.kind, p.direction, p.height, p.duration, p.windup, p.recovery,
+                        p.count, p.seed)
+
+
+def _poll(cls, context):
+    s = context.scene.swordblock
+    if s.armature is None or s.attacker.object is None:
+        cls.poll_message_set("Set the character and the attacker sword in Roles first")
+        return False
+    if s.attacker.kind != 'OBJECT':
+        cls.poll_message_set("Strikes key an attacker sword object, not a bone")
+        return False
+    return True
+
+
+class SWORDBLOCK_OT_add_strike(bpy.types.Operator):
+    """Key one strike of the attacker sword at the current frame"""
+
+    bl_idname = "swordblock.add_strike"
+    bl_label = "Add Strike"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll(cls, context)
+
+    def execute(self, context):
+        params = _params(context.scene)
+        try:
+            add_strike(context.scene, params.spec(), report=self.report)
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class SWORDBLOCK_OT_strike_sequence(bpy.types.Operator):
+    """Key a random sequence of strikes with idle gaps from the current frame"""
+
+    bl_idname = "swordblock.strike_sequence"
+    bl_label = "Strike Sequence"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll(cls, context)
+
+    def execute(self, context):
+        params = _params(context.scene)
+        try:
+            strike_sequence(context.scene, params.count, params.seed, report=self.report)
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class SWORDBLOCK_PT_strikes(bpy.types.Panel):
+    """Key attacker strikes to test the character's reactions"""
+
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "SwordBlock"
+    bl_parent_id = "SWORDBLOCK_PT_main"
+    bl_label = "Strikes"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        p = context.scene.swordblock_strikes
+        col = self.layout.column()
+        col.prop(p, "kind", expand=True)
+        sub = col.column()
+        sub.active = p.kind == 'cut'
+        sub.prop(p, "direction")
+        for prop in ("height", "duration", "windup", "recovery"):
+            col.prop(p, prop)
+        col.operator(SWORDBLOCK_OT_add_strike.bl_idname, icon='KEYFRAME')
+        col.separator()
+        row = col.row(align=True)
+        row.prop(p, "count")
+        row.prop(p, "seed")
+        col.operator(SWORDBLOCK_OT_strike_sequence.bl_idname, icon='KEYFRAME_HLT')
+
+
+CLASSES = (SWORDBLOCK_PG_strikes, SWORDBLOCK_OT_add_strike, SWORDBLOCK_OT_strike_sequence,
+           SWORDBLOCK_PT_strikes)
+
+
+def register():
+    bpy.types.Scene.swordblock_strikes = PointerProperty(type=SWORDBLOCK_PG_strikes)
+
+
+def unregister():
+    del bpy.types.Scene.swordblock_strikes
+
+
+# ---------------------------------------------------------------- command line
+
+def cli_strikes(args):
+    """``strikes``: key a random sequence on a blend's attacker sword and save --out."""
+    import os
+    if not os.path.isfile(args.blend):
+        raise SwordBlockError(f"no such file: {args.blend}")
+    if args.count < 1:
+        raise SwordBlockError("--count must be at least 1")
+    if not hasattr(bpy.types.Scene, "swordblock"):
+        from .. import register as register_addon
+        register_addon()
+    bpy.ops.wm.open_mainfile(filepath=args.blend)
+    scene = bpy.context.scene
+    start = scene.frame_start if args.start is None else args.start
+    first, last = strike_sequence(scene, args.count, args.seed, start)
+    if last > scene.frame_end:
+        scene.frame_end = last
+    with atomic_path(args.out) as tmp:
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+    print(f"SwordBlock: keyed {args.count} strikes, frames {first}-{last}; wrote {args.out}")
+    return 0

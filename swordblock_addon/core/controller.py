@@ -112,6 +112,7 @@ class Controller:
             if p >= 0:
                 self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
         self._levels = self._fk_levels()
+        self._roots = self.parents < 0
         heads = joints[:, :3, 3]
         self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
         self.max_step = max_heights_per_s * self.height / layout.fps
@@ -120,8 +121,9 @@ class Controller:
         hand_inv = np.linalg.inv(joints[self.hand])
         self.sword_length = float(np.linalg.norm(sword[1] - sword[0]))
         self.grip = hand_inv @ np.append(sword[0], 1.0)                 # hilt in the hand
-        self.grip_dir = hand_inv[:3, :3] @ _unit(sword[1] - sword[0])   # for a rigid sword
-        self.grip_normal = hand_inv[:3, :3] @ _unit(np.asarray(sword_normal, dtype=np.float64))
+        blade0 = orthonormal_frame(sword_normal, sword[1] - sword[0])  # X normal, Y blade
+        self.grip_dir = hand_inv[:3, :3] @ blade0[:, 1]                  # for a rigid sword
+        self.grip_normal = hand_inv[:3, :3] @ blade0[:, 0]
 
         self.joints = joints
         self.prev_heads = (heads if prev_joints is None
@@ -183,11 +185,13 @@ class Controller:
     def _pose(self, d):
         """World joints, sword segment and normal from a decoded prediction."""
         R, o = self.root[:3, :3], self.root[:3, 3]
-        rot = R @ orthonormal_frame(d["x_axis"], d["y_axis"])          # (J, 3, 3)
+        # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
+        frames = R @ orthonormal_frame(np.concatenate([d["x_axis"], d["sword_normal"][None]]),
+                                       np.concatenate([d["y_axis"], d["sword_dir"][None]]))
         joints = np.zeros_like(self.joints)
-        joints[:, :3, :3] = rot * self.scale[:, None, :]
+        joints[:, :3, :3] = frames[:-1] * self.scale[:, None, :]
         joints[:, 3, 3] = 1.0
-        roots = self.parents < 0
+        roots = self._roots
         joints[roots, :3, 3] = o + d["pos"][roots] @ R.T
         for level in self._levels:
             parent = joints[self.parents[level]]
@@ -196,11 +200,9 @@ class Controller:
         hilt = (hand @ self.grip)[:3]
         if self.rigid_sword:
             blade = _unit(hand[:3, :3] @ self.grip_dir)
-            normal = hand[:3, :3] @ self.grip_normal
+            normal = _unit(hand[:3, :3] @ self.grip_normal)
         else:
-            blade = _unit(R @ d["sword_dir"])
-            normal = R @ d["sword_normal"]
-        normal = orthonormal_frame(normal, blade)[:, 0]
+            blade, normal = frames[-1][:, 1], frames[-1][:, 0]
         return joints, np.stack([hilt, hilt + self.sword_length * blade]), normal
 
     def step(self, attacker_hilt, attacker_tip):

@@ -188,9 +188,12 @@ class Dataset:
         shapes = {"X": (N, layout.in_dim), "Y": (N, layout.out_dim), "direction": (N,),
                   "take": (N,), "row": (N,)}
         bad = [k for k, s in shapes.items() if arrays[k].shape != s]
-        if bad or (N and (arrays["take"].min() < 0 or arrays["take"].max() >= len(takes))):
-            raise SwordBlockError(f"dataset {path} is damaged: arrays {', '.join(bad) or 'take'} "
-                                  "do not fit its layout")
+        if bad:
+            raise SwordBlockError(f"dataset {path} is damaged: arrays {', '.join(bad)} do not "
+                                  "fit its layout")
+        if N and not _rows_fit(arrays["take"], arrays["row"], takes):
+            raise SwordBlockError(f"dataset {path} is damaged: its examples name takes or rows "
+                                  "that it does not hold")
         stats = tuple(arrays[k] for k in ("x_mean", "x_std", "y_mean", "y_std"))
         dims = (layout.in_dim, layout.in_dim, layout.out_dim, layout.out_dim)
         if any(a.shape != (d,) for a, d in zip(stats, dims)):
@@ -198,6 +201,14 @@ class Dataset:
                                   "its layout")
         return cls(layout, arrays["X"], arrays["Y"], arrays["direction"], arrays["take"],
                    arrays["row"], takes, meta, stats)
+
+
+def _rows_fit(take, row, takes):
+    """Whether every example's take index and row are example rows of a stored take."""
+    if take.min() < 0 or take.max() >= len(takes):
+        return False
+    last = np.array([t.num_frames - 2 for t in takes])[take]
+    return bool(np.all((row >= features.HISTORY[-1]) & (row <= last)))
 
 
 def _check_meta(path, meta):
@@ -230,7 +241,7 @@ def append_takes(path, takes, report=print):
         take.validate()
     _check_layouts(ds.layout, takes, "dataset")
     parts = []
-    for i, old in enumerate(ds.takes):
+    for i in range(len(ds.takes)):
         pick = ds.take == i
         parts.append((ds.X[pick], ds.Y[pick], ds.direction[pick], ds.row[pick]))
     for take in takes:

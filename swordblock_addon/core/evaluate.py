@@ -8,6 +8,7 @@ autoregressive windows restarted from the recorded pose every few seconds, and o
 rollout through the whole segment for the block rate, jitter and sword-in-hand figures.
 """
 
+import dataclasses
 import json
 import math
 import os
@@ -15,7 +16,8 @@ import sys
 
 import numpy as np
 
-from . import metrics
+from . import metrics, strikes
+from .body import strike_outcomes
 from .controller import Controller
 from .errors import SwordBlockError
 from .features import HISTORY, root_frames
@@ -59,12 +61,12 @@ def held_out_segments(dataset, mask):
     return segments
 
 
-def rollout(model, take, row, steps, **controller_args):
-    """Drive the controller from the recorded pose at ``row`` of ``take`` with the recorded
-    attacker sword for ``steps`` frames; returns Controller.run's dict for rows row+1 ..
-    row+steps."""
-    ctrl = Controller.from_take(model, take, row, **controller_args)
-    return ctrl.run(take.attacker[row:row + steps])
+def rollout(model, take, row, steps, attacker=None):
+    """Drive the controller from the recorded pose at ``row`` of ``take`` for ``steps``
+    frames with the recorded attacker sword (or ``attacker`` (steps, 2, 3) world hilt and
+    tip, one per step); returns Controller.run's dict for rows row+1 .. row+steps."""
+    ctrl = Controller.from_take(model, take, row)
+    return ctrl.run(take.attacker[row:row + steps] if attacker is None else attacker)
 
 
 def segment_figures(model, take, *, window_s=WINDOW_S):
@@ -138,6 +140,119 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=print):
     hand = metrics.summary(np.concatenate([p["sword_in_hand_m"] for p in parts]), 1000.0)
     fig["sword_in_hand_mm_mean"], fig["sword_in_hand_mm_max"] = hand["mean"], hand["max"]
     fig["held_frames"] = int(sum(p["free"]["held"] for p in parts))
+    return fig
+
+
+GUARD_CM = 5.0          # back in guard: mean joint distance from the starting guard pose
+GUARD_AFTER_S = 1.0     # ... this long after the last strike ends
+STRETCH_TOL = 1e-4      # metres a bone may change length by
+
+
+def random_strikes(seconds, seed, *, speeds=(1.0, 1.0, 2.0, 3.0), distances=(1.0, 1.0, 1.5, 2.0),
+                   gap=(0.3, 1.2)):
+    """Random strikes (core/strikes specs) filling ``seconds``: [(start s, spec, distance)],
+    some much faster (``speeds``: swing time divided by it) or from farther (``distances``:
+    the wind-up and idle pushed forward by that factor) than in training."""
+    rng = np.random.default_rng(seed)
+    out, t = [], 0.0
+    while True:
+        t += float(rng.uniform(*gap))
+        spec = strikes.random_spec(rng, speed=float(rng.choice(speeds)))
+        far = float(rng.choice(distances))
+        if t + spec.total > seconds:
+            return out
+        out.append((t, spec, far))
+        t += spec.total
+
+
+def strike_track(sequence, centre, times):
+    """Attacker hilt and tip (N, 2, 3) in root coordinates of ``random_strikes`` at ``times``:
+    core/strikes' unblocked paths, with each strike's far part (more than 60 cm ahead of the
+    centre) pushed forward by its distance factor."""
+    hilt, rot = strikes.sequence_path([(t, spec) for t, spec, _ in sequence], centre, times)
+    hilt = hilt.copy()
+    for t, spec, far in sequence:
+        span = (times >= t) & (times <= t + spec.total)
+        ahead = np.maximum(hilt[span, 1] - centre[1] - 0.6, 0.0)
+        hilt[span, 1] += (far - 1.0) * ahead
+    return np.stack([hilt, hilt + strikes.BLADE * rot[:, :, 1]], axis=1)
+
+
+def test_sequence(*, stabs=2, duration=0.55, gap=0.9, start=0.5):
+    """The demo's test strikes: cuts from the 8 directions (0, 45, ..., 315 degrees: right,
+    up-right, overhead, ...) then ``stabs`` stabs, as [(start s, core/strikes StrikeSpec)]
+    with ``gap`` seconds between strikes."""
+    specs = [strikes.StrikeSpec(kind="cut", theta=k * math.pi / 4, duration=duration)
+             for k in range(8)]
+    specs += [strikes.StrikeSpec(kind="stab", duration=duration, reach=0.8)] * stabs
+    out, t = [], start
+    for spec in specs:
+        out.append((t, spec))
+        t += spec.total + gap
+    return out
+
+
+def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=print):
+    """A long free rollout of random strikes (faster and from farther than in training)
+    from the guard pose at ``row`` of ``take``. Checks: no NaN, no stretched bone (bone
+    lengths constant to ``STRETCH_TOL``), back in guard (mean joint distance under
+    ``GUARD_CM`` cm) within ``GUARD_AFTER_S`` after the last strike. Returns figures, with
+    "ok" and "problems" (list of sentences)."""
+    fps = float(take.fps)
+    seconds = float(minutes) * 60.0
+    sequence = random_strikes(seconds - GUARD_AFTER_S - 0.5, seed)
+    if not sequence:
+        raise SwordBlockError(f"{minutes:g} minutes is too short for a strike")
+    root = root_frames(take.slice(row, row + 1))[0]
+    centre = (take.joints[row, take.roles["centre"], :3, 3] - root[:3, 3]) @ root[:3, :3]
+    steps = int(round(seconds * fps))
+    times = np.arange(steps) / fps
+    local = strike_track(sequence, centre, times)
+    attacker = local @ root[:3, :3].T + root[:3, 3]
+    report(f"robustness: {len(sequence)} strikes over {minutes:g} minutes ({steps} steps)")
+    run = rollout(model, take, row, steps, attacker)
+    joints = np.concatenate([take.joints[row:row + 1], run["joints"]])   # rows 0..steps
+    heads = joints[:, :, :3, 3]
+    finite = bool(np.all(np.isfinite(joints)) and np.all(np.isfinite(run["sword"])))
+    parents = np.asarray(take.parents)
+    child = np.flatnonzero(parents >= 0)
+    bone = np.linalg.norm(heads[:, child] - heads[:, parents[child]], axis=-1)
+    stretch = float(np.nanmax(np.abs(bone - bone[0]))) if child.size else 0.0
+    guard = np.linalg.norm(heads - heads[0], axis=-1).mean(axis=1) * 100.0   # cm per row
+    last_end = max(t + spec.total for t, spec, _ in sequence)
+    end_row = int(math.ceil(last_end * fps))
+    check_row = min(end_row + int(round(GUARD_AFTER_S * fps)), steps)
+    settled = np.flatnonzero(guard[end_row:] < GUARD_CM)
+    windows = [(int(t * fps), min(int(math.ceil((t + spec.total) * fps)) + 1, steps + 1))
+               for t, spec, _ in sequence]
+    moved = dataclasses.replace(
+        take.slice(row, row + 1), joints=joints, sword=np.concatenate([take.sword[row:row + 1],
+                                                                       run["sword"]]),
+        attacker=np.concatenate([attacker, attacker[-1:]]), armature=np.repeat(
+            take.armature[row:row + 1], steps + 1, 0), sword_normal=np.concatenate(
+            [take.sword_normal[row:row + 1], run["sword_normal"]]),
+        frames=np.arange(steps + 1, dtype=np.float64))
+    blocked = [o[0] for o in strike_outcomes(moved, windows)]
+    fig = {"minutes": float(minutes), "seed": int(seed), "steps": steps,
+           "strikes": len(sequence),
+           "fast_strikes": sum(1 for _, spec, _ in sequence if spec.duration < 0.42),
+           "far_strikes": sum(1 for _, _, far in sequence if far > 1.0),
+           "finite": finite, "max_bone_stretch_m": stretch,
+           "guard_distance_cm": float(guard[check_row]) if finite else None,
+           "back_in_guard_s": (float(settled[0] / fps) if settled.size else None),
+           "held_frames": int(np.sum(run["held"])),
+           "block_rate": float(np.mean(blocked)) if blocked else None}
+    problems = []
+    if not finite:
+        problems.append("the rollout produced NaN or infinite values")
+    if not stretch <= STRETCH_TOL:
+        problems.append(f"a bone changed length by {stretch:.3g} m")
+    if fig["guard_distance_cm"] is None or not fig["guard_distance_cm"] < GUARD_CM:
+        dist = fig["guard_distance_cm"]
+        problems.append(f"{GUARD_AFTER_S:g} s after the last strike the pose is "
+                        f"{'?' if dist is None else f'{dist:.1f}'} cm from guard on average")
+    fig["ok"], fig["problems"] = not problems, problems
+    report(f"robustness: {'ok' if not problems else '; '.join(problems)}")
     return fig
 
 

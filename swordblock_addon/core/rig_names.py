@@ -208,8 +208,8 @@ def guess(names, parents, *, heads=None, deform=None, max_joints=24):
     Args:
         names: bone names.
         parents: parent of each bone, as an index (-1 none) or a name (None/'' none).
-        heads: optional rest head positions (x, y, z) with z up; used to order candidates
-            (a lower foot wins) and unused otherwise.
+        heads: optional rest head positions (x, y, z), z up: between two equally deep
+            candidates for one part, the lower wins.
         deform: optional per-bone deform flags; when any bone deforms, only deform bones
             are candidates.
         max_joints: the most feature joints; extra spine and neck bones are dropped from
@@ -239,20 +239,14 @@ def guess(names, parents, *, heads=None, deform=None, max_joints=24):
     def pick(part, side):
         found = [i for i in order if candidate(i) and info[i].part == part
                  and info[i].side == side]
-        if not found:
-            return None
-        if heads is not None and part == "foot":
-            return min(found, key=lambda i: (heads[i][2], depth[i]))
-        return min(found, key=lambda i: depth[i])
+        if heads is None:
+            return min(found, key=lambda i: depth[i], default=None)
+        return min(found, key=lambda i: (depth[i], heads[i][2]), default=None)
 
-    picked = {}
-    for side in ("L", "R"):
-        for part in _LIMBS:
-            i = pick(part, side)
-            # keep only a part on the chain of this side's hand / foot when those exist
-            picked[(part, side)] = i
-    # A limb part must be an ancestor of that side's end bone (hand or foot) to count.
-    for side in ("L", "R"):
+    picked = {(part, side): pick(part, side) for side in "LR" for part in _LIMBS}
+    # Above a hand or foot, a limb part counts only on its chain: the topmost bone of each
+    # part (Rigify splits limbs into .001 segments; twist bones hang beside the chain).
+    for side in "LR":
         for end, chain in (("hand", ("forearm", "upperarm", "clavicle")),
                            ("foot", ("shin", "thigh"))):
             e = picked[(end, side)]
@@ -268,28 +262,30 @@ def guess(names, parents, *, heads=None, deform=None, max_joints=24):
     axial = [i for i in order if candidate(i) and info[i].part in _AXIAL]
     # Axial bones must sit above the limbs or the head: ancestors of a picked limb bone or of
     # the head bone (drops stray spine-named props and extra heads).
-    heads_found = [i for i in axial if info[i].part == "head"]
-    ends = sorted(limb_bones) + heads_found[:1]
+    head_bones = [i for i in axial if info[i].part == "head"]
+    ends = sorted(limb_bones) + head_bones[:1]
     above = set()
     for e in ends:
         above.update(_ancestors(e, par))
     # ... and the axial chain going on above them (Rigify's neck and head are spine.004-6).
     keep_axial = []
     for i in axial:
-        if i in above or i in heads_found[:1] or par[i] in keep_axial:
+        if i in above or i in head_bones[:1] or par[i] in keep_axial:
             keep_axial.append(i)
-    has_hips = any(info[i].part == "hips" for i in keep_axial)
     if not keep_axial and not limb_bones:
         return RigGuess((), None, None, None, None, None, None)
-
     joints = set(limb_bones) | set(keep_axial)
-    if not has_hips:
-        # No bone is called hips/pelvis: the lowest common ancestor of the legs is.
-        feet = [picked[("foot", s)] for s in ("L", "R")]
-        if all(f is not None for f in feet):
-            common = set(_ancestors(feet[0], par)) & set(_ancestors(feet[1], par))
-            if common:
-                joints.add(max(common, key=lambda i: depth[i]))
+
+    # Hips: on each foot's chain, the child of the feet's lowest common ancestor (the pelvis,
+    # whatever it is called): both are feature joints.
+    foot_l, foot_r = picked[("foot", "L")], picked[("foot", "R")]
+    hip_l = hip_r = None
+    if foot_l is not None and foot_r is not None:
+        try:
+            hip_l, hip_r = (names.index(h) for h in hips(names[foot_l], names[foot_r], names, par))
+            joints.update((hip_l, hip_r, par[hip_l]))
+        except SwordBlockError:
+            hip_l = hip_r = None
 
     # Chest: where the arms branch off the spine (parent chain of the clavicles / upper arms).
     centre = None
@@ -304,10 +300,10 @@ def guess(names, parents, *, heads=None, deform=None, max_joints=24):
         spine = [i for i in order if i in joints and info[i].part == "spine"]
         centre = spine[-1] if spine else None
 
-    roles = {"left_foot": picked[("foot", "L")], "right_foot": picked[("foot", "R")],
-             "hand": picked[("hand", "R")] if picked[("hand", "R")] is not None
-             else picked[("hand", "L")], "centre": centre}
-    keep = {i for i in roles.values() if i is not None}
+    hand = picked[("hand", "R")] if picked[("hand", "R")] is not None else picked[("hand", "L")]
+    keep = {i for i in (foot_l, foot_r, hand, centre, hip_l, hip_r) if i is not None}
+    if hip_l is not None:
+        keep.add(par[hip_l])
     ordered = [i for i in order if i in joints]
     while len(ordered) > max_joints:
         droppable = [i for i in ordered if info[i].part in ("spine", "neck") and i not in keep
@@ -316,21 +312,8 @@ def guess(names, parents, *, heads=None, deform=None, max_joints=24):
             break
         ordered.remove(droppable[len(droppable) // 2])
 
-    hip_l = hip_r = None
-    if roles["left_foot"] is not None and roles["right_foot"] is not None:
-        try:
-            hip_l, hip_r = hips(names[roles["left_foot"]], names[roles["right_foot"]], names,
-                                par)
-        except SwordBlockError:
-            hip_l = hip_r = None
-        for h in (hip_l, hip_r):
-            if h is not None and names.index(h) not in ordered:
-                ordered.append(names.index(h))
-        ordered = [i for i in order if i in set(ordered)]
-
     def name(i):
         return None if i is None else names[i]
 
-    return RigGuess(tuple(names[i] for i in ordered), name(roles["left_foot"]),
-                    name(roles["right_foot"]), hip_l, hip_r, name(roles["centre"]),
-                    name(roles["hand"]))
+    return RigGuess(tuple(names[i] for i in ordered), name(foot_l), name(foot_r), name(hip_l),
+                    name(hip_r), name(centre), name(hand))

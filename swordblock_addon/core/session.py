@@ -125,14 +125,15 @@ def _noise(rng, times, dims, amp, freq=(0.08, 0.5), parts=3):
     return out
 
 
-def _two_bone(root, target, l1, l2, pole):
+def _two_bone(root, target, l1, l2, pole, soft=0.92):
     """Two-bone IK: (mid joint, reached end, bend axis) for chains from ``root`` towards
-    ``target`` (N, 3); the reach is softly limited just short of straight."""
+    ``target`` (N, 3); beyond ``soft`` of the reach the reach is softly limited just short
+    of straight (so the elbow never snaps)."""
     v = target - root
     dist = np.linalg.norm(v, axis=-1, keepdims=True)
     n = v / np.maximum(dist, 1e-9)
     top = 0.998 * (l1 + l2)
-    knee = 0.92 * top
+    knee = soft * top
     d = np.where(dist > knee, knee + (top - knee) * np.tanh((dist - knee) / (top - knee)), dist)
     d = np.maximum(d, abs(l1 - l2) + 1e-3)
     b = _unit(pole - np.sum(pole * n, axis=-1, keepdims=True) * n)
@@ -167,12 +168,14 @@ class StrikeEvent:
 
 @dataclass
 class SessionInfo:
-    """What was generated: the strikes and the seed."""
+    """What was generated: the strikes, the seed, and the attacker sword's world rotation per
+    row (T, 3, 3; columns X, Y = blade, Z), which a Take's hilt and tip leave out."""
 
     seed: int
     minutes: float
     fps: float
     strikes: list = field(default_factory=list)
+    attacker_rotation: np.ndarray = None
 
     def windows(self):
         """[(start_row, stop_row)] of every strike, for ``body.strike_outcomes``."""
@@ -281,7 +284,7 @@ def _pose_body(times, char_p, char_r, rng):
         head, turn = _FEET[side + "Foot"]
         hip = ref(up)[:, :3, 3]
         knee, _, bend = _two_bone(hip, np.broadcast_to(head, hip.shape), lengths[up], lengths[leg],
-                                  np.array([0.15 * sign, -1.0, 0.0]))
+                                  np.array([0.15 * sign, -1.0, 0.0]), soft=0.995)
         place(up, orthonormal_frame(bend, knee - hip))
         place(leg, orthonormal_frame(bend, np.asarray(head) - knee))
         place(foot, np.broadcast_to(_rot(2, turn) @ rest[foot, :3, :3], (N, 3, 3)))
@@ -385,7 +388,8 @@ def generate_session(minutes, seed, fps=30.0):
     else:
         a_hilt, a_rot = (np.broadcast_to(x, (T,) + x.shape) for x in idle_pose(_CENTRE))
     a_hilt_w = _to_world(a_hilt)
-    a_dir = (_M @ a_rot)[:, :, 1]
+    a_rot = _M @ a_rot
+    a_dir = a_rot[:, :, 1]
     attacker = np.stack([a_hilt_w, a_hilt_w + BLADE * a_dir], axis=1)
     _pose_head(pose, attacker[:, 1], rng)
 
@@ -397,4 +401,4 @@ def generate_session(minutes, seed, fps=30.0):
         sword_normal=normal, attacker=attacker, frames=np.arange(1, T + 1, dtype=np.float64),
         source={"generator": "swordblock session", "seed": int(seed), "minutes": float(minutes),
                 "synthetic": True})
-    return take.validate(), SessionInfo(int(seed), float(minutes), fps, events)
+    return take.validate(), SessionInfo(int(seed), float(minutes), fps, events, a_rot)

@@ -12,10 +12,11 @@ back. No bpy.
 """
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import SwordBlockError
 from .skeleton import matrix_to_quaternion, orthonormal_frame
 
 BLADE = 0.9               # default blade length, metres
@@ -148,7 +149,18 @@ def block_point(theta, height, centre, kind="cut"):
     u, _ = cut_axes(theta)
     up, down = max(math.sin(theta), 0.0), max(-math.sin(theta), 0.0)
     radius = 0.30 + 0.18 * up + 0.10 * down - 0.08 * max(-math.cos(theta), 0.0)
-    return centre + np.array([0.0, 0.45 - 0.08 * up, height]) + radius * u
+    return centre + np.array([0.0, 0.45 - 0.08 * up + 0.15 * down, height]) + radius * u
+
+
+def body_target(theta, height, centre, kind="cut"):
+    """Where an unblocked strike's tip goes into the body (root coordinates): the chest for a
+    stab, else the head overhead, the shoulders at the sides, the thighs below."""
+    centre = np.asarray(centre, dtype=np.float64)
+    if kind == "stab":
+        return centre + np.array([0.0, 0.0, height])
+    u, _ = cut_axes(theta)
+    radius = 0.35 * max(math.sin(theta), 0.0) ** 2 + 0.40 * max(-math.sin(theta), 0.0) ** 2
+    return centre + np.array([0.0, 0.0, height]) + radius * u
 
 
 def idle_pose(centre):
@@ -171,9 +183,9 @@ def windup_pose(spec, centre):
     return hilt, cut_blade(spec.theta, spec.phi0)
 
 
-def contact_pose(spec, point, centre, blade=BLADE):
+def contact_pose(spec, point, centre, blade=BLADE, reach=None):
     """Hilt and rotation of the attacker sword when it crosses ``point`` (on the character's
-    blade) at ``spec.reach`` of its length."""
+    blade) at ``reach`` of its length (default ``spec.reach``)."""
     if spec.kind == "stab":
         w_hilt, _ = windup_pose(spec, centre)
         target = np.asarray(centre, dtype=np.float64) + np.array([0.0, 0.0, spec.height])
@@ -182,7 +194,8 @@ def contact_pose(spec, point, centre, blade=BLADE):
     else:
         rot = cut_blade(spec.theta, spec.phi_c)
         a = rot[:, 1]
-    return np.asarray(point, dtype=np.float64) - spec.reach * blade * a, rot
+    reach = spec.reach if reach is None else reach
+    return np.asarray(point, dtype=np.float64) - reach * blade * a, rot
 
 
 def bounce_pose(spec, hilt, rot):
@@ -198,14 +211,17 @@ def strike_segments(spec, start, centre, *, point=None, blade=BLADE, rest=None):
     """Segments of one strike starting (wind-up) at ``start`` seconds, root coordinates.
 
     ``point``: where a blocking blade meets it; the swing then stops there and bounces back.
-    Without it the strike is unblocked: it swings through ``block_point`` on to the body.
+    Without it the strike is unblocked: its tip swings into the body at ``body_target``.
     ``rest``: (hilt, rotation) to start from and return to (default ``idle_pose``).
     Returns (segments, contact_time or None).
     """
     rest = idle_pose(centre) if rest is None else rest
     w_hilt, w_rot = windup_pose(spec, centre)
-    aim = block_point(spec.theta, spec.height, centre, spec.kind) if point is None else point
-    c_hilt, c_rot = contact_pose(spec, aim, centre, blade)
+    if point is None:
+        aim = body_target(spec.theta, spec.height, centre, spec.kind)
+        c_hilt, c_rot = contact_pose(spec, aim, centre, blade, reach=1.0)
+    else:
+        c_hilt, c_rot = contact_pose(spec, point, centre, blade)
     m = float(minimum_jerk(CONTACT_FRACTION))
     rv = rotation_log(w_rot.T @ c_rot)
     e_hilt = w_hilt + (c_hilt - w_hilt) / m
@@ -238,14 +254,14 @@ def random_spec(rng, *, stab_share=0.15, speed=1.0):
         recovery=float(rng.uniform(0.5, 0.8)),
         phi0=math.radians(float(rng.uniform(110.0, 140.0))),
         phi_c=math.radians(float(rng.uniform(20.0, 35.0))),
-        reach=float(rng.uniform(0.78, 0.84) if stab else rng.uniform(0.55, 0.68)))
+        reach=float(rng.uniform(0.78, 0.84) if stab else rng.uniform(0.6, 0.72)))
 
 
 def random_sequence(count, seed, *, gap=(0.3, 1.2), stab_share=0.15):
     """``count`` random strikes from ``seed``: [(start seconds, StrikeSpec)], with idle gaps,
     the first after one gap."""
     if count < 1:
-        raise ValueError("count must be at least 1")
+        raise SwordBlockError("a strike sequence needs at least one strike")
     rng = np.random.default_rng(seed)
     out, t = [], 0.0
     for _ in range(count):
@@ -265,8 +281,22 @@ def sequence_path(sequence, centre, times, *, blade=BLADE):
     return evaluate(segs, times)
 
 
-def with_kind(spec, kind):
-    """``spec`` with another kind ('cut' or 'stab'), checked."""
-    if kind not in KINDS:
-        raise ValueError(f"strike kind must be one of {KINDS}, not {kind!r}")
-    return replace(spec, kind=kind)
+def world_path(sequence, root, centre, fps, *, blade=BLADE):
+    """Per-frame attacker keys of a strike sequence for a character whose root frame is
+    ``root`` (4, 4 world) and centre bone head ``centre`` (3, world): ``(offsets (N,) frames
+    from the sequence start, hilt (N, 3) world, rotation (N, 3, 3) world)``, covering the
+    sequence to the end of its last recovery."""
+    if not sequence:
+        raise SwordBlockError("no strikes to key")
+    for _, spec in sequence:
+        if spec.kind not in KINDS:
+            raise SwordBlockError(f"strike kind must be one of {', '.join(KINDS)}, not '{spec.kind}'")
+        if min(spec.duration, spec.windup, spec.recovery) <= 0:
+            raise SwordBlockError("strike duration, wind-up and recovery must be positive")
+    root = np.asarray(root, dtype=np.float64)
+    rot, origin = root[:3, :3], root[:3, 3]
+    c = rot.T @ (np.asarray(centre, dtype=np.float64) - origin)
+    end = max(start + spec.total for start, spec in sequence)
+    offsets = np.arange(int(math.ceil(end * fps)) + 1)
+    hilt, r = sequence_path(sequence, c, offsets / float(fps), blade=blade)
+    return offsets, hilt @ rot.T + origin, rot @ r

@@ -1,0 +1,228 @@
+"""Bake: a new action whose keys replay the simulation, the user's actions untouched, the
+sword in the hand, refusal of a model that does not fit (real bpy)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from swordblock_addon.core import features  # noqa: E402
+from swordblock_addon.core.errors import SwordBlockError  # noqa: E402
+from swordblock_addon.core.skeleton import quaternion_to_matrix  # noqa: E402
+
+FRAMES = 40
+
+
+class Wobble:
+    """A hand-made predictor: keeps the joint positions and turns every joint's axes a little
+    about the vertical, by an angle that depends on the joint and the attacker tip; the
+    blade points from the hand along the hand's Y axis."""
+
+    def __init__(self, layout):
+        self.layout = layout
+
+    def fits(self, layout):
+        problem = self.layout.mismatch(layout, mine="the model", theirs="the character")
+        if problem:
+            raise SwordBlockError(f"model does not fit: {problem}")
+
+    def predict(self, x, direction):
+        L, J = self.layout, self.layout.num_joints
+        x = np.asarray(x, dtype=np.float64)[0]
+        y = np.zeros(L.out_dim)
+        pos = x[L.group("inputs", "joint_pos")].reshape(J, 3)
+        rot = x[L.group("inputs", "joint_rot")].reshape(J, 2, 3)
+        tip = x[L.group("inputs", "attacker_tips")][:3]
+        angle = 0.02 * np.sin(np.arange(J) + 3 * tip[0] + direction[0])
+        c, s = np.cos(angle), np.sin(angle)
+        turn = np.zeros((J, 3, 3))
+        turn[:, 0, 0], turn[:, 0, 1], turn[:, 1, 0], turn[:, 1, 1] = c, -s, s, c
+        turn[:, 2, 2] = 1
+        rot = np.einsum("jab,jkb->jka", turn, rot)
+        y[L.group("outputs", "joint_pos")] = pos.ravel()
+        y[L.group("outputs", "joint_rot")] = rot.ravel()
+        hand = L.roles["hand"]
+        y[L.group("outputs", "sword_dir")] = rot[hand, 1]
+        y[L.group("outputs", "sword_normal")] = rot[hand, 0]
+        return y[None].astype(np.float32)
+
+
+class NaNModel(Wobble):
+    def predict(self, x, direction):
+        return np.full((1, self.layout.out_dim), np.nan, np.float32)
+
+
+def make_scene(scene, *, parented_sword=False, user_action=True):
+    """The bench character (24 joints, keyed attacker) with a user action on the armature
+    and bones in several rotation modes."""
+    from swordblock_addon.blender.bake import build_bench_scene
+    from swordblock_addon.blender.roles import read_roles
+    from swordblock_addon.blender.take import read_take
+    ob = build_bench_scene(scene, frames=FRAMES)
+    for name, mode in (("spine", 'XYZ'), ("upperarm.r", 'ZXY'), ("forearm.r", 'AXIS_ANGLE'),
+                       ("hand.r", 'YZX'), ("thigh.l", 'ZYX')):
+        ob.pose.bones[name].rotation_mode = mode
+    if user_action:
+        ob.pose.bones["spine1"].rotation_quaternion = (0.98, 0.2, 0.0, 0.0)
+        ob.pose.bones["spine1"].keyframe_insert("rotation_quaternion", frame=1)
+        ob.pose.bones["spine1"].rotation_quaternion = (0.98, -0.2, 0.0, 0.0)
+        ob.pose.bones["spine1"].keyframe_insert("rotation_quaternion", frame=FRAMES)
+        ob.pose.bones["upperarm.r"].rotation_euler = (0.3, 0.2, -0.4)
+        ob.pose.bones["upperarm.r"].keyframe_insert("rotation_euler", frame=1)
+        ob.animation_data.action.name = "UserAction"
+    sword = scene.swordblock.sword.object
+    if parented_sword:
+        world = sword.matrix_world.copy()
+        sword.parent, sword.parent_type, sword.parent_bone = ob, 'BONE', "hand.r"
+        sword.matrix_world = world
+    scene.frame_set(1)
+    take = read_take(scene, read_roles(scene), frame_start=1, frame_end=FRAMES,
+                     report=lambda *_: None)
+    return ob, features.Layout.for_take(take)
+
+
+def keys_of(action):
+    out = {}
+    for layer in action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                for fc in bag.fcurves:
+                    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+                    fc.keyframe_points.foreach_get("co", co)
+                    out[(fc.data_path, fc.array_index)] = co
+    return out
+
+
+def feature_world(ob, names):
+    mw = np.array(ob.matrix_world)
+    return np.array([mw @ np.array(ob.pose.bones[n].matrix) for n in names])
+
+
+def test_baked_keys_replay_the_simulation(scene):
+    from swordblock_addon.blender.bake import PREVIOUS_TRACK, bake
+    from swordblock_addon.blender.preview import LiveDrive
+    ob, layout = make_scene(scene)
+    user = ob.animation_data.action
+    user_keys = keys_of(user)
+    model = Wobble(layout)
+    drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES)
+    expected = drive.simulate()
+    drive.restore()
+    assert ob.animation_data.action == user
+    assert not drive.messages
+    # the start state, from Blender, for the grip check below
+    scene.frame_set(1)
+    hand0 = feature_world(ob, ["hand.r"])[0]
+    sword = scene.swordblock.sword.object
+    grip = np.linalg.solve(hand0, np.append(np.array(sword.matrix_world)[:3, 3], 1.0))
+
+    action = bake(scene, model, 1, FRAMES, report=lambda *_: None)
+    assert action != user and action.name.endswith("_SwordBlock")
+    assert ob.animation_data.action == action
+    track = ob.animation_data.nla_tracks[PREVIOUS_TRACK]
+    assert track.mute and track.strips[0].action == user
+    turned = 0.0
+    for k, frame in enumerate(range(1, FRAMES + 1)):
+        scene.frame_set(frame)
+        got = feature_world(ob, layout.joint_names)
+        np.testing.assert_allclose(got, expected[k].joints, atol=1e-4)
+        hilt = np.array(sword.matrix_world)[:3, 3]
+        np.testing.assert_allclose(hilt, expected[k].sword[0], atol=1e-4)
+        hand = got[layout.joint_names.index("hand.r")]
+        assert np.linalg.norm(hilt - (hand @ grip)[:3]) < 1e-3
+        blade = np.array(sword.matrix_world)[:3, 1]
+        d = expected[k].sword[1] - expected[k].sword[0]
+        assert np.dot(blade / np.linalg.norm(blade), d / np.linalg.norm(d)) > 1 - 1e-6
+        turned = max(turned, np.abs(got[:, :3, :3] - expected[0].joints[:, :3, :3]).max())
+    assert turned > 0.05                                  # the character did move
+    assert set(keys_of(user)) == set(user_keys)
+    for key, co in keys_of(user).items():
+        np.testing.assert_array_equal(co, user_keys[key])
+    # the bone rotation modes are the user's
+    assert ob.pose.bones["forearm.r"].rotation_mode == 'AXIS_ANGLE'
+    assert ob.pose.bones["hand.r"].rotation_mode == 'YZX'
+
+
+def test_parented_sword_stays_in_the_hand(scene):
+    from swordblock_addon.blender.bake import bake
+    ob, layout = make_scene(scene, parented_sword=True, user_action=False)
+    sword = scene.swordblock.sword.object
+    hand0 = feature_world(ob, ["hand.r"])[0]
+    grip = np.linalg.solve(hand0, np.append(np.array(sword.matrix_world)[:3, 3], 1.0))
+    action = bake(scene, Wobble(layout), 1, FRAMES, nla=True, report=lambda *_: None)
+    assert [s.target_id_type for s in action.slots] == ['OBJECT']     # no sword slot
+    assert ob.animation_data.action is None
+    assert ob.animation_data.nla_tracks["SwordBlock bake"].strips[0].action == action
+    for frame in range(1, FRAMES + 1, 3):
+        scene.frame_set(frame)
+        hand = feature_world(ob, ["hand.r"])[0]
+        assert np.linalg.norm(np.array(sword.matrix_world)[:3, 3] - (hand @ grip)[:3]) < 1e-3
+
+
+def snapshot(scene, ob):
+    bases = np.empty(len(ob.pose.bones) * 16, dtype=np.float32)
+    ob.pose.bones.foreach_get("matrix_basis", bases)
+    return (len(bpy.data.actions), ob.animation_data.action, len(ob.animation_data.nla_tracks),
+            scene.frame_current, bases.tobytes())
+
+
+def test_model_that_does_not_fit_is_refused(scene, tmp_path):
+    from swordblock_addon.blender.bake import bake, bench_model
+    ob, layout = make_scene(scene)
+    real = bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
+    scene.frame_set(7)
+    before = snapshot(scene, ob)
+    other_fps = Wobble(dataclasses.replace(layout, fps=24.0))
+    with pytest.raises(SwordBlockError, match="fps"):
+        bake(scene, other_fps, 1, FRAMES)
+    assert snapshot(scene, ob) == before
+    joints = scene.swordblock.joints
+    joints.remove([j.name for j in joints].index("toe.l"))
+    with pytest.raises(SwordBlockError, match="does not fit.*joint"):
+        bake(scene, real, 1, FRAMES)
+    assert snapshot(scene, ob) == before
+
+
+def test_nan_model_is_caught(scene):
+    from swordblock_addon.blender.bake import bake
+    ob, layout = make_scene(scene, user_action=False)
+    start = feature_world(ob, layout.joint_names)
+    messages = []
+    bake(scene, NaNModel(layout), 1, 10, report=messages.append)
+    assert "9 unsafe predictions were held" in messages[-1] and "NaN" in messages[-1]
+    scene.frame_set(10)
+    np.testing.assert_allclose(feature_world(ob, layout.joint_names), start, atol=1e-5)
+
+
+def test_euler_and_axis_angle_match_mathutils():
+    from mathutils import Euler, Matrix
+    from swordblock_addon.blender.bake import rotation_channels
+    rng = np.random.default_rng(4)
+    rot = quaternion_to_matrix(rng.normal(size=(50, 4)))
+    for mode in ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX'):
+        _, eul = rotation_channels(rot, mode)
+        for r, e in zip(rot, eul):
+            np.testing.assert_allclose(np.array(Euler(e, mode).to_matrix()), r, atol=1e-5)
+    _, aa = rotation_channels(rot, 'AXIS_ANGLE')
+    for r, (angle, *axis) in zip(rot, aa):
+        np.testing.assert_allclose(np.array(Matrix.Rotation(angle, 3, axis)), r, atol=1e-5)
+
+
+def test_cli_bake(scene, tmp_path):
+    from swordblock_addon import cli
+    from swordblock_addon.blender.bake import bench_model
+    make_scene(scene)
+    bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = tmp_path / "out.blend"
+    assert cli.main(["bake", str(blend), "--model", str(tmp_path / "m.onnx"), "--frames", "1-12",
+                     "--out", str(out)]) == 0
+    with bpy.data.libraries.load(str(out)) as (src, _):
+        names = list(src.actions)
+    assert "Bench_SwordBlock" in names and "UserAction" in names
+    assert cli.main(["bake", str(blend), "--model", str(tmp_path / "none.onnx"),
+                     "--out", str(tmp_path / "x.blend")]) == 1
+    assert not (tmp_path / "x.blend").exists()

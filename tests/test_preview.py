@@ -1,0 +1,125 @@
+"""Live preview: the playback handler (scrubbing is deterministic, key edits invalidate the
+cache, stopping restores the character) and the interactive stepping class, headless."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from test_bake import FRAMES, NaNModel, Wobble, feature_world, keys_of, make_scene  # noqa: E402
+
+
+def bases(ob):
+    out = np.empty(len(ob.pose.bones) * 16, dtype=np.float32)
+    ob.pose.bones.foreach_get("matrix_basis", out)
+    return out
+
+
+def test_scrubbing_is_deterministic(scene):
+    from swordblock_addon.blender.preview import (LiveDrive, playback_drive, start_playback,
+                                                  stop_playback)
+    ob, layout = make_scene(scene)
+    scene.frame_end = 60
+    reference = LiveDrive(scene, Wobble(layout), frame_start=1, frame_end=60)
+    expected = reference.simulate()
+    reference.restore()
+    user, user_keys = ob.animation_data.action, keys_of(ob.animation_data.action)
+    scene.frame_set(1)
+    start_bases = bases(ob)
+    start_playback(scene, Wobble(layout))
+    assert ob.animation_data.action is None            # detached while driving
+    scene.frame_set(50)
+    first = feature_world(ob, layout.joint_names)
+    scene.frame_set(20)
+    at_20 = feature_world(ob, layout.joint_names)
+    playback_drive(scene).cache[21:] = []             # 20 is cached; forget what came after
+    scene.frame_set(50)
+    second = feature_world(ob, layout.joint_names)
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_allclose(first, expected[49].joints, atol=1e-4)
+    np.testing.assert_allclose(at_20, expected[19].joints, atol=1e-4)
+    assert np.abs(first - at_20).max() > 1e-3
+    stop_playback(scene)
+    assert playback_drive(scene) is None
+    assert ob.animation_data.action == user
+    np.testing.assert_array_equal(bases(ob), start_bases)
+    for key, co in keys_of(user).items():
+        np.testing.assert_array_equal(co, user_keys[key])
+
+
+def test_editing_the_attacker_invalidates_the_cache(scene):
+    from swordblock_addon.blender.preview import LiveDrive, start_playback, stop_playback
+    ob, layout = make_scene(scene, user_action=False)
+    start_playback(scene, Wobble(layout))
+    scene.frame_set(30)
+    before = feature_world(ob, layout.joint_names)
+    attacker = scene.swordblock.attacker.object
+    fc = attacker.animation_data.action.layers[0].strips[0].channelbags[0].fcurves.find(
+        "location", index=0)
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    co[1::2] += 0.4                                     # the attacker strikes further right
+    fc.keyframe_points.foreach_set("co", co)
+    fc.update()
+    scene.frame_set(30)
+    after = feature_world(ob, layout.joint_names)
+    stop_playback(scene)
+    fresh = LiveDrive(scene, Wobble(layout), frame_start=1, frame_end=FRAMES)
+    expected = fresh.pose_at(29).joints
+    fresh.restore()
+    assert np.abs(after - before).max() > 1e-3
+    np.testing.assert_allclose(after, expected, atol=1e-4)
+
+
+def test_interactive_steps_follow_the_attacker_and_restore(scene):
+    from mathutils import Vector
+    from swordblock_addon.blender.preview import LiveDrive
+    ob, layout = make_scene(scene)
+    scene.frame_set(5)
+    before = bases(ob)
+    drive = LiveDrive(scene, Wobble(layout), frame_start=5, frame_end=5)
+    attacker = scene.swordblock.attacker.object
+    attacker.animation_data.action = None               # the user holds it by hand now
+    poses = []
+    for k in range(6):
+        attacker.location = Vector((0.4 - 0.15 * k, -1.0, 1.2))
+        bpy.context.view_layer.update()
+        hilt, tip = drive.read_attacker()
+        np.testing.assert_allclose(hilt, attacker.location, atol=1e-6)
+        assert np.linalg.norm(tip - hilt) == pytest.approx(0.9, abs=1e-6)
+        poses.append(drive.step().joints)
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(feature_world(ob, layout.joint_names), poses[-1], atol=1e-4)
+    assert np.abs(poses[-1] - poses[0]).max() > 1e-3
+    drive.restore()
+    bpy.context.view_layer.update()
+    np.testing.assert_array_equal(bases(ob), before)
+    assert ob.animation_data.action.name == "UserAction"
+
+
+def test_nan_model_holds_the_pose(scene):
+    from swordblock_addon.blender.preview import LiveDrive
+    ob, layout = make_scene(scene, user_action=False)
+    scene.frame_set(1)
+    start = feature_world(ob, layout.joint_names)
+    drive = LiveDrive(scene, NaNModel(layout), frame_start=1, frame_end=FRAMES)
+    res = drive.frame(12)
+    assert res.held and "NaN" in res.message and drive.controller.held_count == 11
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(feature_world(ob, layout.joint_names), start, atol=1e-5)
+    drive.restore()
+
+
+def test_saving_during_playback_keeps_the_user_action(scene, tmp_path):
+    from swordblock_addon.blender.preview import start_playback, stop_playback
+    ob, layout = make_scene(scene)
+    start_playback(scene, Wobble(layout))
+    scene.frame_set(15)
+    shown = feature_world(ob, layout.joint_names)
+    path = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    assert ob.animation_data.action is None                  # driving again after the save
+    np.testing.assert_allclose(feature_world(ob, layout.joint_names), shown, atol=1e-6)
+    with bpy.data.libraries.load(str(path)) as (src, _):
+        assert "UserAction" in list(src.actions)
+    stop_playback(scene)

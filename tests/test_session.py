@@ -1,0 +1,142 @@
+"""The generated sparring session: blocks, rig integrity, determinism, and its Blender build."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swordblock_addon.core import session
+from swordblock_addon.core.body import Body, inside_body, strike_outcomes
+from swordblock_addon.core.errors import SwordBlockError
+
+
+@pytest.fixture(scope="module")
+def generated():
+    return session.generate_session(1.0, 7)
+
+
+def _segment_distance_dense(p0, p1, q0, q1, n=201):
+    """Second method for the blade distance: sample both segments densely."""
+    s = np.linspace(0.0, 1.0, n)
+    a = p0 + s[:, None] * (p1 - p0)
+    b = q0 + s[:, None] * (q1 - q0)
+    return np.min(np.linalg.norm(a[:, None] - b[None], axis=-1))
+
+
+def test_rig_is_a_24_joint_humanoid():
+    names, parents, rest, lengths = session.rig()
+    assert len(names) == 24 and len(set(names)) == 24
+    assert all(-1 <= p < j for j, p in enumerate(parents))
+    heads = rest[:, :3, 3]
+    tails = heads + rest[:, :3, 1] * lengths[:, None]
+    assert 1.7 < tails[:, 2].max() < 1.8 and tails[:, 2].min() == pytest.approx(0.02)
+    for m in rest:  # proper rotations
+        assert np.allclose(m[:3, :3].T @ m[:3, :3], np.eye(3), atol=1e-12)
+        assert np.linalg.det(m[:3, :3]) == pytest.approx(1.0)
+    roles = session.role_indices()
+    # facing -Y: the right hip is at -X, so the root frame's x (left -> right hip) is -X
+    assert heads[roles["right_hip"], 0] < 0 < heads[roles["left_hip"], 0]
+    assert names[roles["hand"]] == "RightHand"
+
+
+def test_blocks_before_the_tip_reaches_the_body(generated):
+    take, info = generated
+    outcomes = strike_outcomes(take, info.windows())
+    assert len(outcomes) >= 15
+    blocked = [o[0] for o in outcomes]
+    assert np.mean(blocked) >= 0.98
+    # at each contact row the blades really touch (checked by dense sampling)
+    for ev in info.strikes:
+        (h, t), (ah, at) = take.sword[ev.contact_row], take.attacker[ev.contact_row]
+        assert _segment_distance_dense(h, t, ah, at) < 0.01
+    # strikes come from all around the circle, and some are stabs
+    cuts = [ev.theta for ev in info.strikes if ev.kind == "cut"]
+    quadrants = {int(th // (math.pi / 2)) for th in cuts}
+    assert quadrants == {0, 1, 2, 3}
+
+
+def test_unblocked_tip_would_hit(generated):
+    """Without the character's sword the same strikes would land: the attacker tip, carried
+    on along its swing, enters the body; so the blocks are what keeps it out."""
+    take, info = generated
+    body = Body.for_take(take)
+    ev = info.strikes[0]
+    seg = body.segments(take)[ev.contact_row:ev.contact_row + 1]
+    centre = take.joints[ev.contact_row, take.roles["centre"], :3, 3]
+    assert inside_body(centre[None], seg, body)[0]
+    assert not inside_body((centre + [0.0, -1.0, 0.0])[None], seg, body)[0]
+
+
+def test_no_bone_stretched_no_nan_feet_planted(generated):
+    take, _ = generated
+    assert all(np.isfinite(a).all() for a in (take.joints, take.sword, take.attacker))
+    heads = take.joints[:, :, :3, 3]
+    child = np.arange(1, take.num_joints)
+    d = np.linalg.norm(heads[:, child] - heads[:, take.parents[child]], axis=-1)
+    assert np.abs(d - d[0]).max() < 1e-6
+    rot = take.joints[:, :, :3, :3]
+    assert np.abs(np.swapaxes(rot, -1, -2) @ rot - np.eye(3)).max() < 1e-9
+    for role in ("left_foot", "right_foot"):
+        foot = heads[:, take.roles[role]]
+        assert np.abs(foot - foot[0]).max() < 1e-6
+    # the sword stays in the hand: hilt fixed in the hand's frame
+    hand = take.joints[:, take.roles["hand"]]
+    local = np.einsum("tji,tj->ti", hand[:, :3, :3], take.sword[:, 0] - hand[:, :3, 3])
+    assert np.abs(local - local[0]).max() < 1e-9
+    assert np.allclose(np.linalg.norm(take.sword[:, 1] - take.sword[:, 0], axis=1), 0.9)
+
+
+def test_same_seed_same_data():
+    a, ia = session.generate_session(0.3, 11)
+    b, ib = session.generate_session(0.3, 11)
+    c, _ = session.generate_session(0.3, 12)
+    for key in ("joints", "sword", "sword_normal", "attacker"):
+        assert np.array_equal(getattr(a, key), getattr(b, key))
+    assert ia.strikes == ib.strikes
+    assert not np.allclose(a.attacker, c.attacker)
+
+
+def test_bad_length():
+    with pytest.raises(SwordBlockError, match="positive"):
+        session.generate_session(0.0, 1)
+
+
+def test_build_reproduces_the_take(scene):
+    from swordblock_addon.blender.roles import read_roles
+    from swordblock_addon.blender.session import build_session
+    from swordblock_addon.blender.take import read_take
+
+    take, info = session.generate_session(0.25, 3)
+    arm = build_session(take, scene, info=info, report=lambda *a: None)
+    for j, bone in enumerate(arm.data.bones):
+        assert np.abs(np.array(bone.matrix_local) - take.rest[j]).max() < 1e-5
+    assert scene.render.fps == 30 and scene.frame_start == 1
+    assert scene.frame_end == take.num_frames
+    back = read_take(scene, read_roles(scene), method="frame_set")
+    order = [back.joint_names.index(n) for n in take.joint_names]
+    assert np.abs(back.joints[:, order] - take.joints).max() < 1e-4
+    assert np.abs(back.sword - take.sword).max() < 1e-4
+    assert np.abs(back.attacker - take.attacker).max() < 1e-4
+    # the attacker keeps its generated roll too
+    scene.frame_set(40)
+    rot = np.array(scene.swordblock.attacker.object.matrix_world)[:3, :3]
+    assert np.abs(rot - info.attacker_rotation[39]).max() < 1e-4
+
+
+def test_cli_sample_and_bench(addon, tmp_path, capsys):
+    import bpy
+    from swordblock_addon import cli
+
+    out, data = tmp_path / "s.blend", tmp_path / "s.npz"
+    assert cli.main(["sample", "--minutes", "0.1", "--seed", "2", "--out", str(out),
+                     "--dataset", str(data)]) == 0
+    assert out.is_file() and data.is_file()
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    s = bpy.context.scene.swordblock
+    assert s.armature is not None and s.hand == "RightHand" and len(s.joints) == 24
+    capsys.readouterr()
+    assert cli.main(["bench", "sample", "--json", "--repeat", "1"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["sample_frames_per_s"] > 0
+    bpy.ops.wm.read_homefile(use_empty=True)

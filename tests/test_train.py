@@ -1,0 +1,136 @@
+"""The trainer: time-block split, learning, repeatability, checkpoints, resume, cancel, report."""
+
+import dataclasses
+import glob
+import json
+import os
+
+import numpy as np
+import pytest
+
+from swordblock_addon.core.dataset import Dataset
+from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.model import Model
+from swordblock_addon.core.network import mlp_hidden_for
+from swordblock_addon.core.train import (TrainConfig, Trainer, checkpoint_path,
+                                         time_block_split)
+
+
+def small_dataset(minutes=1.5):
+    """A Dataset of a short generated sparring session."""
+    from swordblock_addon.core.session import generate_session
+    take, _ = generate_session(minutes, 0, 30.0)
+    return Dataset.from_takes([take], report=lambda *a: None)
+
+
+SMALL = TrainConfig(hidden=48, sets=4, epochs=6, batch=64, block=100, lr=2e-3, dropout=0.1)
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return small_dataset()
+
+
+def test_time_block_split_keeps_blocks_whole_with_gaps():
+    take = np.repeat([0, 1], 1000)
+    row = np.concatenate([np.arange(6, 1006), np.arange(6, 1006)])
+    train, val = time_block_split(take, row, block=100, every=7, gap=8)
+    assert len(np.intersect1d(train, val)) == 0
+    # Validation is whole blocks of 100 rows, counted over both takes: blocks 3, 10 and 17 are
+    # take 0's block 3 and take 1's blocks 0 and 7.
+    blocks = [(300, 400), (1000, 1100), (1700, 1800)]
+    np.testing.assert_array_equal(np.sort(val), np.concatenate([np.arange(*b) for b in blocks]))
+    # Training keeps 8 rows clear on both sides of each validation block (within its take).
+    for lo, hi in blocks:
+        assert not np.any((train >= lo - 8) & (train < hi + 8) & (take[train] == take[lo]))
+    assert len(train) == 2000 - 300 - 5 * 8
+
+
+def test_training_beats_predicting_the_mean(ds, tmp_path):
+    out = tmp_path / "m.onnx"
+    final = Trainer(ds, out, SMALL).run()
+    assert final["best_val_loss"] < 0.25 * final["mean_predictor_val_loss"]
+    model = Model.load(out)
+    assert model.arch == "direction" and model.sets == 4
+    # The exported best model reproduces the reported validation loss.
+    tr = Trainer(ds, tmp_path / "probe.onnx", SMALL)
+    idx = tr.val_idx
+    pred = model.predict(ds.X[idx], ds.direction[idx])
+    loss = np.mean(((pred - ds.Y[idx]) / ds.y_std) ** 2)
+    assert loss == pytest.approx(final["best_val_loss"], rel=1e-3)
+    report = json.loads((tmp_path / "m.report.json").read_text())
+    groups = report["figures"]["val_groups"]
+    assert set(groups) == {g[0] for g in ds.layout.outputs}
+    assert (tmp_path / "m.loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not os.path.exists(checkpoint_path(out))
+    assert not glob.glob(str(tmp_path / ".*tmp*"))
+
+
+def test_mlp_trains_through_the_same_trainer(ds, tmp_path):
+    # The baseline of the small direction network: the width that matches its parameters.
+    width = mlp_hidden_for(ds.layout.in_dim, ds.layout.out_dim, SMALL.hidden, SMALL.sets)
+    tr = Trainer(ds, tmp_path / "mlp.onnx", dataclasses.replace(SMALL, arch="mlp", hidden=width))
+    direction_net = Trainer(ds, tmp_path / "d.onnx", SMALL).net
+    assert abs(tr.net.num_parameters() / direction_net.num_parameters() - 1) < 0.01
+    final = tr.run()
+    assert final["best_val_loss"] < 0.5 * final["mean_predictor_val_loss"]
+    assert Model.load(tmp_path / "mlp.onnx").arch == "mlp"
+
+
+def test_same_seed_same_run(ds, tmp_path):
+    cfg = dataclasses.replace(SMALL, epochs=2)
+    a = Trainer(ds, tmp_path / "a.onnx", cfg).run()
+    b = Trainer(ds, tmp_path / "b.onnx", cfg).run()
+    assert a["best_val_loss"] == b["best_val_loss"]
+    c = Trainer(ds, tmp_path / "c.onnx", dataclasses.replace(cfg, seed=1)).run()
+    assert c["best_val_loss"] != a["best_val_loss"]
+
+
+def test_resume_continues_exactly(ds, tmp_path):
+    cfg = dataclasses.replace(SMALL, epochs=4, patience=10)
+    straight = Trainer(ds, tmp_path / "s.onnx", cfg)
+    straight.run()
+    broken = Trainer(ds, tmp_path / "r.onnx", cfg)
+    broken.step()
+    broken.step()                     # then "crash": the trainer is dropped mid-run
+    assert os.path.exists(checkpoint_path(tmp_path / "r.onnx"))
+    del broken
+    resumed = Trainer(ds, tmp_path / "r.onnx", cfg, resume=True)
+    resumed.run()
+    assert [h["val_loss"] for h in resumed.history] == [h["val_loss"] for h in straight.history]
+    with pytest.raises(SwordBlockError, match="no checkpoint"):
+        Trainer(ds, tmp_path / "r.onnx", cfg, resume=True)
+    broken = Trainer(ds, tmp_path / "x.onnx", cfg)
+    broken.step()
+    with pytest.raises(SwordBlockError, match="another network"):
+        Trainer(ds, tmp_path / "x.onnx", dataclasses.replace(cfg, hidden=32), resume=True)
+
+
+def test_cancel_keeps_the_best_model(ds, tmp_path):
+    out = tmp_path / "c.onnx"
+    records = []
+    tr = Trainer(ds, out, dataclasses.replace(SMALL, epochs=50), emit=records.append)
+    first = tr.step()
+    tr.cancel()
+    assert tr.step() is None and tr.cancelled
+    model = Model.load(out)
+    assert model.meta["training"]["epoch"] == 1
+    assert model.meta["training"]["val_loss"] == pytest.approx(first["val_loss"])
+    assert records[-1]["done"] and records[-1]["cancelled"]
+    assert os.path.exists(checkpoint_path(out))          # kept for --resume
+    assert not glob.glob(str(tmp_path / ".*tmp*"))
+
+
+def test_progress_records(ds, tmp_path):
+    records = []
+    Trainer(ds, tmp_path / "p.onnx", dataclasses.replace(SMALL, epochs=2), emit=records.append).run()
+    first = records[0]
+    assert set(first) >= {"epoch", "train_loss", "val_loss", "samples_per_s", "eta_s"}
+    assert first["epoch"] == 1 and first["eta_s"] > 0 and records[1]["eta_s"] == 0
+    json.dumps(records)
+    assert records[-1]["done"] is True and not records[-1]["cancelled"]
+
+
+def test_refuses_a_non_onnx_name(ds, tmp_path):
+    with pytest.raises(SwordBlockError, match=r"\.onnx"):
+        Trainer(ds, tmp_path / "m.bin", SMALL)
