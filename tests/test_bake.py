@@ -226,3 +226,22 @@ def test_cli_bake(scene, tmp_path):
     assert cli.main(["bake", str(blend), "--model", str(tmp_path / "none.onnx"),
                      "--out", str(tmp_path / "x.blend")]) == 1
     assert not (tmp_path / "x.blend").exists()
+
+
+def test_scene_at_twice_the_model_rate(scene):
+    from swordblock_addon.blender.bake import bake
+    from swordblock_addon.blender.preview import LiveDrive
+    ob, layout = make_scene(scene, user_action=False)
+    scene.render.fps = 60                                  # the model runs at 30: every 2nd frame
+    model = Wobble(layout)
+    drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES)
+    expected = drive.simulate()
+    drive.restore()
+    assert len(expected) == FRAMES // 2 and drive.index(7) == 3
+    bake(scene, model, 1, FRAMES, report=lambda *_: None)
+    fc = ob.animation_data.action.layers[0].strips[0].channelbags[0].fcurves[0]
+    assert [k.co[0] for k in fc.keyframe_points][:3] == [1.0, 3.0, 5.0]
+    for k in (0, 5, len(expected) - 1):
+        scene.frame_set(1 + 2 * k)
+        np.testing.assert_allclose(feature_world(ob, layout.joint_names), expected[k].joints,
+                                   atol=1e-4)

@@ -52,9 +52,13 @@ def test_demo_evaluation_report(demo_dir):
         assert fig["rollout_joint_pos_cm"] > 0 and np.isfinite(fig["rollout_joint_pos_cm"])
     assert Model.load(demo_dir / "model_mlp.onnx").arch == "mlp"
     test = report["test_sequence"]
-    sequence = ev.test_sequence()
-    assert test["strikes"] == len(sequence) and test["stabs"] == 2
-    assert test["strikes_by_direction"] == [1] * 8      # one cut from each direction
+    sequence = ev.demo_strikes()
+    assert len(sequence) == 20                         # 2 rounds of 8 cuts and 2 stabs
+    assert test["strikes"] == 20 and test["stabs"] == 4
+    assert test["strikes_by_direction"] == [2] * 8      # two cuts from each direction
+    assert len(test["moments"]) == 20
+    core = report["test_sequence_core"]
+    assert core["strikes"] == 20 and core["strikes_by_direction"] == [2] * 8
     assert 0.0 <= test["block_rate"] <= 1.0
     robust = report["robustness"]
     assert robust["finite"] and robust["max_bone_stretch_m"] < 1e-4
@@ -86,6 +90,8 @@ def test_demo_blend_opens_with_baked_action_and_attacker_keys(demo_dir, scene):
 def test_evaluate_operator_shows_the_summary(demo_dir, scene):
     import bpy
 
+    panel = bpy.types.SWORDBLOCK_PT_evaluate
+    assert panel.bl_parent_id == "SWORDBLOCK_PT_main" and panel.bl_category == "SwordBlock"
     props = scene.swordblock_evaluate
     assert not bpy.ops.swordblock.evaluate.poll()
     props.model_path = str(demo_dir / "model.onnx")

@@ -6,7 +6,6 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon import cli
 from swordblock_addon.core import evaluate as ev
 from swordblock_addon.core import features, skeleton
 from swordblock_addon.core.dataset import Dataset
@@ -162,3 +161,39 @@ def test_robustness_short_run():
     assert not off["ok"] and "from guard" in off["problems"][0]
     assert off["guard_distance_cm"] == pytest.approx(10.0, abs=1e-3)
     assert off["max_bone_stretch_m"] < 1e-9
+
+
+def test_model_that_does_not_fit_is_refused():
+    from swordblock_addon.core.errors import SwordBlockError
+    model = Oracle(small_take())
+    with pytest.raises(SwordBlockError, match="fps differ"):
+        ev.evaluate(model, None, takes=[small_take(fps=60.0)], report=lambda m: None)
+    with pytest.raises(SwordBlockError, match="give a dataset or takes"):
+        ev.evaluate(model, None, report=lambda m: None)
+
+
+def test_sequence_block_rate_of_stabs_against_a_blade_in_front_or_aside():
+    from swordblock_addon.core.strikes import StrikeSpec
+    stabs = [(0.5, StrikeSpec(kind="stab", duration=0.5, reach=0.8)),
+             (3.0, StrikeSpec(kind="stab", height=-0.1, duration=0.4, reach=0.8))]
+    # the character never moves (the still oracle); its blade is across the front or aside
+    front = still_take(T=20, sword=[[-0.4, 0.45, 1.35], [0.4, 0.45, 1.35]])
+    aside = still_take(T=20, sword=[[1.5, 0.0, 1.0], [1.5, 0.0, 1.9]])
+    got_front = ev.sequence_block_rate(Oracle(front), front, stabs)
+    got_aside = ev.sequence_block_rate(Oracle(aside), aside, stabs)
+    assert got_front["stabs"] == got_front["strikes"] == 2
+    assert got_front["block_rate"] == 1.0 and got_aside["block_rate"] == 0.0
+
+
+def test_bundled_model_blocks_the_demo_strikes():
+    """The issue's bar for the bundled model (skipped until assets/model.onnx exists)."""
+    import os
+    from swordblock_addon.core.model import Model, bundled_model_path
+    from swordblock_addon.core.session import generate_session
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model yet (swordblock_addon/assets/model.onnx)")
+    guard, _ = generate_session(0.2, 0)
+    rates = ev.sequence_block_rate(Model.load(bundled_model_path()), guard, ev.demo_strikes())
+    assert rates["strikes"] == 20
+    assert rates["block_rate"] >= 0.95, rates
+    assert min(rates["block_rate_by_direction"]) >= 0.85, rates

@@ -214,9 +214,6 @@ def test_export_needs_npz_path(scene, tmp_path):
 
 
 def test_cli_on_mocap_synthesizes_the_attacker(scene, bandai_bvh, tmp_path, capsys):
-    from swordblock_addon.blender import strikes
-    if not hasattr(strikes, "synthesize_attacker"):
-        pytest.skip("blender/strikes.py has no synthesize_attacker yet")
     out = tmp_path / "bandai.npz"
     assert cli.main(["export", str(bandai_bvh), "--out", str(out), "--hand", "Hand_L"]) == 0
     assert "frames sampled at 30 fps" in capsys.readouterr().out

@@ -54,7 +54,7 @@ def test_onnxruntime_equals_numpy(arch, layout, tmp_path):
     onnx.checker.check_model(onnx.load(str(path)))
     model = Model.load(path)
     rng = np.random.default_rng(1)
-    n = 200
+    n = 1100          # more than one onnxruntime chunk (model.PREDICT_CHUNK)
     x = (rng.normal(size=(n, layout.in_dim)) * net.x_std + net.x_mean).astype(np.float32)
     d = _directions(rng, n)
     expect = net.predict(x, d)

@@ -30,12 +30,20 @@ def test_scrubbing_is_deterministic(scene):
     assert ob.animation_data.action is None            # detached while driving
     scene.frame_set(50)
     first = feature_world(ob, layout.joint_names)
+    drive = playback_drive(scene)
+    assert len(drive.cache) == 50
     scene.frame_set(20)
     at_20 = feature_world(ob, layout.joint_names)
-    playback_drive(scene).cache[21:] = []             # 20 is cached; forget what came after
+    assert len(drive.cache) == 50                       # scrubbing back kept the cache
     scene.frame_set(50)
-    second = feature_world(ob, layout.joint_names)
-    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(feature_world(ob, layout.joint_names), first)
+    # simulated again from the start frame, the poses are the same
+    drive.reset()
+    scene.frame_set(20)
+    assert len(drive.cache) == 20
+    np.testing.assert_array_equal(feature_world(ob, layout.joint_names), at_20)
+    scene.frame_set(50)
+    np.testing.assert_array_equal(feature_world(ob, layout.joint_names), first)
     np.testing.assert_allclose(first, expected[49].joints, atol=1e-4)
     np.testing.assert_allclose(at_20, expected[19].joints, atol=1e-4)
     assert np.abs(first - at_20).max() > 1e-3
@@ -119,7 +127,31 @@ def test_saving_during_playback_keeps_the_user_action(scene, tmp_path):
     path = tmp_path / "saved.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
     assert ob.animation_data.action is None                  # driving again after the save
+    bpy.context.view_layer.update()
     np.testing.assert_allclose(feature_world(ob, layout.joint_names), shown, atol=1e-6)
     with bpy.data.libraries.load(str(path)) as (src, _):
         assert "UserAction" in list(src.actions)
     stop_playback(scene)
+
+
+def test_bone_attacker_is_read_from_its_pose(scene):
+    from swordblock_addon.blender.preview import LiveDrive
+    ob, layout = make_scene(scene, user_action=False)
+    foe = bpy.data.objects.new("Foe", bpy.data.armatures.new("Foe"))
+    scene.collection.objects.link(foe)
+    bpy.context.view_layer.objects.active = foe
+    bpy.ops.object.mode_set(mode='EDIT')
+    eb = foe.data.edit_bones.new("blade")
+    eb.head, eb.tail = (0.3, -1.0, 1.2), (0.3, -1.0, 2.1)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    s = scene.swordblock.attacker
+    s.kind, s.object, s.bone, s.length = 'BONE', foe, "blade", 0.0
+    foe.pose.bones["blade"].rotation_quaternion = (0.9, 0.3, 0.0, 0.1)
+    bpy.context.view_layer.update()
+    drive = LiveDrive(scene, Wobble(layout), frame_start=1, frame_end=1)
+    pb = foe.pose.bones["blade"]
+    hilt, tip = drive.read_attacker()
+    np.testing.assert_allclose(hilt, foe.matrix_world @ pb.head, atol=1e-6)
+    np.testing.assert_allclose(tip, foe.matrix_world @ pb.tail, atol=1e-6)
+    assert not drive.step().held
+    drive.restore()

@@ -140,3 +140,14 @@ def test_cli_sample_and_bench(addon, tmp_path, capsys):
     figures = json.loads(capsys.readouterr().out)
     assert figures["sample_frames_per_s"] > 0
     bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def test_strike_windows_found_from_the_motion(generated):
+    from swordblock_addon.core.body import strike_windows
+    take, info = generated
+    found = strike_windows(take)
+    assert len(found) == len(info.strikes)
+    for (start, stop), ev in zip(found, info.strikes):
+        assert start <= ev.contact_row < stop
+    blocked = [o[0] for o in strike_outcomes(take, found)]
+    assert np.mean(blocked) >= 0.98

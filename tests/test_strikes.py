@@ -176,3 +176,17 @@ def test_cli_strikes(session_scene, tmp_path):
     frames = _keys(fc)[:, 0]
     assert frames[0] == 1 and scene.frame_end >= frames[-1]
     assert cli.main(["strikes", str(tmp_path / "missing.blend"), "--out", str(out)]) == 1
+
+
+def test_operators_key_the_attacker(session_scene):
+    import bpy
+    scene = session_scene
+    scene.frame_set(50)
+    p = scene.swordblock_strikes
+    p.kind, p.direction, p.count, p.seed = 'stab', 0.0, 2, 1
+    assert bpy.ops.swordblock.add_strike() == {'FINISHED'}
+    fc = _curves(scene.swordblock.attacker.object)[0]
+    assert 50 in _keys(fc)[:, 0]
+    scene.frame_set(200)
+    assert bpy.ops.swordblock.strike_sequence() == {'FINISHED'}
+    assert _keys(fc)[:, 0].max() > 200

@@ -199,10 +199,15 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, report=pr
         drive.restore()
     frames = drive.frames
     action = bpy.data.actions.new(f"{drive.arm.name}_SwordBlock")
-    arm_slot = _key_armature(action, drive, poses, frames)
+    try:
+        arm_slot = _key_armature(action, drive, poses, frames)
+        sword_slot = _key_sword(action, drive, poses, frames) if drive.sword_obj else None
+    except Exception:
+        bpy.data.actions.remove(action)         # nothing half-written
+        raise
     _assign(drive.arm, action, arm_slot, frames[0], nla)
-    if drive.sword_obj is not None:
-        _assign(drive.sword_obj, action, _key_sword(action, drive, poses, frames), frames[0], nla)
+    if sword_slot is not None:
+        _assign(drive.sword_obj, action, sword_slot, frames[0], nla)
     scene.frame_set(current, subframe=sub)
     held = len(drive.messages)
     report(f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
@@ -219,7 +224,8 @@ class SWORDBLOCK_OT_bake(bpy.types.Operator):
     bl_label = "Bake Blocks"
     bl_options = {'REGISTER', 'UNDO'}
 
-    frame_start: IntProperty(name="Start", description="First frame (0 with End 0: the scene range)")
+    frame_start: IntProperty(name="Start",
+                             description="First frame (End not after Start: the scene range)")
     frame_end: IntProperty(name="End", description="Last frame")
     nla: BoolProperty(name="To NLA strip", description="Put the bake in an NLA strip")
 

@@ -13,35 +13,31 @@ model.loss.png: the training report), model_mlp.onnx (+ its report), dataset.npz
 evaluation.json, evaluation_directions.png, contact_sheet.png.
 """
 
+import dataclasses
 import json
 import math
 import os
-import sys
 import tempfile
 import time
-from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 from mathutils import Matrix, Vector
 
 from ..core import evaluate as core_evaluate
 from ..core import features, metrics
 from ..core import session as core_session
-from ..core import strikes as core_strikes
 from ..core.body import strike_outcomes
 from ..core.dataset import Dataset
 from ..core.errors import SwordBlockError
 from ..core.files import atomic_path, write_text
 from ..core.model import Model
-from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
 from ..core.train import Trainer, TrainConfig
 
 CLASSES = ()
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class DemoSettings:
     """How big the demo is: session minutes, training overrides, robustness minutes."""
 
@@ -88,42 +84,6 @@ def train_model(dataset, path, config, *, label, report=_progress):
 
 
 # ------------------------------------------------------------------ the scene
-
-
-def _key(bag, path, group, frames, values):
-    """Bulk keys: one F-curve per column of ``values`` (N, k) at ``frames`` (N,)."""
-    co = np.empty((len(frames), 2), dtype=np.float32)
-    co[:, 0] = frames
-    for index in range(values.shape[1]):
-        fc = bag.fcurves.new(path, index=index, group_name=group)
-        fc.keyframe_points.add(len(frames))
-        co[:, 1] = values[:, index]
-        fc.keyframe_points.foreach_set("co", co.ravel())
-        fc.update()
-
-
-def key_test_strikes(scene, attacker, root, centre, sequence, *, frame_start=1):
-    """Key the attacker sword object with ``sequence`` ([(start s, StrikeSpec)], unblocked
-    core/strikes paths) from ``frame_start``, one key per frame, in a new action; ``root``
-    (4, 4) the character's root frame, ``centre`` its centre joint in root coordinates.
-    Returns the last keyed frame."""
-    fps = scene.render.fps / scene.render.fps_base
-    end = max(t + spec.total for t, spec in sequence) + 0.5
-    frames = np.arange(int(math.ceil(end * fps)) + 1)
-    hilt, rot = core_strikes.sequence_path(sequence, centre, frames / fps)
-    world_hilt = hilt @ root[:3, :3].T + root[:3, 3]
-    world_rot = root[:3, :3] @ rot
-    action = bpy.data.actions.new("SwordBlock test strikes")
-    slot = action.slots.new(id_type='OBJECT', name=attacker.name)
-    anim = attacker.animation_data_create()
-    anim.action, anim.action_slot = action, slot
-    bag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
-    attacker.rotation_mode = 'QUATERNION'
-    keyed = frames + frame_start
-    _key(bag, "location", "Object Transforms", keyed, world_hilt)
-    _key(bag, "rotation_quaternion", "Object Transforms", keyed,
-         continuous_quaternions(matrix_to_quaternion(world_rot), axis=0))
-    return int(keyed[-1])
 
 
 def _box(name, half, length, colour):
@@ -232,12 +192,11 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
     frame)."""
     from .bake import bake
     from .session import build_session
+    from .strikes import key_sequence
 
     build_session(guard, scene, name="SwordBlock", report=lambda *a: None)
     root = features.root_frames(guard)[0]
-    centre = (guard.joints[0, guard.roles["centre"], :3, 3] - root[:3, 3]) @ root[:3, :3]
-    end = key_test_strikes(scene, scene.swordblock.attacker.object, root, centre, sequence,
-                           frame_start=scene.frame_start)
+    _first, end = key_sequence(scene, sequence, scene.frame_start, report=lambda *a: None)
     scene.frame_end = end
     add_body(scene, scene.swordblock.armature, guard)
     report(f"scene: {len(sequence)} test strikes keyed, frames {scene.frame_start}-{end}; baking")
@@ -245,13 +204,15 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
     return root, end
 
 
-def test_block_rate(scene):
-    """Read the baked scene back (blender/take) and find its strikes and their outcomes."""
+def test_block_rate(scene, guard):
+    """Read the baked scene back (blender/take) and find its strikes (around the guard pose's
+    root and centre, whatever the character does) and their outcomes."""
     from .roles import read_roles
     from .take import read_take
 
     take = read_take(scene, read_roles(scene), report=lambda *a: None)
-    found = metrics.detect_strikes(take)
+    found = metrics.detect_strikes(take, root=features.root_frames(guard)[0],
+                                   centre=guard.joints[0, guard.roles["centre"], :3, 3])
     outcomes = strike_outcomes(take, [(s["start"], s["stop"]) for s in found])
     rates = metrics.block_rates([s["theta"] for s in found], [o[0] for o in outcomes],
                                 [s["stab"] for s in found])
@@ -272,13 +233,16 @@ def save_blend(path):
 
 def cli_demo(args):
     """``demo --out DIR [--quick] [--seed S]``: the whole pipeline; see the module doc."""
+    return run_demo(args.out, QUICK if args.quick else FULL, seed=int(args.seed))
+
+
+def run_demo(out, settings, *, seed=0):
+    """The demo with ``settings`` (QUICK, FULL or another DemoSettings) into folder ``out``."""
     started = time.perf_counter()
-    out = os.path.abspath(args.out)
+    out = os.path.abspath(out)
     if os.path.exists(out) and not os.path.isdir(out):
         raise SwordBlockError(f"--out {out} is a file, not a folder")
     os.makedirs(out, exist_ok=True)
-    settings = QUICK if args.quick else FULL
-    seed = int(args.seed)
 
     take, info = core_session.generate_session(settings.minutes, seed)
     _progress(f"generated a {settings.minutes:g}-minute sparring session (seed {seed}): "
@@ -305,12 +269,15 @@ def cli_demo(args):
     _ensure_registered()
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
-    sequence = core_evaluate.test_sequence()
-    root, _end = build_demo_scene(scene, take.slice(0, GUARD_ROWS), models["direction"],
-                                  sequence)
+    sequence = core_evaluate.demo_strikes()
+    guard = take.slice(0, GUARD_ROWS)
+    root, _end = build_demo_scene(scene, guard, models["direction"], sequence)
     scene.swordblock_preview.model_path = os.path.join(out, "model.onnx")
-    rates, moments = test_block_rate(scene)
+    rates, moments = test_block_rate(scene, guard)
     _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
+    core_rates = core_evaluate.sequence_block_rate(models["direction"], take, sequence)
+    _progress(f"test sequence without Blender (core controller): {core_rates['block_rate']:.0%} "
+              f"of {core_rates['strikes']} strikes blocked")
 
     setup_render(scene, root)
     scene.swordblock.sword.object.color = COLOURS["sword"]
@@ -325,9 +292,10 @@ def cli_demo(args):
     save_blend(os.path.join(out, "demo.blend"))
     _progress("saved demo.blend")
 
-    report = {"format": "swordblock-demo", "quick": bool(args.quick), "seed": seed,
-              "session_minutes": settings.minutes, "comparison": comparison,
-              "robustness": robust, "test_sequence": {**rates, "moments": moments}}
+    report = {"format": "swordblock-demo", "settings": dataclasses.asdict(settings),
+              "seed": seed, "comparison": comparison,
+              "robustness": robust, "test_sequence": {**rates, "moments": moments},
+              "test_sequence_core": core_rates}
     metrics.polar_plot({"test sequence": rates["block_rate_by_direction"],
                         **comparison["table"]["block_rate_by_direction"]},
                        os.path.join(out, "evaluation_directions.png"))

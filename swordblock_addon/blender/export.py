@@ -133,12 +133,7 @@ def mocap_scene(path, *, hand=None, report=print):
         if hand not in {j.name for j in scene.swordblock.joints}:
             scene.swordblock.joints.add().name = hand
     roles.add_sword_to_hand(scene, report=report)
-    synthesize = getattr(strikes, "synthesize_attacker", None)
-    if synthesize is None:
-        raise SwordBlockError(
-            f"{pathlib.Path(path).name} has no attacker sword and this build cannot synthesize "
-            "one; key an attacker sword in a .blend and export that instead")
-    synthesize(scene, report=report)
+    strikes.synthesize_attacker(scene, report=report)
     return scene
 
 

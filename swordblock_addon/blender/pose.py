@@ -93,6 +93,7 @@ class PoseWriter:
         changed them)."""
         basis = _get_matrices(self.object.pose.bones, "matrix_basis")
         self.basis = basis
+        self._buffer = np.ascontiguousarray(basis.transpose(0, 2, 1), dtype=np.float32)
         offsets = skeleton.rest_offsets(self.rest, self.parents)
         is_feature = np.zeros(len(self.names), dtype=bool)
         is_feature[self.feature] = True
@@ -136,9 +137,8 @@ class PoseWriter:
     def write(self, matrices):
         """Pose the armature so that the feature bones' armature-space matrices are
         ``matrices`` (J, 4, 4); all bones in one ``foreach_set``."""
-        full = self.all_bases(matrices)
-        self.object.pose.bones.foreach_set(
-            "matrix_basis", full.transpose(0, 2, 1).astype(np.float32).ravel())
+        self._buffer[self.feature] = np.swapaxes(self.bases(matrices), -1, -2)
+        self.object.pose.bones.foreach_set("matrix_basis", self._buffer.ravel())
         self.object.update_tag()    # foreach_set does not tag the depsgraph itself
 
     def write_world(self, world):

@@ -37,8 +37,9 @@ def _matrix(m):
     return np.array(m, dtype=np.float64)
 
 
-def _channelbag_keys(id_data):
-    """Bytes of every key of ``id_data``'s assigned action slot (for change detection)."""
+def _channelbag_keys(id_data, bones=None):
+    """Bytes of every key of ``id_data``'s assigned action slot (for change detection);
+    with ``bones``, of its pose-bone channels only those of these bones."""
     anim = getattr(id_data, "animation_data", None)
     if anim is None or anim.action is None or anim.action_slot is None:
         return b""
@@ -46,11 +47,17 @@ def _channelbag_keys(id_data):
     bag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
     if bag is None:
         return b""
+    prefixes = None if bones is None else tuple(
+        f'pose.bones["{bpy.utils.escape_identifier(b)}"]' for b in bones)
     out = []
     for fc in bag.fcurves:
+        path = fc.data_path
+        if prefixes is not None and path.startswith("pose.bones[") \
+                and not path.startswith(prefixes):
+            continue
         co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
         fc.keyframe_points.foreach_get("co", co)
-        out.append(f"{fc.data_path}[{fc.array_index}]{fc.mute}".encode())
+        out.append(f"{path}[{fc.array_index}]{fc.mute}".encode())
         out.append(co.tobytes())
     return b"".join(out)
 
@@ -133,6 +140,11 @@ class LiveDrive:
         self.frames = take.frames[:max(count, 1)]
         self.attacker = take.attacker[:len(self.frames)]
         self.arm = scene.objects[roles.armature]
+        constrained = [n for n in roles.joints
+                       if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
+        if constrained:
+            report(f"SwordBlock: constraints on {', '.join(constrained[:4])} act on top of the "
+                   "driven pose")
         self.arm_world = _matrix(self.arm.matrix_world)
         self._arm_inv = np.linalg.inv(self.arm_world)
         self._take0 = take.slice(0, 1)
@@ -176,12 +188,20 @@ class LiveDrive:
             self.rigid, self.sword_obj = False, obj
 
     def _hash_attacker(self):
-        att = self.scene.objects[self.roles.attacker.object]
+        """A digest of what moves the attacker sword: the keys of it and its parents (of a
+        bone sword: of the bone and its ancestors), or the transform of any that is not
+        animated (an animated one's changes every frame)."""
         h = hashlib.blake2b(digest_size=16)
-        h.update(_channelbag_keys(att))
-        h.update(np.array(att.matrix_basis, dtype=np.float64).tobytes())
-        if att.parent is not None:
-            h.update(np.array(att.parent.matrix_world, dtype=np.float64).tobytes())
+        role = self.roles.attacker
+        obj = self.scene.objects[role.object]
+        bones = None
+        if role.kind == 'BONE':
+            bone = obj.data.bones[role.bone]
+            bones = [bone.name] + [b.name for b in bone.parent_recursive]
+        while obj is not None:
+            keys = _channelbag_keys(obj, bones)
+            h.update(keys or np.array(obj.matrix_basis, dtype=np.float64).tobytes())
+            obj, bones = obj.parent, None
         return h.digest()
 
     # ------------------------------------------------------------------ stepping
@@ -237,11 +257,16 @@ class LiveDrive:
                 self.sword_matrix(result.sword, result.sword_normal).tolist())
 
     def sword_matrix(self, sword, normal):
-        """World matrix (4, 4) of the free sword object for a hilt/tip and flat normal: the
-        object's start matrix turned as the blade turned (its scale kept)."""
-        f1 = orthonormal_frame(normal, sword[1] - sword[0])
+        """World matrix (4, 4) of the free sword object for a hilt/tip and a flat normal
+        perpendicular to the blade (as the controller gives them): the object's start matrix
+        turned as the blade turned (its scale kept)."""
+        b = (sword[1] - sword[0]) / max(np.linalg.norm(sword[1] - sword[0]), 1e-12)
+        n = normal
+        frame = np.array([[n[0], b[0], n[1] * b[2] - n[2] * b[1]],
+                          [n[1], b[1], n[2] * b[0] - n[0] * b[2]],
+                          [n[2], b[2], n[0] * b[1] - n[1] * b[0]]])
         out = np.eye(4)
-        out[:3, :3] = f1 @ self._sword_turn
+        out[:3, :3] = frame @ self._sword_turn
         out[:3, 3] = sword[0]
         return out
 
@@ -481,10 +506,13 @@ class SWORDBLOCK_PT_preview(bpy.types.Panel):
         row.prop(scene.swordblock_preview, "model_path", text="Model")
         if os.path.isfile(bundled_model_path()):
             row.operator(SWORDBLOCK_OT_use_bundled_model.bl_idname, text="", icon='PACKAGE')
-        running = playback_drive(scene) is not None
+        drive = playback_drive(scene)
+        running = drive is not None
         layout.operator(SWORDBLOCK_OT_preview_playback.bl_idname, depress=running,
                         text="Stop Playback Preview" if running else "Playback Preview",
                         icon='PAUSE' if running else 'PLAY')
+        if running and drive.messages:
+            layout.label(text=f"{len(drive.messages)} unsafe predictions held", icon='ERROR')
         layout.operator(SWORDBLOCK_OT_preview_interactive.bl_idname, icon='HAND')
         layout.operator("swordblock.bake", icon='ACTION')
 

@@ -180,6 +180,50 @@ def strike_sequence(scene, count, seed, frame=None, *, report=print):
     return key_sequence(scene, core_strikes.random_sequence(count, seed), frame, report=report)
 
 
+# ---------------------------------------------------------------- attack synthesis
+
+def block_markers(scene):
+    """Frames of the scene's timeline markers named 'block' (any case), sorted."""
+    return sorted(m.frame for m in scene.timeline_markers if m.name.strip().lower() == "block")
+
+
+def synthesize_attacker(scene, roles=None, report=print):
+    """Key an attacker sword for defender-only mocap: its strikes meet the character's blade
+    at each block (timeline markers named 'block' when there are any, else the blade's fast
+    moves that settle). Creates and assigns an attacker sword object if none is set. Returns
+    the attacker object; SwordBlockError when no block is found (nothing is changed then)."""
+    from ..core import synthesis
+    from .roles import add_attacker_sword
+    from .take import read_take
+
+    created = None
+    if scene.swordblock.attacker.object is None:
+        created = add_attacker_sword(scene, report=lambda *a: None)
+    try:
+        roles = read_roles(scene) if roles is None or created is not None else roles
+        obj = _attacker_object(roles)
+        take = read_take(scene, roles, fps=scene_fps(scene), report=lambda *a: None)
+        marks = [int(np.argmin(np.abs(take.frames - f))) for f in block_markers(scene)]
+        rows = synthesis.detect_blocks(take.sword, take.fps, markers=marks)
+        if not rows:
+            raise SwordBlockError(
+                f"No blocks found in the character sword's motion of '{roles.armature}': add "
+                "timeline markers named 'block' at the frames where the blade meets a strike")
+        hilt, rot, used = synthesis.synthesize(take, rows, blade=roles.attacker.length)
+    except Exception:
+        if created is not None:
+            scene.swordblock.attacker.object = None
+            bpy.data.objects.remove(created)
+        raise
+    world = np.zeros((len(hilt), 4, 4))
+    scale = np.array(obj.matrix_world.to_scale())
+    world[:, :3, :3], world[:, :3, 3], world[:, 3, 3] = rot * scale, hilt, 1.0
+    key_object(obj, take.frames, world)
+    source = "markers" if marks else "the sword's motion"
+    report({'INFO'}, f"Synthesised {len(used)} strike(s) on '{obj.name}' at blocks from {source}")
+    return obj
+
+
 # ---------------------------------------------------------------- UI
 
 class SWORDBLOCK_PG_strikes(bpy.types.PropertyGroup):

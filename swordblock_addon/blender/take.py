@@ -92,79 +92,88 @@ def _evaluate_fcurves(fcurves, frames):
 
     Constant, linear and Bezier keys with constant extrapolation are evaluated in numpy, all
     curves at once; other curves (modifiers, easing modes, linear extrapolation) go through
-    ``FCurve.evaluate``. Interpolation modes and handles are read only where a sample falls
-    between two keys (reading keys is the slow part).
+    ``FCurve.evaluate``. Interpolation modes and handles are read only for curves with a
+    sample between two keys (reading keys is the slow part).
     """
     frames = np.asarray(frames, dtype=np.float64)
     out = np.empty((len(fcurves), len(frames)))
-    fast, cos, lefts, rights, interps = [], [], [], [], []
     lo, hi = frames.min(), frames.max()
+    fast, cos = [], []
     for c, fc in enumerate(fcurves):
-        keys = fc.keyframe_points
-        n = len(keys)
+        n = len(fc.keyframe_points)
         co = np.empty(2 * n, dtype=np.float32)
-        keys.foreach_get("co", co)
+        fc.keyframe_points.foreach_get("co", co)
         co = co.reshape(n, 2).astype(np.float64)
-        if n == 0 or fc.modifiers or (fc.extrapolation != 'CONSTANT'
-                                      and not co[0, 0] <= lo <= hi <= co[-1, 0]):
+        if n and not fc.modifiers and (fc.extrapolation == 'CONSTANT'
+                                       or co[0, 0] <= lo <= hi <= co[-1, 0]):
+            fast.append(c)
+            cos.append(co)
+        else:
             out[c] = [fc.evaluate(f) for f in frames]
-            continue
-        at = np.searchsorted(co[:, 0], frames)
-        on_key = np.abs(co[np.minimum(at, n - 1), 0] - frames) < _KEY_EPS
-        on_key |= np.abs(co[np.maximum(at - 1, 0), 0] - frames) < _KEY_EPS
-        outside = (frames < co[0, 0]) | (frames > co[-1, 0])
-        ip = np.zeros(n, dtype=np.int32)
-        hl = hr = co
-        if not np.all(on_key | outside):
-            keys.foreach_get("interpolation", ip)
-            if np.any(ip[:-1] > 2):
-                out[c] = [fc.evaluate(f) for f in frames]
-                continue
-            if np.any(ip[:-1] == 2):
-                hl = np.empty(2 * n, dtype=np.float32)
-                hr = np.empty(2 * n, dtype=np.float32)
-                keys.foreach_get("handle_left", hl)
-                keys.foreach_get("handle_right", hr)
-                hl = hl.reshape(n, 2).astype(np.float64)
-                hr = hr.reshape(n, 2).astype(np.float64)
-        fast.append(c)
-        cos.append(co)
-        lefts.append(hl)
-        rights.append(hr)
-        interps.append(ip)
-    if fast:
-        out[fast] = _evaluate_keys(frames, [len(co) for co in cos], np.concatenate(cos),
-                                   np.concatenate(lefts), np.concatenate(rights),
-                                   np.concatenate(interps))
+    if not fast:
+        return out
+    keys = _Keys(frames, cos)
+    interp = np.zeros(len(keys.x), dtype=np.int32)
+    left, right = keys.co.copy(), keys.co.copy()
+    between = keys.between.any(axis=1)
+    for k in np.flatnonzero(between):
+        fc, span = fcurves[fast[k]], slice(keys.first[k], keys.last[k] + 1)
+        n = len(cos[k])
+        ip = np.empty(n, dtype=np.int32)
+        fc.keyframe_points.foreach_get("interpolation", ip)
+        interp[span] = ip
+        if np.any(ip[:-1] > 2):                     # easing modes: Blender evaluates these
+            interp[span] = 0
+            out[fast[k]] = [fc.evaluate(f) for f in frames]
+            keys.between[k] = False
+        elif np.any(ip[:-1] == 2):
+            for name, dest in (("handle_left", left), ("handle_right", right)):
+                buf = np.empty(2 * n, dtype=np.float32)
+                fc.keyframe_points.foreach_get(name, buf)
+                dest[span] = buf.reshape(n, 2)
+    simple = [k for k in range(len(fast)) if not (between[k] and not keys.between[k].any())]
+    values = keys.values(interp, left, right)
+    out[[fast[k] for k in simple]] = values[simple]
     return out
 
 
-def _evaluate_keys(frames, counts, co, left, right, interp):
-    """(C, S) values of C key lists (concatenated, ``counts`` keys each) at the frames."""
-    counts = np.asarray(counts)
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    last = first + counts - 1
-    span = co[:, 0].max() - co[:, 0].min() + np.ptp(frames) + 10.0
-    shift = np.repeat(np.arange(len(counts)) * span, counts)
-    keys_x = co[:, 0] + shift                       # one sorted axis for all curves
-    query = frames[None, :] + (np.arange(len(counts)) * span)[:, None]
-    i = np.searchsorted(keys_x, query, side='right') - 1
-    i = np.clip(i, first[:, None], last[:, None])
-    j = np.minimum(i + 1, last[:, None])
-    x0, x1 = keys_x[i], keys_x[j]
-    y0, y1 = co[i, 1], co[j, 1]
-    value = y0.copy()                               # before the first key, at a key, constant
-    on_next = np.abs(query - x1) < _KEY_EPS
-    value[on_next] = y1[on_next]
-    between = (query > x0 + _KEY_EPS) & (query < x1 - _KEY_EPS) & (j > i)
-    linear = between & (interp[i] == 1)
-    t = (query[linear] - x0[linear]) / (x1[linear] - x0[linear])
-    value[linear] = y0[linear] + t * (y1[linear] - y0[linear])
-    bez = between & (interp[i] == 2)
-    if np.any(bez):
-        value[bez] = _bezier(query[bez] - shift[i[bez]], co[i[bez]], right[i[bez]],
-                             left[j[bez]], co[j[bez]])
-    return value
+class _Keys:
+    """C key lists (``cos``: (n_c, 2) frame/value) located against S sample frames at once:
+    for each curve and sample, the key at or before it (``i``) and the one after (``j``)."""
+
+    def __init__(self, frames, cos):
+        counts = np.array([len(co) for co in cos])
+        self.first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        self.last = self.first + counts - 1
+        self.co = np.concatenate(cos)
+        span = self.co[:, 0].max() - self.co[:, 0].min() + np.ptp(frames) + 10.0
+        self.shift = np.repeat(np.arange(len(cos)) * span, counts)
+        self.x = self.co[:, 0] + self.shift         # one sorted axis for all curves
+        self.query = frames[None, :] + (np.arange(len(cos)) * span)[:, None]
+        i = np.searchsorted(self.x, self.query, side='right') - 1
+        self.i = np.clip(i, self.first[:, None], self.last[:, None])
+        self.j = np.minimum(self.i + 1, self.last[:, None])
+        self.between = ((self.query > self.x[self.i] + _KEY_EPS)
+                        & (self.query < self.x[self.j] - _KEY_EPS) & (self.j > self.i))
+
+    def values(self, interp, left, right):
+        """(C, S) values for per-key interpolation codes (0 constant, 1 linear, 2 Bezier)
+        and handles."""
+        i, j, query = self.i, self.j, self.query
+        x0, x1 = self.x[i], self.x[j]
+        y0, y1 = self.co[i, 1], self.co[j, 1]
+        value = y0.copy()                           # before the first key, on a key, constant
+        on_next = np.abs(query - x1) < _KEY_EPS
+        value[on_next] = y1[on_next]
+        linear = self.between & (interp[i] == 1)
+        t = (query[linear] - x0[linear]) / (x1[linear] - x0[linear])
+        value[linear] = y0[linear] + t * (y1[linear] - y0[linear])
+        bez = self.between & (interp[i] == 2)
+        if np.any(bez):
+            ib, jb = i[bez], j[bez]
+            value[bez] = _bezier(query[bez] - self.shift[ib], self.co[ib], right[ib],
+                                 left[jb], self.co[jb])
+        return value
 
 
 def _bezier(x, v1, v2, v3, v4):
@@ -208,42 +217,42 @@ _CHANNELS = {"location": 3, "rotation_quaternion": 4, "rotation_euler": 3,
 
 
 def _rotation(mode, quat, euler, axis_angle):
-    """(..., 3, 3) rotation matrices of each element's own rotation mode (a list, one per
-    element of the second to last axis of the channel arrays)."""
-    out = np.empty(quat.shape[:-1] + (3, 3))
+    """(..., N, 3, 3) rotation matrices from channel arrays (..., N, k), each of the N
+    elements in its own rotation mode (``mode``: a list of N Blender mode names)."""
+    q = np.array(quat, dtype=np.float64)
     modes = np.asarray(mode)
     for m in set(mode):
-        sel = modes == m
         if m == 'QUATERNION':
-            out[..., sel, :, :] = quaternion_to_matrix(quat[..., sel, :])
-        elif m == 'AXIS_ANGLE':
+            continue
+        sel = modes == m
+        if m == 'AXIS_ANGLE':
             aa = axis_angle[..., sel, :]
-            axis = aa[..., 1:]
-            norm = np.linalg.norm(axis, axis=-1, keepdims=True)
-            ok = norm[..., 0] > 1e-12
-            axis = np.where(ok[..., None], axis / np.where(norm > 0, norm, 1.0), 0.0)
-            half = np.where(ok, aa[..., 0] * 0.5, 0.0)[..., None]
-            out[..., sel, :, :] = quaternion_to_matrix(
-                np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1))
-        else:
+            norm = np.linalg.norm(aa[..., 1:], axis=-1, keepdims=True)
+            ok = norm > 1e-12
+            half = 0.5 * aa[..., :1] * ok
+            axis = np.where(ok, aa[..., 1:] / np.where(ok, norm, 1.0), 0.0)
+            q[..., sel, :] = np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+        else:                                       # 'XYZ': X first, so q = qz * qy * qx
             e = euler[..., sel, :]
-            rot = np.broadcast_to(np.eye(3), e.shape[:-1] + (3, 3))
-            for axis in m:                          # 'XYZ': X first, so R = Rz @ Ry @ Rx
-                rot = _axis_rotation("XYZ".index(axis), e[..., "XYZ".index(axis)]) @ rot
-            out[..., sel, :, :] = rot
-    return out
+            out = None
+            for axis in m:
+                k = "XYZ".index(axis)
+                half = 0.5 * e[..., k]
+                step = np.zeros(half.shape + (4,))
+                step[..., 0], step[..., 1 + k] = np.cos(half), np.sin(half)
+                out = step if out is None else _quat_mul(step, out)
+            q[..., sel, :] = out
+    return quaternion_to_matrix(q)
 
 
-def _axis_rotation(axis, angle):
-    c, s = np.cos(angle), np.sin(angle)
-    m = np.zeros(angle.shape + (3, 3))
-    a, b = [(1, 2), (2, 0), (0, 1)][axis]
-    m[..., axis, axis] = 1.0
-    m[..., a, a] = c
-    m[..., b, b] = c
-    m[..., a, b] = -s
-    m[..., b, a] = s
-    return m
+def _quat_mul(a, b):
+    """Hamilton products a * b of (..., 4) quaternions (w, x, y, z)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
 
 
 def _basis(channels, modes):

@@ -134,3 +134,24 @@ def strike_outcomes(take, strikes, *, contact=CONTACT, body=None):
         blocked = c_row is not None and (h_row is None or c_row < h_row)
         out.append((bool(blocked), c_row, h_row))
     return out
+
+
+def strike_windows(take, *, engage=1.0, pad=0.8, merge=0.3):
+    """Strike windows ``[(start_row, stop_row)]`` of a take without strike events: runs of
+    rows whose attacker tip is within ``engage`` metres of the centre bone head (runs less
+    than ``merge`` seconds apart joined), widened by ``pad`` seconds before (the wind-up)
+    but not into the previous window."""
+    centre = take.joints[:, int(take.roles["centre"]), :3, 3]
+    near = np.linalg.norm(take.attacker[:, 1] - centre, axis=1) < engage
+    edges = np.diff(np.concatenate([[0], near.astype(np.int8), [0]]))
+    runs = []
+    for start, stop in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        if runs and start - runs[-1][1] < merge * take.fps:
+            runs[-1][1] = int(stop)
+        else:
+            runs.append([int(start), int(stop)])
+    widen = int(round(pad * take.fps))
+    out = []
+    for start, stop in runs:
+        out.append((max(0, start - widen, out[-1][1] if out else 0), stop))
+    return out

@@ -111,8 +111,8 @@ class Controller:
         for j, p in enumerate(self.parents):
             if p >= 0:
                 self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
-        self._levels = self._fk_levels()
         self._roots = self.parents < 0
+        self._root_of, self._ancestry = self._chains()
         heads = joints[:, :3, 3]
         self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
         self.max_step = max_heights_per_s * self.height / layout.fps
@@ -148,11 +148,19 @@ class Controller:
                    prev_joints=take.joints[row - 1], sword_history=take.sword[hist, 1],
                    attacker_history=take.attacker[hist, 1], **kwargs)
 
-    def _fk_levels(self):
-        depth = np.zeros(len(self.parents), dtype=int)
+    def _chains(self):
+        """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
+        j up to its root: a joint's position is its root's plus the sum of the offsets along
+        its chain, each turned by its parent's matrix (forward kinematics in one product)."""
+        J = len(self.parents)
+        root_of = np.arange(J)
+        ancestry = np.zeros((J, J))
         for j, p in enumerate(self.parents):
-            depth[j] = depth[p] + 1 if p >= 0 else 0
-        return [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)]
+            if p >= 0:
+                root_of[j] = root_of[p]
+                ancestry[j] = ancestry[p]
+                ancestry[j, j] = 1.0
+        return root_of, ancestry
 
     # ------------------------------------------------------------------ stepping
 
@@ -193,9 +201,9 @@ class Controller:
         joints[:, 3, 3] = 1.0
         roots = self._roots
         joints[roots, :3, 3] = o + d["pos"][roots] @ R.T
-        for level in self._levels:
-            parent = joints[self.parents[level]]
-            joints[level, :3, 3] = (parent @ self.offsets[level][..., None])[..., :3, 0]
+        turned = np.einsum("jab,jb->ja", joints[np.maximum(self.parents, 0), :3, :3],
+                           self.offsets[:, :3])                     # 0 for roots (0 offset)
+        joints[:, :3, 3] = joints[self._root_of, :3, 3] + self._ancestry @ turned
         hand = joints[self.hand]
         hilt = (hand @ self.grip)[:3]
         if self.rigid_sword:
@@ -210,7 +218,6 @@ class Controller:
         attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
         attacker_seg = np.array([attacker_hilt, attacker_tip], dtype=np.float64)
         self.attacker_tips[-1] = attacker_seg[1]
-        message = ""
         x, theta = self._input(attacker_seg)
         message = self._check_input(x)
         if not message:

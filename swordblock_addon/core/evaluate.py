@@ -20,7 +20,7 @@ from . import metrics, strikes
 from .body import strike_outcomes
 from .controller import Controller
 from .errors import SwordBlockError
-from .features import HISTORY, root_frames
+from .features import HISTORY, Layout, root_frames
 from .files import write_text
 
 FORMAT = "swordblock-evaluation"
@@ -118,6 +118,10 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=print):
         if not takes:
             raise SwordBlockError("the dataset has no held-out frames to evaluate on (it is "
                                   "too short for a validation block)")
+    for take in takes:
+        problem = layout.mismatch(Layout.for_take(take), "the model", f"take '{take.name}'")
+        if problem:
+            raise SwordBlockError(f"the model does not fit take '{take.name}': {problem}")
     parts = []
     for i, take in enumerate(takes):
         report(f"evaluate: segment {i + 1}/{len(takes)}: take '{take.name}', "
@@ -178,18 +182,53 @@ def strike_track(sequence, centre, times):
     return np.stack([hilt, hilt + strikes.BLADE * rot[:, :, 1]], axis=1)
 
 
-def test_sequence(*, stabs=2, duration=0.55, gap=0.9, start=0.5):
-    """The demo's test strikes: cuts from the 8 directions (0, 45, ..., 315 degrees: right,
-    up-right, overhead, ...) then ``stabs`` stabs, as [(start s, core/strikes StrikeSpec)]
-    with ``gap`` seconds between strikes."""
-    specs = [strikes.StrikeSpec(kind="cut", theta=k * math.pi / 4, duration=duration)
-             for k in range(8)]
-    specs += [strikes.StrikeSpec(kind="stab", duration=duration, reach=0.8)] * stabs
+def demo_strikes(*, rounds=2, stabs=2, gap=0.9, start=0.5):
+    """The demo's test strikes: ``rounds`` rounds of cuts from the 8 directions (0, 45, ...,
+    315 degrees: right, up-right, overhead, ...) each followed by ``stabs`` stabs, as
+    [(start s, core/strikes StrikeSpec)] with ``gap`` seconds between strikes. Round r aims
+    10 cm lower and swings faster than round r-1 (0.55 s, then 0.45 s, ...)."""
+    specs = []
+    for r in range(rounds):
+        height, duration = -0.1 * r, max(0.55 - 0.1 * r, 0.3)
+        specs += [strikes.StrikeSpec(kind="cut", theta=k * math.pi / 4, height=height,
+                                     duration=duration) for k in range(8)]
+        specs += [strikes.StrikeSpec(kind="stab", height=height, duration=duration,
+                                     reach=0.8)] * stabs
     out, t = [], start
     for spec in specs:
         out.append((t, spec))
         t += spec.total + gap
     return out
+
+
+def _driven(take, row, run, attacker):
+    """A Take of rows 0..steps: the recorded pose at ``row`` of ``take`` then the rollout
+    ``run`` (Controller.run's dict), with the attacker sword ``attacker`` (steps, 2, 3)."""
+    first = take.slice(row, row + 1)
+    steps = len(run["joints"])
+    return dataclasses.replace(
+        first, joints=np.concatenate([first.joints, run["joints"]]),
+        sword=np.concatenate([first.sword, run["sword"]]),
+        sword_normal=np.concatenate([first.sword_normal, run["sword_normal"]]),
+        attacker=np.concatenate([attacker, attacker[-1:]]),
+        armature=np.repeat(first.armature, steps + 1, 0),
+        frames=np.arange(steps + 1, dtype=np.float64))
+
+
+def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1]):
+    """Block rates (``metrics.block_rates``) of ``model`` driven from the pose at ``row`` of
+    ``take`` (a guard) against a strike ``sequence`` [(start s, StrikeSpec)] keyed as
+    core/strikes' unblocked paths: what a bake of the same strikes gives, without Blender."""
+    root = root_frames(take.slice(row, row + 1))[0]
+    centre = take.joints[row, take.roles["centre"], :3, 3]
+    blade = float(np.linalg.norm(take.attacker[row, 1] - take.attacker[row, 0]))
+    _, hilt, rot = strikes.world_path(sequence, root, centre, take.fps, blade=blade)
+    attacker = np.stack([hilt, hilt + blade * rot[:, :, 1]], axis=1)
+    run = rollout(model, take, row, len(attacker), attacker)
+    driven = _driven(take, row, run, attacker)
+    found = metrics.detect_strikes(driven, root=root, centre=centre)
+    blocked = [o[0] for o in strike_outcomes(driven, [(s["start"], s["stop"]) for s in found])]
+    return metrics.block_rates([s["theta"] for s in found], blocked, [s["stab"] for s in found])
 
 
 def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=print):
@@ -225,13 +264,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=pri
     settled = np.flatnonzero(guard[end_row:] < GUARD_CM)
     windows = [(int(t * fps), min(int(math.ceil((t + spec.total) * fps)) + 1, steps + 1))
                for t, spec, _ in sequence]
-    moved = dataclasses.replace(
-        take.slice(row, row + 1), joints=joints, sword=np.concatenate([take.sword[row:row + 1],
-                                                                       run["sword"]]),
-        attacker=np.concatenate([attacker, attacker[-1:]]), armature=np.repeat(
-            take.armature[row:row + 1], steps + 1, 0), sword_normal=np.concatenate(
-            [take.sword_normal[row:row + 1], run["sword_normal"]]),
-        frames=np.arange(steps + 1, dtype=np.float64))
+    moved = _driven(take, row, run, attacker)
     blocked = [o[0] for o in strike_outcomes(moved, windows)]
     fig = {"minutes": float(minutes), "seed": int(seed), "steps": steps,
            "strikes": len(sequence),
@@ -321,6 +354,8 @@ def format_summary(fig):
     per = ", ".join(f"{int(d)}deg {f(r, '{:.0%}')} ({n})" for d, r, n in zip(
         fig["direction_bin_degrees"], fig["block_rate_by_direction"], fig["strikes_by_direction"]))
     lines.append(f"  by direction: {per}")
+    if fig.get("stabs"):
+        lines.append(f"  stabs: {f(fig['block_rate_stab'], '{:.0%}')} of {fig['stabs']}")
     for key, label, fmt in TABLE[1:]:
         lines.append(f"{label}: {f(fig.get(key), fmt)}")
     lines.append(f"jitter of the mocap (m/s^2): {f(fig['jitter_mocap'], '{:.2f}')}")

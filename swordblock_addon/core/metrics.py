@@ -99,21 +99,25 @@ def block_rates(theta, blocked, stab=None, bins=DIRECTION_BINS):
     }
 
 
-def detect_strikes(take, *, near=0.9, far=1.2, stab_offset=0.3):
-    """Strikes of a recorded take, found from its attacker tip's motion around the centre
-    joint: each excursion of the tip from farther than ``far`` to nearer than ``near``
-    metres and back out (or to the end of the take) is one strike.
+def detect_strikes(take, *, root=None, centre=None, near=0.9, far=1.2, stab_offset=0.3):
+    """Strikes of a take, found from its attacker tip's motion around the centre joint: each
+    excursion of the tip from farther than ``far`` to nearer than ``near`` metres and back
+    out (or to the end of the take) is one strike.
 
+    ``root`` (4, 4) and ``centre`` (3,) world: a fixed root frame and centre to measure from
+    (default: each row's own, from the take's joints).
     Returns a list of dicts {"start", "stop" (rows, stop exclusive), "theta" (strike
     direction, radians, where the tip first comes nearer than ``near``), "stab" (the tip
     came straight at the centre: less than ``stab_offset`` off the forward axis then)}.
     """
-    root = root_frames(take)
-    centre = take.joints[:, take.roles["centre"], :3, 3]
+    T = take.num_frames
+    root = root_frames(take) if root is None else np.broadcast_to(root, (T, 4, 4))
+    if centre is None:
+        centre = take.joints[:, take.roles["centre"], :3, 3]
     local = to_root_dirs(root, (np.asarray(take.attacker[:, 1], np.float64) - centre)[:, None])[:, 0]
     d = np.linalg.norm(local, axis=-1)
     out, start, enter, last_far = [], None, None, None
-    for t in range(take.num_frames):
+    for t in range(T):
         if d[t] > far:
             if start is not None:
                 out.append((start, t + 1, enter))
@@ -122,7 +126,7 @@ def detect_strikes(take, *, near=0.9, far=1.2, stab_offset=0.3):
         elif d[t] < near and start is None and last_far is not None:
             start, enter = last_far, t
     if start is not None:
-        out.append((start, take.num_frames, enter))
+        out.append((start, T, enter))
     return [{"start": int(a), "stop": int(b),
              "theta": float(strike_direction(local[e])),
              "stab": bool(np.hypot(local[e, 0], local[e, 2]) < stab_offset)} for a, b, e in out]

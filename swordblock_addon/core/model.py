@@ -9,6 +9,8 @@ from . import features
 from .errors import SwordBlockError
 from .onnx_export import DIRECTION, FORMAT, FORMAT_VERSION, INPUT, OUTPUT
 
+PREDICT_CHUNK = 1024  # rows per onnxruntime call: the graph holds (rows, K * hidden) blocks
+
 
 def bundled_model_path():
     """The model shipped with the extension (``swordblock_addon/assets/model.onnx``): inside
@@ -86,7 +88,13 @@ class Model:
         """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,)."""
         x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
         d = np.ascontiguousarray(direction, dtype=np.float32).reshape(-1)
-        return self._session.run(None, {INPUT: x, DIRECTION: d})[0]
+        if len(x) != len(d):
+            raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
+        if len(x) <= PREDICT_CHUNK:
+            return self._session.run(None, {INPUT: x, DIRECTION: d})[0]
+        return np.concatenate([self._session.run(None, {INPUT: x[s:s + PREDICT_CHUNK],
+                                                        DIRECTION: d[s:s + PREDICT_CHUNK]})[0]
+                               for s in range(0, len(x), PREDICT_CHUNK)])
 
     def fits(self, layout):
         """None if this model can drive a character of ``layout``; else SwordBlockError naming

@@ -18,7 +18,7 @@ is then x = -X, y = -Y. Everything is planned in that root frame:
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,9 +63,10 @@ ROLES = {"left_foot": "LeftFoot", "right_foot": "RightFoot", "left_hip": "LeftUp
          "right_hip": "RightUpLeg", "centre": "Spine3", "hand": "RightHand"}
 _J = {name: j for j, name in enumerate(JOINT_NAMES)}
 
-# The sword in the right hand: hilt in the fist, blade along the thumb (-X of the hand at
-# rest), flat normal = the sword's X axis (the hand's Z), edge towards the knuckles.
-GRIP = np.array([0.0, 0.06, -0.025])
+# The sword in the right hand: hilt (crossguard) just past the fist on the thumb side, blade
+# along the thumb (-X of the hand at rest), flat normal = the sword's X axis (the hand's Z),
+# edge towards the knuckles.
+GRIP = np.array([-0.05, 0.06, -0.025])
 GRIP_ROTATION = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 # root frame (planned) -> world: x = -X, y = -Y, origin between the planted ankles
@@ -233,7 +234,7 @@ def _schedule(T, fps, rng):
         contact_row = int(math.ceil((t + spec.windup + CONTACT_FRACTION * spec.duration) * fps))
         t_contact = contact_row / fps
         duration = (t_contact - t - spec.windup) / CONTACT_FRACTION
-        spec = type(spec)(**{**spec.__dict__, "duration": duration})
+        spec = replace(spec, duration=duration)
         arrive = t_contact - rng.uniform(0.06, 0.12)
         release = t_contact + rng.uniform(0.12, 0.25)
         back = release + rng.uniform(0.45, 0.7)
@@ -293,7 +294,8 @@ def _pose_body(times, char_p, char_r, rng):
     sword_w = _M @ char_r
     hand_rot = sword_w @ GRIP_ROTATION.T
     wrist_goal = _to_world(hilt) - hand_rot @ GRIP
-    for side, pole in (("Right", np.array([-0.5, 0.5, -1.0])), ("Left", np.array([0.5, 0.4, -1.0]))):
+    poles = {"Right": np.array([-0.5, 0.5, -1.0]), "Left": np.array([0.5, 0.4, -1.0])}
+    for side, pole in poles.items():
         sh, arm, fore, hand = (_J[side + n] for n in ("Shoulder", "Arm", "ForeArm", "Hand"))
         place_basis(sh, np.eye(3))
         root = ref(arm)[:, :3, 3]
@@ -352,7 +354,8 @@ def generate_session(minutes, seed, fps=30.0):
         raise SwordBlockError("a session needs a positive length in minutes and a positive fps")
     T = int(round(minutes * 60.0 * fps))
     if T < MIN_FRAMES:
-        raise SwordBlockError(f"{minutes:g} minutes at {fps:g} fps is fewer than {MIN_FRAMES} frames")
+        raise SwordBlockError(
+            f"{minutes:g} minutes at {fps:g} fps is fewer than {MIN_FRAMES} frames")
     rng = np.random.default_rng(seed)
     times = np.arange(T) / fps
     plan = _schedule(T, fps, rng)
@@ -364,8 +367,10 @@ def generate_session(minutes, seed, fps=30.0):
     segs = [Segment(0.0, 1e-3, vec(guard), vec(guard), guard.rot, guard.rot)]
     for p in plan:
         b = p["block"]
-        segs.append(Segment(p["react"], p["arrive"] - p["react"], vec(guard), vec(b), guard.rot, b.rot))
-        segs.append(Segment(p["release"], p["back"] - p["release"], vec(b), vec(guard), b.rot, guard.rot))
+        segs.append(Segment(p["react"], p["arrive"] - p["react"], vec(guard), vec(b),
+                            guard.rot, b.rot))
+        segs.append(Segment(p["release"], p["back"] - p["release"], vec(b), vec(guard),
+                            b.rot, guard.rot))
     char_p, char_r = evaluate(segs, times)
     pose, sword, normal = _pose_body(times, char_p, char_r, rng)
 

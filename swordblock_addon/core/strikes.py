@@ -230,7 +230,8 @@ def strike_segments(spec, start, centre, *, point=None, blade=BLADE, rest=None):
     t_swing = start + spec.windup
     if point is None:
         segs.append(Segment(t_swing, spec.duration, w_hilt, e_hilt, w_rot, e_rot))
-        segs.append(Segment(t_swing + spec.duration, spec.recovery, e_hilt, rest[0], e_rot, rest[1]))
+        segs.append(Segment(t_swing + spec.duration, spec.recovery, e_hilt, rest[0], e_rot,
+                            rest[1]))
         return segs, None
     stop = CONTACT_FRACTION * spec.duration
     segs.append(Segment(t_swing, spec.duration, w_hilt, e_hilt, w_rot, e_rot, stop=stop))
@@ -290,7 +291,8 @@ def world_path(sequence, root, centre, fps, *, blade=BLADE):
         raise SwordBlockError("no strikes to key")
     for _, spec in sequence:
         if spec.kind not in KINDS:
-            raise SwordBlockError(f"strike kind must be one of {', '.join(KINDS)}, not '{spec.kind}'")
+            raise SwordBlockError(
+                f"strike kind must be one of {', '.join(KINDS)}, not '{spec.kind}'")
         if min(spec.duration, spec.windup, spec.recovery) <= 0:
             raise SwordBlockError("strike duration, wind-up and recovery must be positive")
     root = np.asarray(root, dtype=np.float64)

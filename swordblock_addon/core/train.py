@@ -429,62 +429,37 @@ def cli_train(args):
 
 
 def bench(args):
-    """``bench train``: training samples/s (default network, one epoch on 26,000 random
-    frames of the default rig's shape; speed does not depend on the values) and batch-1
-    inference ms (onnxruntime, one thread); medians."""
+    """``bench train``: training samples/s (default network, one epoch on a generated
+    session of 26,000 frames) and batch-1 inference ms (onnxruntime, one thread); medians."""
     import tempfile
 
+    from .dataset import Dataset
     from .model import Model
+    from .session import generate_session
 
-    rng = np.random.default_rng(0)
-    N, din, dout = 26000, 315, 297
-
-    class Data:
-        X = rng.standard_normal((N, din), dtype=np.float32)
-        Y = rng.standard_normal((N, dout), dtype=np.float32)
-        direction = rng.uniform(0, 2 * math.pi, N).astype(np.float32)
-        take = np.zeros(N, np.int32)
-        row = np.arange(N, dtype=np.int32)
-        x_mean, x_std = np.zeros(din, np.float32), np.ones(din, np.float32)
-        y_mean, y_std = np.zeros(dout, np.float32), np.ones(dout, np.float32)
-        layout = None
-
-    from .features import Layout
-    Data.layout = _bench_layout(Layout)
+    frames = 26000
+    take, _ = generate_session(frames / (30.0 * 60.0), 0, 30.0)
+    data = Dataset.from_takes([take], report=lambda *a: None)
     repeat = max(1, getattr(args, "repeat", 1))
     speeds = []
     with tempfile.TemporaryDirectory() as folder:
         out = os.path.join(folder, "bench.onnx")
         for _ in range(min(repeat, 3)):
-            trainer = Trainer(Data, out, TrainConfig(epochs=1))
-            speeds.append(trainer.step()["samples_per_s"])
+            speeds.append(Trainer(data, out, TrainConfig(epochs=1)).step()["samples_per_s"])
         model = Model.load(out)
         times = []
-        x = Data.X[:1].copy()
         for i in range(200 * repeat):
-            d = Data.direction[i % N: i % N + 1]
+            j = (i * 37) % len(data)
+            x, d = data.X[j:j + 1], data.direction[j:j + 1]
             t0 = time.perf_counter()
             model.predict(x, d)
             times.append(time.perf_counter() - t0)
     figures = {"train_samples_per_s": float(np.median(speeds)),
                "infer_ms_p50": float(np.median(times[20:]) * 1e3),
-               "train_data": "random arrays of the default rig's shape (26000 x 315 -> 297)"}
+               "train_frames": int(take.num_frames), "train_examples": int(len(data))}
     if getattr(args, "json", False):
         print(json.dumps(figures))
     else:
         for k, v in figures.items():
             print(f"{k}: {v}")
     return 0
-
-
-def _bench_layout(Layout):
-    """A layout of 24 joints (315 inputs, 297 outputs) for the bench's random data."""
-    from types import SimpleNamespace
-
-    from .take import ROLE_NAMES
-    J = 24
-    rig = SimpleNamespace(num_joints=J, joint_names=[f"joint{j}" for j in range(J)],
-                          parents=[-1] + list(range(J - 1)), fps=30.0,
-                          roles={r: i for i, r in enumerate(ROLE_NAMES)},
-                          rest=np.repeat(np.eye(4)[None], J, axis=0), lengths=np.full(J, 0.1))
-    return Layout.for_take(rig)
