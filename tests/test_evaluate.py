@@ -126,8 +126,10 @@ def test_detect_strikes_direction_and_stab():
         found = metrics.detect_strikes(take)
         assert len(found) == 1
         assert found[0]["stab"] is is_stab
-        d = np.linalg.norm(take.attacker[:, 1] - centre, axis=1)   # approaching throughout
-        assert found[0]["start"] == np.flatnonzero(d > 1.2)[-1]
+        # core/body's window: from 0.8 s (24 rows) before the tip comes within 1 m of the
+        # centre to the end (it stays within 1 m)
+        d = np.linalg.norm(take.attacker[:, 1] - centre, axis=1)
+        assert found[0]["start"] == max(np.flatnonzero(d < 1.0)[0] - 24, 0)
         assert found[0]["stop"] == take.num_frames
         if degrees is not None:
             assert math.degrees(found[0]["theta"]) == pytest.approx(degrees, abs=3.0)
@@ -177,7 +179,7 @@ def test_sequence_block_rate_of_stabs_against_a_blade_in_front_or_aside():
     stabs = [(0.5, StrikeSpec(kind="stab", duration=0.5, reach=0.8)),
              (3.0, StrikeSpec(kind="stab", height=-0.1, duration=0.4, reach=0.8))]
     # the character never moves (the still oracle); its blade is across the front or aside
-    front = still_take(T=20, sword=[[-0.4, 0.45, 1.35], [0.4, 0.45, 1.35]])
+    front = still_take(T=20, sword=[[0.0, 0.45, 1.0], [0.0, 0.45, 1.6]])
     aside = still_take(T=20, sword=[[1.5, 0.0, 1.0], [1.5, 0.0, 1.9]])
     got_front = ev.sequence_block_rate(Oracle(front), front, stabs)
     got_aside = ev.sequence_block_rate(Oracle(aside), aside, stabs)
@@ -197,3 +199,17 @@ def test_bundled_model_blocks_the_demo_strikes():
     assert rates["strikes"] == 20
     assert rates["block_rate"] >= 0.95, rates
     assert min(rates["block_rate_by_direction"]) >= 0.85, rates
+
+
+def test_fast_strike_met_between_frames_counts_as_blocked():
+    from swordblock_addon.core import body, metrics
+    # 27 cm a frame: the tip is 4 cm short of the blade at frame 7 and in the body at frame 8
+    take = still_take(T=12, sword=[[0.0, 0.45, 1.0], [0.0, 0.45, 1.6]])
+    tip_y = take.attacker[:, 1, 1]
+    assert tip_y[7] - 0.45 > body.CONTACT and tip_y[8] < 0.45
+    per_frame = body.strike_outcomes(take, [(0, 12)])[0]
+    assert per_frame[0] is False and per_frame[1] == per_frame[2] == 8
+    blocked, contact, hit = metrics.strike_results(take, [(0, 12)])[0]
+    # the tip comes within CONTACT of the blade at y = 0.48: row (2.4 - 0.48) / (3.0 / 11)
+    assert blocked and contact == pytest.approx((2.4 - 0.45 - body.CONTACT) / (3.0 / 11), abs=0.1)
+    assert hit > contact

@@ -159,6 +159,7 @@ def _role_bones(scene):
     ("scale", r"non-uniform scale"),
     ("no_roles", r"No character armature"),
     ("no_hand", r"Sword hand bone is not set"),
+    ("unknown_bone", r"Centre bone 'Nope' is not in armature"),
 ])
 def test_bad_scene_leaves_file_and_scene(scene, bandai_bvh, tmp_path, problem, message):
     _mocap_scene(scene, bandai_bvh)
@@ -171,8 +172,10 @@ def test_bad_scene_leaves_file_and_scene(scene, bandai_bvh, tmp_path, problem, m
         arm.scale = (1.0, 2.0, 1.0)
     elif problem == "no_roles":
         scene.swordblock.armature = None
-    else:
+    elif problem == "no_hand":
         scene.swordblock.hand = ""
+    else:
+        scene.swordblock.centre = "Nope"
     scene.frame_set(scene.frame_start + 3)
     state = _state(scene)
     with pytest.raises(SwordBlockError, match=message):

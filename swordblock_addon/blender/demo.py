@@ -27,7 +27,6 @@ from mathutils import Matrix, Vector
 from ..core import evaluate as core_evaluate
 from ..core import features, metrics
 from ..core import session as core_session
-from ..core.body import strike_outcomes
 from ..core.dataset import Dataset
 from ..core.errors import SwordBlockError
 from ..core.files import atomic_path, write_text
@@ -204,22 +203,20 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
     return root, end
 
 
-def test_block_rate(scene, guard):
-    """Read the baked scene back (blender/take) and find its strikes (around the guard pose's
-    root and centre, whatever the character does) and their outcomes."""
+def test_block_rate(scene, sequence):
+    """Read the baked scene back (blender/take) and judge the keyed ``sequence``'s strikes."""
     from .roles import read_roles
     from .take import read_take
 
     take = read_take(scene, read_roles(scene), report=lambda *a: None)
-    found = metrics.detect_strikes(take, root=features.root_frames(guard)[0],
-                                   centre=guard.joints[0, guard.roles["centre"], :3, 3])
-    outcomes = strike_outcomes(take, [(s["start"], s["stop"]) for s in found])
+    found = metrics.sequence_strikes(sequence, take.fps)
+    outcomes = metrics.strike_results(take, [(s["start"], s["stop"]) for s in found])
     rates = metrics.block_rates([s["theta"] for s in found], [o[0] for o in outcomes],
                                 [s["stab"] for s in found])
     moments = []
     for s, (blocked, contact, hit) in zip(found, outcomes):
-        row = contact if blocked else (hit if hit is not None else (s["start"] + s["stop"]) // 2)
-        moments.append({"frame": float(take.frames[row]), "blocked": bool(blocked),
+        row = contact if blocked else (hit if hit is not None else (s["start"] + s["stop"]) / 2)
+        moments.append({"frame": float(np.interp(row, np.arange(take.num_frames), take.frames)), "blocked": bool(blocked),
                         "theta_deg": math.degrees(s["theta"]), "stab": s["stab"]})
     return rates, moments
 
@@ -273,7 +270,7 @@ def run_demo(out, settings, *, seed=0):
     guard = take.slice(0, GUARD_ROWS)
     root, _end = build_demo_scene(scene, guard, models["direction"], sequence)
     scene.swordblock_preview.model_path = os.path.join(out, "model.onnx")
-    rates, moments = test_block_rate(scene, guard)
+    rates, moments = test_block_rate(scene, sequence)
     _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
     core_rates = core_evaluate.sequence_block_rate(models["direction"], take, sequence)
     _progress(f"test sequence without Blender (core controller): {core_rates['block_rate']:.0%} "

@@ -17,7 +17,6 @@ import sys
 import numpy as np
 
 from . import metrics, strikes
-from .body import strike_outcomes
 from .controller import Controller
 from .errors import SwordBlockError
 from .features import HISTORY, Layout, root_frames
@@ -226,8 +225,9 @@ def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1]):
     attacker = np.stack([hilt, hilt + blade * rot[:, :, 1]], axis=1)
     run = rollout(model, take, row, len(attacker), attacker)
     driven = _driven(take, row, run, attacker)
-    found = metrics.detect_strikes(driven, root=root, centre=centre)
-    blocked = [o[0] for o in strike_outcomes(driven, [(s["start"], s["stop"]) for s in found])]
+    found = metrics.sequence_strikes(sequence, take.fps)
+    blocked = [o[0] for o in metrics.strike_results(driven, [(s["start"], s["stop"])
+                                                            for s in found])]
     return metrics.block_rates([s["theta"] for s in found], blocked, [s["stab"] for s in found])
 
 
@@ -262,10 +262,10 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=pri
     end_row = int(math.ceil(last_end * fps))
     check_row = min(end_row + int(round(GUARD_AFTER_S * fps)), steps)
     settled = np.flatnonzero(guard[end_row:] < GUARD_CM)
-    windows = [(int(t * fps), min(int(math.ceil((t + spec.total) * fps)) + 1, steps + 1))
-               for t, spec, _ in sequence]
+    windows = [(s["start"], min(s["stop"], steps + 1)) for s in metrics.sequence_strikes(
+        [(t, spec) for t, spec, _ in sequence], fps)]
     moved = _driven(take, row, run, attacker)
-    blocked = [o[0] for o in strike_outcomes(moved, windows)]
+    blocked = [o[0] for o in metrics.strike_results(moved, windows)]
     fig = {"minutes": float(minutes), "seed": int(seed), "steps": steps,
            "strikes": len(sequence),
            "fast_strikes": sum(1 for _, spec, _ in sequence if spec.duration < 0.42),

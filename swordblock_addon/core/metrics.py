@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .body import CONTACT, strike_outcomes
+from .body import CONTACT, strike_outcomes, strike_windows
 from .features import (decode_output, root_frames, strike_direction, take_features,
                        to_root_dirs)
 from .skeleton import orthonormal_frame
@@ -99,48 +99,80 @@ def block_rates(theta, blocked, stab=None, bins=DIRECTION_BINS):
     }
 
 
-def detect_strikes(take, *, root=None, centre=None, near=0.9, far=1.2, stab_offset=0.3):
-    """Strikes of a take, found from its attacker tip's motion around the centre joint: each
-    excursion of the tip from farther than ``far`` to nearer than ``near`` metres and back
-    out (or to the end of the take) is one strike.
+def detect_strikes(take, *, near=0.9, stab_offset=0.3):
+    """Strikes of a take that carries no strike events, from its attacker tip's motion:
+    core/body's ``strike_windows``, each with its direction.
 
-    ``root`` (4, 4) and ``centre`` (3,) world: a fixed root frame and centre to measure from
-    (default: each row's own, from the take's joints).
     Returns a list of dicts {"start", "stop" (rows, stop exclusive), "theta" (strike
-    direction, radians, where the tip first comes nearer than ``near``), "stab" (the tip
-    came straight at the centre: less than ``stab_offset`` off the forward axis then)}.
+    direction, radians, where the tip first comes nearer than ``near`` metres to the centre
+    joint, or nearest), "stab" (the tip then less than ``stab_offset`` off the forward axis:
+    coming straight at the centre)}.
     """
-    T = take.num_frames
-    root = root_frames(take) if root is None else np.broadcast_to(root, (T, 4, 4))
-    if centre is None:
-        centre = take.joints[:, take.roles["centre"], :3, 3]
+    root = root_frames(take)
+    centre = take.joints[:, take.roles["centre"], :3, 3]
     local = to_root_dirs(root, (np.asarray(take.attacker[:, 1], np.float64) - centre)[:, None])[:, 0]
     d = np.linalg.norm(local, axis=-1)
-    out, start, enter, last_far = [], None, None, None
-    for t in range(T):
-        if d[t] > far:
-            if start is not None:
-                out.append((start, t + 1, enter))
-                start = None
-            last_far = t
-        elif d[t] < near and start is None and last_far is not None:
-            start, enter = last_far, t
-    if start is not None:
-        out.append((start, T, enter))
-    return [{"start": int(a), "stop": int(b),
-             "theta": float(strike_direction(local[e])),
-             "stab": bool(np.hypot(local[e, 0], local[e, 2]) < stab_offset)} for a, b, e in out]
+    out = []
+    for start, stop in strike_windows(take):
+        close = np.flatnonzero(d[start:stop] < near)
+        k = start + (close[0] if close.size else int(np.argmin(d[start:stop])))
+        out.append({"start": int(start), "stop": int(stop),
+                    "theta": float(strike_direction(local[k])),
+                    "stab": bool(np.hypot(local[k, 0], local[k, 2]) < stab_offset)})
+    return out
+
+
+def sequence_strikes(sequence, fps, *, row=0):
+    """``detect_strikes``-style dicts of a keyed strike sequence [(start s, StrikeSpec)] whose
+    time 0 is ``row``: each strike's rows from its wind-up to the end of its recovery, its
+    direction and kind from its spec."""
+    return [{"start": row + int(math.floor(t * fps)),
+             "stop": row + int(math.ceil((t + spec.total) * fps)) + 1,
+             "theta": float(spec.theta), "stab": spec.kind == "stab"} for t, spec in sequence]
+
+
+SUBSTEPS = 10  # strike outcomes are judged at this many samples a frame (fast blades)
+
+
+def upsample(take, substeps=SUBSTEPS):
+    """``take`` with ``substeps`` rows per row, linearly interpolated (joint matrices, both
+    sword segments), so that contact and hit tests see blades that cross between frames."""
+    T = take.num_frames
+    u = np.arange((T - 1) * substeps + 1) / substeps
+    i = np.minimum(u.astype(int), T - 2) if T > 1 else np.zeros(len(u), int)
+    f = (u - i)
+
+    def lerp(a):
+        a = np.asarray(a, np.float64)
+        w = f.reshape((-1,) + (1,) * (a.ndim - 1))
+        return a[i] * (1.0 - w) + a[np.minimum(i + 1, T - 1)] * w
+
+    return dataclasses.replace(
+        take, joints=lerp(take.joints), armature=lerp(take.armature), sword=lerp(take.sword),
+        sword_normal=lerp(take.sword_normal), attacker=lerp(take.attacker),
+        frames=lerp(take.frames), fps=take.fps * substeps)
+
+
+def strike_results(take, windows, *, contact=CONTACT, substeps=SUBSTEPS):
+    """core/body's ``strike_outcomes`` judged ``substeps`` times a frame: [(blocked,
+    contact_row, hit_row)] per window (start, stop) of rows; the rows (floats) are where the
+    blades first touch and the tip first enters the body (None when never)."""
+    fine = upsample(take, substeps)
+    last = fine.num_frames
+    scaled = [(int(a) * substeps, min((int(b) - 1) * substeps + 1, last)) for a, b in windows]
+    return [(blocked, None if c is None else c / substeps, None if h is None else h / substeps)
+            for blocked, c, h in strike_outcomes(fine, scaled, contact=contact)]
 
 
 def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
     """Blocked (S,) bool of each strike of a recorded take when the character moves as
     ``joints`` (T, J, 4, 4) / ``sword`` (T, 2, 3) instead (a rollout; same rows): the
-    blades met before the attacker tip entered the body volume (core/body).
+    blades met before the attacker tip entered the body volume (``strike_results``).
     ``strikes``: ``detect_strikes`` dicts (default: detected on the take)."""
     strikes = detect_strikes(take) if strikes is None else strikes
     moved = dataclasses.replace(take, joints=np.asarray(joints), sword=np.asarray(sword))
-    outcomes = strike_outcomes(moved, [(s["start"], s["stop"]) for s in strikes],
-                               contact=contact)
+    outcomes = strike_results(moved, [(s["start"], s["stop"]) for s in strikes],
+                              contact=contact)
     return np.array([o[0] for o in outcomes], dtype=bool)
 
 

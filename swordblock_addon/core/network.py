@@ -13,16 +13,18 @@ outputs (exact). Training computes it that way: a mini-batch is sorted by segmen
 each segment's rows one GEMM multiplies the four coefficient-scaled copies of the input,
 side by side (n, 4 din), with the four sets stacked (4 din, dout). The sets are stored with
 three wrap-around copies (K + 3 sets: K-1, 0 .. K-1, 0, 1) so that every segment's four sets
-are one contiguous block and the GEMM needs no gather. The same block gives the four sets'
-weight gradients in one GEMM and the input gradient in one more. Measured against computing
-all K set outputs in one wide GEMM and combining them with a sparse (N, K) coefficient
-matrix (K / 4 = 2 times the flops), the grouped form is about 1.25 to 2 times faster here.
+are one contiguous block and the GEMM needs no gather. The same block gives the segment's
+input gradient in one more; weight gradients go set by set (the rows that use set i, scaled
+by its coefficient, times their output gradients: one GEMM written in place). Against the
+simple alternative, all K set outputs in one wide GEMM combined with a sparse (N, K)
+coefficient matrix (K / 4 = twice the flops), a forward and backward step of 256 rows took
+116 ms against 171 ms on one thread here; on two (shared) threads the two were within noise.
 
 MLP baseline (``arch='mlp'``): one weight set, the same layers, code and trainer. K = 1 would
 not be a fair baseline (it would not know the direction, and have a K-th of the capacity), so
 the MLP gets the direction as two extra inputs (cos theta, sin theta) and, unless ``hidden``
 is given, a hidden width chosen so that its parameter count matches the direction network's
-(about 1,900 for K = 8, H = 512, 315 in, 297 out: 4.6 M parameters each). That is the
+(1,862 for K = 8, H = 512, 315 in, 297 out: 4.61 M parameters each). That is the
 comparison the paper makes: the same capacity, with the direction either selecting weights
 or fed as an input. Compute is not matched: per sample the MLP does about twice the direction
 network's training work and eight times its inference work (once the direction network's
