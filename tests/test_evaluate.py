@@ -74,11 +74,12 @@ def test_oracle_has_zero_one_step_and_rollout_errors():
     fig = ev.evaluate(Oracle(take), None, takes=[take], window_s=1.0, report=lambda m: None)
     json.dumps(fig)
     for key in ("one_step_joint_pos_cm", "rollout_joint_pos_cm", "one_step_sword_tip_cm",
-                "rollout_sword_tip_cm"):
+                "rollout_sword_tip_cm", "rollout_hand_cm"):
         assert fig[key] == pytest.approx(0.0, abs=1e-3), key
     for key in ("one_step_joint_angle_deg", "rollout_joint_angle_deg"):
         assert fig[key] == pytest.approx(0.0, abs=0.01), key
     assert fig["sword_in_hand_mm_max"] == pytest.approx(0.0, abs=1e-3)
+    assert fig["one_step_sword_in_hand_mm_max"] == pytest.approx(0.0, abs=1e-2)
     assert fig["jitter_ratio"] == pytest.approx(1.0, abs=1e-3)
     assert fig["held_frames"] == 0
 
@@ -88,6 +89,9 @@ def test_shifted_prediction_gives_that_one_step_error():
     fig = ev.evaluate(Oracle(take, shift=(0.0, 0.03, 0.04)), None, takes=[take],
                       report=lambda m: None)
     assert fig["one_step_joint_pos_cm"] == pytest.approx(5.0, abs=1e-3)
+    assert fig["one_step_hand_cm"] == pytest.approx(5.0, abs=1e-3)
+    # the hand moved 5 cm, the predicted sword did not: its hilt is 50 mm off the grip
+    assert fig["one_step_sword_in_hand_mm_mean"] == pytest.approx(50.0, abs=0.05)
 
 
 def test_held_out_segments_follow_the_mask():

@@ -1,7 +1,6 @@
 """The ONNX model: onnxruntime equals the numpy network; the loader refuses bad files."""
 
 import dataclasses
-import json
 import math
 import os
 

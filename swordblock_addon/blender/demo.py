@@ -293,8 +293,9 @@ def run_demo(out, settings, *, seed=0):
               "seed": seed, "comparison": comparison,
               "robustness": robust, "test_sequence": {**rates, "moments": moments},
               "test_sequence_core": core_rates}
-    metrics.polar_plot({"test sequence": rates["block_rate_by_direction"],
-                        **comparison["table"]["block_rate_by_direction"]},
+    metrics.polar_plot({"direction, test strikes (bake)": rates["block_rate_by_direction"],
+                        **{f"{name}, held-out session": value for name, value in
+                           comparison["table"]["block_rate_by_direction"].items()}},
                        os.path.join(out, "evaluation_directions.png"))
     write_text(os.path.join(out, "evaluation.json"), json.dumps(report, indent=1))
     _progress(f"wrote evaluation.json and evaluation_directions.png; done in "

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 from bpy_extras import anim_utils
 from mathutils import Matrix
 
@@ -74,9 +74,16 @@ def _point_arrays(points):
     return out
 
 
-def replace_keys(fcurve, frames, values):
+def _enum_value(prop, item):
+    return bpy.types.Keyframe.bl_rna.properties[prop].enum_items[item].value
+
+
+def replace_keys(fcurve, frames, values, *, slopes=None):
     """Key ``values`` at ``frames`` on ``fcurve``: keys inside [first, last] frame are
-    replaced, keys outside it are kept as they were (values, handles, interpolation)."""
+    replaced, keys outside it are kept as they were (values, handles, interpolation).
+    ``slopes`` (per frame, one per key): Bezier keys with 'ALIGNED' handles a third of the
+    way to each neighbouring key along that slope (the curve is then the cubic Hermite
+    curve of core.strikes.hermite); without them, keys take the user's default handles."""
     points = fcurve.keyframe_points
     old = _point_arrays(points)
     keep = (old["co"][:, 0] < frames[0] - 0.5) | (old["co"][:, 0] > frames[-1] + 0.5)
@@ -87,27 +94,66 @@ def replace_keys(fcurve, frames, values):
     merged = _point_arrays(points)            # defaults (the user's key preferences)
     fresh = {"co": co, "handle_left": co, "handle_right": co}
     n = len(co)
+    if slopes is not None:
+        fresh["interpolation"] = np.full(n, _enum_value("interpolation", 'BEZIER'))
+        fresh["handle_left_type"] = fresh["handle_right_type"] = np.full(
+            n, _enum_value("handle_left_type", 'ALIGNED'))
     for attr in merged:
         merged[attr][:n] = fresh.get(attr, merged[attr][:n])
         merged[attr][n:] = old[attr]
     order = np.argsort(merged["co"][:, 0], kind="stable")
+    if slopes is not None:
+        x = merged["co"][order, 0].astype(np.float64)
+        gap = np.diff(x)
+        left = np.concatenate([gap[:1], gap]) / 3.0      # ends mirror their one neighbour
+        right = np.concatenate([gap, gap[-1:]]) / 3.0
+        at = np.argsort(order)[:n]                        # where the new keys landed
+        d = np.asarray(slopes, dtype=np.float64)
+        f, v = np.asarray(frames, dtype=np.float64), np.asarray(values, dtype=np.float64)
+        merged["handle_left"][:n] = np.stack([f - left[at], v - d * left[at]], axis=1)
+        merged["handle_right"][:n] = np.stack([f + right[at], v + d * right[at]], axis=1)
     for attr, values_ in merged.items():
         points.foreach_set(attr, np.ascontiguousarray(values_[order]).ravel())
     fcurve.update()
 
 
+def _rotation_mode(obj):
+    if obj.rotation_mode == 'AXIS_ANGLE':
+        obj.rotation_mode = 'QUATERNION'
+    return obj.rotation_mode
+
+
+def _parent_matrix(obj):
+    if obj.parent is None:
+        return np.eye(4)
+    return np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
+
+
+def _fcurve(bag, prop, index):
+    return bag.fcurves.find(prop, index=index) or bag.fcurves.new(prop, index=index,
+                                                                  group_name=GROUP)
+
+
+def key_channels(obj, frames, keys):
+    """Write sparse keys (core.strikes.Keys) at ``frames`` onto ``obj``'s location and
+    rotation F-curves, keeping keys outside the frame range."""
+    path = "rotation_quaternion" if keys.mode == 'QUATERNION' else "rotation_euler"
+    bag = _channelbag(obj)
+    frames = np.asarray(frames, dtype=np.float64)
+    for prop, data, slope in (("location", keys.location, keys.location_slope),
+                              (path, keys.rotation, keys.rotation_slope)):
+        for index in range(data.shape[1]):
+            replace_keys(_fcurve(bag, prop, index), frames, data[:, index],
+                         slopes=slope[:, index])
+
+
 def key_object(obj, frames, world):
     """Key ``obj``'s location and rotation so that its world matrix follows ``world``
     (N, 4, 4) at ``frames``, keeping its scale and keys outside the frame range."""
-    world = np.asarray(world, dtype=np.float64)
-    if obj.parent is not None:
-        parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
-        world = np.linalg.inv(parent) @ world
+    world = np.linalg.inv(_parent_matrix(obj)) @ np.asarray(world, dtype=np.float64)
     loc = world[:, :3, 3]
     rot = world[:, :3, :3] / np.linalg.norm(world[:, :3, :3], axis=1, keepdims=True)
-    if obj.rotation_mode == 'AXIS_ANGLE':
-        obj.rotation_mode = 'QUATERNION'
-    if obj.rotation_mode == 'QUATERNION':
+    if _rotation_mode(obj) == 'QUATERNION':
         path, values = "rotation_quaternion", continuous_quaternions(matrix_to_quaternion(rot))
     else:
         path, values, prev = "rotation_euler", np.empty((len(rot), 3)), None
@@ -118,9 +164,7 @@ def key_object(obj, frames, world):
     frames = np.asarray(frames, dtype=np.float32)
     for prop, data in (("location", loc), (path, values)):
         for index in range(data.shape[1]):
-            fc = bag.fcurves.find(prop, index=index) or bag.fcurves.new(
-                prop, index=index, group_name=GROUP)
-            replace_keys(fc, frames, data[:, index].astype(np.float32))
+            replace_keys(_fcurve(bag, prop, index), frames, data[:, index].astype(np.float32))
 
 
 @dataclass(frozen=True)
@@ -135,6 +179,8 @@ class StrikeParams:
     recovery: float
     count: int
     seed: int
+    tolerance: float = core_strikes.TOLERANCE
+    from_pose: bool = True
 
     def spec(self):
         """The one strike as a core StrikeSpec."""
@@ -149,35 +195,86 @@ def _attacker_object(roles):
     return bpy.data.objects[roles.attacker.object]
 
 
-def key_sequence(scene, sequence, frame, *, report=print):
+def _pose_at(scene, obj, frame):
+    """World (hilt, rotation) of ``obj`` at ``frame`` from its animation, and its rotation
+    channel values there."""
+    scene.frame_set(int(frame))
+    mw = np.array(obj.matrix_world)
+    rot = mw[:3, :3] / np.linalg.norm(mw[:3, :3], axis=0, keepdims=True)
+    channels = (obj.rotation_quaternion if obj.rotation_mode == 'QUATERNION'
+                else obj.rotation_euler)
+    return (mw[:3, 3], rot), np.array(channels)
+
+
+def key_sequence(scene, sequence, frame, *, report=print, tolerance=None, from_pose=False):
     """Key the attacker sword for ``sequence`` [(start seconds, StrikeSpec)] from ``frame``;
-    the character's root frame is read at ``frame``. Returns (first, last) keyed frame."""
+    the character's root frame is read at ``frame``. Returns (first, last) keyed frame.
+
+    ``tolerance`` (m): a few editable Bezier keys per phase that keep the blade tip that
+    close to the path; None keys every frame. ``from_pose``: the first wind-up starts from
+    the sword's pose at ``frame`` (from its animation) and the last recovery ends at its
+    pose at the last frame, when those are out of the character's reach (else the idle
+    pose, and the report says why)."""
     roles = read_roles(scene)
     obj = _attacker_object(roles)
     root, centre = character_frame(scene, roles, frame)
-    offsets, hilt, rot = core_strikes.world_path(sequence, root, centre, scene_fps(scene),
-                                                 blade=roles.attacker.length)
-    world = np.zeros((len(offsets), 4, 4))
-    scale = np.array(obj.matrix_world.to_scale())
-    world[:, :3, :3], world[:, :3, 3], world[:, 3, 3] = rot * scale, hilt, 1.0
-    frames = frame + offsets
-    key_object(obj, frames, world)
+    fps, blade = scene_fps(scene), roles.attacker.length
+    last = core_strikes.last_offset(sequence, fps)
+    mode = _rotation_mode(obj)
+    current = scene.frame_current
+    try:
+        start, compat = _pose_at(scene, obj, frame)
+        end, _ = _pose_at(scene, obj, frame + last)
+    finally:
+        scene.frame_set(current)
+    poses = {}
+    if from_pose:
+        for name, at, pose in (("start", frame, start), ("end", frame + last, end)):
+            problem = core_strikes.pose_problem(*pose, root, centre, blade=blade)
+            if problem is None:
+                poses[name] = pose
+            else:
+                report({'INFO'}, f"'{obj.name}' at frame {at}: {problem}; using the idle "
+                                 f"pose for the {name} instead")
+    frames = frame + np.arange(last + 1)
+    if tolerance is None:
+        _, hilt, rot = core_strikes.world_path(sequence, root, centre, fps, blade=blade,
+                                               **poses)
+        world = np.zeros((len(frames), 4, 4))
+        scale = np.array(obj.matrix_world.to_scale())
+        world[:, :3, :3], world[:, :3, 3], world[:, 3, 3] = rot * scale, hilt, 1.0
+        key_object(obj, frames, world)
+        count = "every frame"
+    else:
+        keys = core_strikes.strike_keys(sequence, root, centre, fps, blade=blade, mode=mode,
+                                        compat=compat, parent=_parent_matrix(obj),
+                                        tolerance=tolerance, **poses)
+        key_channels(obj, frame + keys.frames, keys)
+        count = (f"{len(keys.frames)} keys per channel, tip within "
+                 f"{keys.error * 100:.1f} cm of the path")
     first, last = int(frames[0]), int(frames[-1])
-    report({'INFO'}, f"Keyed {len(sequence)} strike(s) on '{obj.name}', frames {first}-{last}")
+    report({'INFO'}, f"Keyed {len(sequence)} strike(s) on '{obj.name}', frames {first}-{last} "
+                     f"({count})")
     return first, last
 
 
-def add_strike(scene, spec, frame=None, *, report=print):
+def add_strike(scene, spec, frame=None, *, report=print, tolerance=core_strikes.TOLERANCE,
+               from_pose=True):
     """Key one strike (StrikeSpec) on the attacker sword starting at ``frame`` (default the
-    current frame). Returns (first, last) keyed frame."""
+    current frame), as sparse editable keys (see ``key_sequence``). Returns (first, last)
+    keyed frame."""
     frame = scene.frame_current if frame is None else int(frame)
-    return key_sequence(scene, [(0.0, spec)], frame, report=report)
+    return key_sequence(scene, [(0.0, spec)], frame, report=report, tolerance=tolerance,
+                        from_pose=from_pose)
 
 
-def strike_sequence(scene, count, seed, frame=None, *, report=print):
-    """Key ``count`` random strikes (with idle gaps, from ``seed``) from ``frame``."""
+def strike_sequence(scene, count, seed, frame=None, *, report=print,
+                    tolerance=core_strikes.TOLERANCE, from_pose=True):
+    """Key ``count`` random strikes (with idle gaps, from ``seed``) from ``frame``, as sparse
+    editable keys (see ``key_sequence``)."""
     frame = scene.frame_current if frame is None else int(frame)
-    return key_sequence(scene, core_strikes.random_sequence(count, seed), frame, report=report)
+    return key_sequence(scene, core_strikes.random_sequence(count, seed), frame,
+                        report=report, tolerance=tolerance, from_pose=from_pose)
 
 
 # ---------------------------------------------------------------- attack synthesis
@@ -226,12 +323,26 @@ def synthesize_attacker(scene, roles=None, report=print):
 
 # ---------------------------------------------------------------- UI
 
+_CLOCK_HINTS = {12: "From overhead", 3: "From the character's right",
+                6: "From below", 9: "From the character's left"}
+
+
 class SWORDBLOCK_PG_strikes(bpy.types.PropertyGroup):
     """Settings of the Strikes section."""
 
     kind: EnumProperty(name="Kind", items=(
         ('cut', "Cut", "A swing in the plane of its direction"),
         ('stab', "Stab", "A thrust straight at the centre")), default='cut')
+    aim: EnumProperty(name="Aim", items=(
+        ('CLOCK', "Clock", "Direction as a clock position seen by the character"),
+        ('ANGLE', "Angle", "Direction as an angle around the character's centre")),
+        default='CLOCK')
+    clock: EnumProperty(name="Clock", default='12', items=tuple(
+        (str(h), f"{h} o'clock", _CLOCK_HINTS.get(h, f"From {h} o'clock, as the character "
+                                                     "sees it"))
+        for h in (12, *range(1, 12))),
+        description="Where the cut comes from, as the character sees it: 12 overhead, "
+                    "3 its right, 6 from below, 9 its left")
     direction: FloatProperty(
         name="Direction", subtype='ANGLE', default=math.pi / 2, min=0.0, max=2 * math.pi,
         description="Where the cut comes from, around the character's centre: 0 its right, "
@@ -245,12 +356,21 @@ class SWORDBLOCK_PG_strikes(bpy.types.PropertyGroup):
                             unit='TIME_ABSOLUTE')
     count: IntProperty(name="Strikes", default=10, min=1, max=1000)
     seed: IntProperty(name="Seed", default=0, min=0)
+    tolerance: FloatProperty(
+        name="Key Tolerance", default=core_strikes.TOLERANCE, min=0.001, max=0.2,
+        unit='LENGTH', description="How far the keyed blade tip may stray from the ideal "
+                                   "path: larger means fewer keys")
+    from_pose: BoolProperty(
+        name="From Current Pose", default=True,
+        description="Wind up from where the attacker sword is at the start frame (and "
+                    "recover to where it is at the end), when that is out of reach")
 
 
 def _params(scene):
     p = scene.swordblock_strikes
-    return StrikeParams(p.kind, p.direction, p.height, p.duration, p.windup, p.recovery,
-                        p.count, p.seed)
+    theta = core_strikes.clock_theta(int(p.clock)) if p.aim == 'CLOCK' else p.direction
+    return StrikeParams(p.kind, theta, p.height, p.duration, p.windup, p.recovery,
+                        p.count, p.seed, p.tolerance, p.from_pose)
 
 
 def _poll(cls, context):
@@ -278,7 +398,8 @@ class SWORDBLOCK_OT_add_strike(bpy.types.Operator):
     def execute(self, context):
         params = _params(context.scene)
         try:
-            add_strike(context.scene, params.spec(), report=self.report)
+            add_strike(context.scene, params.spec(), report=self.report,
+                       tolerance=params.tolerance, from_pose=params.from_pose)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
@@ -299,7 +420,8 @@ class SWORDBLOCK_OT_strike_sequence(bpy.types.Operator):
     def execute(self, context):
         params = _params(context.scene)
         try:
-            strike_sequence(context.scene, params.count, params.seed, report=self.report)
+            strike_sequence(context.scene, params.count, params.seed, report=self.report,
+                            tolerance=params.tolerance, from_pose=params.from_pose)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
@@ -322,8 +444,9 @@ class SWORDBLOCK_PT_strikes(bpy.types.Panel):
         col.prop(p, "kind", expand=True)
         sub = col.column()
         sub.active = p.kind == 'cut'
-        sub.prop(p, "direction")
-        for prop in ("height", "duration", "windup", "recovery"):
+        sub.row().prop(p, "aim", expand=True)
+        sub.prop(p, "clock" if p.aim == 'CLOCK' else "direction")
+        for prop in ("height", "duration", "windup", "recovery", "tolerance", "from_pose"):
             col.prop(p, prop)
         col.operator(SWORDBLOCK_OT_add_strike.bl_idname, icon='KEYFRAME')
         col.separator()

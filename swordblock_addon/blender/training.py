@@ -41,7 +41,7 @@ class TrainingJob:
 
     def __init__(self, dataset, out, *, arch="direction", epochs=None, hidden=None, sets=None,
                  seed=0, resume=False, python=None):
-        self.dataset, self.out = os.fspath(dataset), os.fspath(out)
+        self.dataset, self.out = os.path.abspath(dataset), os.path.abspath(out)
         self.args = ["train", self.dataset, "--out", self.out, "--arch", arch, "--seed", str(seed),
                      "--stdin-cancel"]
         for flag, value in (("--epochs", epochs), ("--hidden", hidden), ("--sets", sets)):
@@ -65,6 +65,7 @@ class TrainingJob:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
         env["PYTHONUNBUFFERED"] = "1"
+        env["PYTHONIOENCODING"] = "utf-8"
         threads = str(os.cpu_count() or 1)
         for key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             env[key] = threads
@@ -78,8 +79,7 @@ class TrainingJob:
         try:
             self._proc = subprocess.Popen(
                 argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                env=env, cwd=os.path.dirname(os.path.abspath(self.out)) or None,
-                text=True, bufsize=1)
+                env=env, text=True, encoding="utf-8", errors="replace", bufsize=1)
         except OSError as err:
             raise SwordBlockError(f"could not start the trainer ({err})") from None
         self.state = "RUNNING"
@@ -192,7 +192,7 @@ class SWORDBLOCK_PG_training(bpy.types.PropertyGroup):
     arch: EnumProperty(name="Network", default='direction', items=(
         ('direction', "Direction", "The direction-functioned network (K weight sets)"),
         ('mlp', "MLP", "The plain network baseline of the same parameter count")))
-    epochs: IntProperty(name="Epochs", default=40, min=1, max=1000,
+    epochs: IntProperty(name="Epochs", default=30, min=1, max=1000,
                         description="Most epochs (training stops earlier when it stalls)")
     hidden: IntProperty(name="Hidden", default=0, min=0, max=4096,
                         description="Hidden width (0: the default)")

@@ -92,10 +92,10 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
     offset = metrics.grip_offset(take.joints[first], take.sword[first], hand)
     out["sword_in_hand_m"] = metrics.sword_in_hand(free["joints"], free["sword"], hand, offset)
     recorded = take.slice(first, T)
-    strikes = metrics.detect_strikes(recorded)
-    out["strike_theta"] = np.array([s["theta"] for s in strikes])
-    out["strike_stab"] = np.array([s["stab"] for s in strikes], dtype=bool)
-    out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, strikes)
+    found = metrics.detect_strikes(recorded)
+    out["strike_theta"] = np.array([s["theta"] for s in found])
+    out["strike_stab"] = np.array([s["stab"] for s in found], dtype=bool)
+    out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, found)
     return out
 
 
@@ -134,14 +134,24 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=print):
         "strike_theta", "strike_blocked", "strike_stab"))))
     fig.update(metrics.error_figures([p["one_step"] for p in parts], "one_step"))
     fig.update(metrics.error_figures([w for p in parts for w in p["windows"]], "rollout"))
-    weights = [t.num_frames for t in takes]
-    jr = [p["jitter_rollout"] for p in parts]
-    jm = [p["jitter_mocap"] for p in parts]
-    fig["jitter_rollout"] = float(np.average(jr, weights=weights))
-    fig["jitter_mocap"] = float(np.average(jm, weights=weights))
-    fig["jitter_ratio"] = fig["jitter_rollout"] / fig["jitter_mocap"] if fig["jitter_mocap"] else None
+    hand = layout.roles["hand"]
+    for prefix, errors in (("one_step", [p["one_step"] for p in parts]),
+                           ("rollout", [w for p in parts for w in p["windows"]])):
+        fig[f"{prefix}_hand_cm"] = metrics.summary(np.concatenate(
+            [e["joint_pos_m"][:, hand] for e in errors]), 100.0)["mean"]
+    both = [(p["jitter_rollout"], p["jitter_mocap"], t.num_frames) for p, t in zip(parts, takes)
+            if p["jitter_rollout"] is not None]
+    jr, jm, weights = zip(*both) if both else ((None,), (None,), (1,))
+    fig["jitter_rollout"] = float(np.average(jr, weights=weights)) if both else None
+    fig["jitter_mocap"] = float(np.average(jm, weights=weights)) if both else None
+    fig["jitter_ratio"] = (fig["jitter_rollout"] / fig["jitter_mocap"]
+                           if both and fig["jitter_mocap"] else None)
     hand = metrics.summary(np.concatenate([p["sword_in_hand_m"] for p in parts]), 1000.0)
     fig["sword_in_hand_mm_mean"], fig["sword_in_hand_mm_max"] = hand["mean"], hand["max"]
+    raw = metrics.summary(np.concatenate([p["one_step"]["raw_sword_in_hand_m"] for p in parts]),
+                          1000.0)
+    fig["one_step_sword_in_hand_mm_mean"] = raw["mean"]
+    fig["one_step_sword_in_hand_mm_max"] = raw["max"]
     fig["held_frames"] = int(sum(p["free"]["held"] for p in parts))
     return fig
 
@@ -268,6 +278,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=pri
     blocked = [o[0] for o in metrics.strike_results(moved, windows)]
     fig = {"minutes": float(minutes), "seed": int(seed), "steps": steps,
            "strikes": len(sequence),
+           # swings shorter than any in training (core/strikes.random_spec: 0.42 s and up)
            "fast_strikes": sum(1 for _, spec, _ in sequence if spec.duration < 0.42),
            "far_strikes": sum(1 for _, _, far in sequence if far > 1.0),
            "finite": finite, "max_bone_stretch_m": stretch,
@@ -296,10 +307,12 @@ TABLE = (("block_rate", "block rate", "{:.1%}"),
          ("one_step_sword_tip_cm", "one-step sword tip (cm)", "{:.2f}"),
          ("rollout_joint_pos_cm", "rollout joint position (cm)", "{:.2f}"),
          ("rollout_joint_angle_deg", "rollout joint angle (deg)", "{:.2f}"),
+         ("rollout_hand_cm", "rollout sword hand (cm)", "{:.2f}"),
          ("rollout_sword_tip_cm", "rollout sword tip (cm)", "{:.2f}"),
          ("jitter_rollout", "jitter (m/s^2)", "{:.2f}"),
          ("jitter_ratio", "jitter vs mocap", "{:.2f}"),
-         ("sword_in_hand_mm_max", "sword in hand, max (mm)", "{:.2f}"))
+         ("sword_in_hand_mm_max", "sword in hand, max (mm)", "{:.2f}"),
+         ("one_step_sword_in_hand_mm_mean", "network's own hilt off the hand (mm)", "{:.1f}"))
 
 
 def compare(models, dataset, *, takes=None, report=print):

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .body import CONTACT, strike_outcomes, strike_windows
+from .body import CONTACT, Body, strike_outcomes, strike_windows
 from .features import (decode_output, root_frames, strike_direction, take_features,
                        to_root_dirs)
 from .skeleton import orthonormal_frame
@@ -157,11 +157,16 @@ def strike_results(take, windows, *, contact=CONTACT, substeps=SUBSTEPS):
     """core/body's ``strike_outcomes`` judged ``substeps`` times a frame: [(blocked,
     contact_row, hit_row)] per window (start, stop) of rows; the rows (floats) are where the
     blades first touch and the tip first enters the body (None when never)."""
-    fine = upsample(take, substeps)
-    last = fine.num_frames
-    scaled = [(int(a) * substeps, min((int(b) - 1) * substeps + 1, last)) for a, b in windows]
-    return [(blocked, None if c is None else c / substeps, None if h is None else h / substeps)
-            for blocked, c, h in strike_outcomes(fine, scaled, contact=contact)]
+    body = Body.for_take(take)
+    out = []
+    for start, stop in windows:
+        start, stop = max(int(start), 0), min(int(stop), take.num_frames)
+        fine = upsample(take.slice(start, stop), substeps)
+        (blocked, c, h), = strike_outcomes(fine, [(0, fine.num_frames)], contact=contact,
+                                           body=body)
+        out.append((blocked, None if c is None else start + c / substeps,
+                    None if h is None else start + h / substeps))
+    return out
 
 
 def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
@@ -200,7 +205,7 @@ def polar_plot(rates, path, *, title="Block rate by strike direction", labels=No
             centres = np.arange(bins) * width + (i - (n_sets - 1) / 2) * width / max(n_sets, 1)
             heights = [0.0 if v is None else v for v in values]
             ax.bar(centres, heights, width=width / max(n_sets, 1) * 0.9, alpha=0.7, label=label)
-        ax.set_ylim(0, 1)
+        ax.set_ylim(0, 1.08)
         ax.set_yticks([0.25, 0.5, 0.75, 1.0])
         ax.set_xticks(np.radians([0, 45, 90, 135, 180, 225, 270, 315]))
         ax.set_xticklabels(["right", "", "overhead", "", "left", "", "low", ""])
@@ -239,9 +244,22 @@ def output_errors(layout, pred, true):
 
 def one_step_errors(predictor, take):
     """Errors of predicting row t+1 from the true row t over every example of ``take``
-    (see ``output_errors``)."""
-    X, Y, direction, _rows = take_features(take)
-    return output_errors(predictor.layout, predict(predictor, X, direction), Y)
+    (see ``output_errors``), and ``raw_sword_in_hand_m`` (N,): how far the network's own
+    sword hilt (predicted tip minus the blade along the predicted direction) is from its
+    predicted hand's grip point, before the controller puts the hilt back in the hand."""
+    X, Y, direction, rows = take_features(take)
+    pred = predict(predictor, X, direction)
+    out = output_errors(predictor.layout, pred, Y)
+    hand = take.roles["hand"]
+    frame = orthonormal_frame(take.joints[rows[0], hand, :3, 0], take.joints[rows[0], hand, :3, 1])
+    offset = frame.T @ (take.sword[rows[0], 0] - take.joints[rows[0], hand, :3, 3])
+    length = float(np.linalg.norm(take.sword[rows[0], 1] - take.sword[rows[0], 0]))
+    d = decode_output(predictor.layout, pred)
+    hilt = d["sword_tip"] - length * d["sword_dir"] / np.maximum(
+        np.linalg.norm(d["sword_dir"], axis=-1, keepdims=True), 1e-12)
+    grip = d["pos"][:, hand] + orthonormal_frame(d["x_axis"][:, hand], d["y_axis"][:, hand]) @ offset
+    out["raw_sword_in_hand_m"] = distances(hilt, grip)
+    return out
 
 
 def pose_errors(joints, sword, true_joints, true_sword):

@@ -17,7 +17,10 @@ L3 cache): K set outputs in one wide MatMul then a weighted ReduceSum, 1.34 ms; 
 form, 1.32 ms; a Gather of each sample's four sets, 1.33 ms (and N times the memory for a
 batch). All are bound by reading the weights: four sets of a 315-512-512-297 network are
 9.2 MB, more than the cache, so an exact blend cannot come near a plain network's 0.07 ms;
-the stacked form is kept because it is the simplest and scales with N.
+the stacked form is kept because it is the simplest and scales with N. One more exact variant
+reads only the four sets used at batch 1: an ``If`` per set and layer that skips the set's
+MatMul when its coefficients are all zero, 1.05 ms against 1.45 ms for the stacked form in
+the same run; it is not used because game-engine runtimes (Unity Sentis) lack ``If``.
 """
 
 import json

@@ -4,7 +4,7 @@ Defaults for about 26,000 frames (15 minutes at 30 fps): batch 256 (about 90 ste
 large enough for efficient GEMMs, small enough to keep Adam's noise useful), learning rate
 1e-3 halved when the validation loss has not improved for 3 epochs, dropout 0.2 on each
 layer's input, no weight decay (dropout and early stopping regularise; the sets start equal,
-see network.py), at most 40 epochs, stopping after 8 without improvement. The loss is the
+see network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the
 MSE in normalised (z-scored) space.
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
@@ -46,11 +46,11 @@ class TrainConfig:
     arch: str = "direction"
     hidden: int = None
     sets: int = None
-    epochs: int = 40
+    epochs: int = 30
     batch: int = 256
     lr: float = 1e-3
     dropout: float = 0.2
-    patience: int = 8
+    patience: int = 6
     lr_patience: int = 3
     val_every: int = 7       # every seventh time block is validation
     block: int = 240         # rows per time block
@@ -68,10 +68,11 @@ def time_block_split(take, row, block=240, every=7, gap=8):
 
     Block b of the whole dataset (counted over takes in order) is validation when
     b % every == every // 2; training leaves out rows within ``gap`` of a validation row.
-    At least one block is validation.
+    Short datasets get shorter blocks (at least two validation blocks in all).
     """
     take = np.asarray(take)
     row = np.asarray(row)
+    block = max(1, min(int(block), len(row) // (2 * every)))
     val = np.zeros(len(row), bool)
     near = np.zeros(len(row), bool)
     base = 0
@@ -188,6 +189,7 @@ class Trainer:
         self.epoch_times = []
         self.done = False
         self.cancelled = False
+        self.final = None
         if resume:
             self._load_checkpoint()
 
@@ -260,6 +262,8 @@ class Trainer:
         """Train to the end (or a cancel); return the final record."""
         while self.step() is not None:
             pass
+        if self.final is None:      # resumed a run that had already reached its end
+            self._stop(cancelled=False)
         return self.final
 
     def validation_loss(self, state=None):
