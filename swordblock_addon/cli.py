@@ -54,6 +54,8 @@ def _add_strikes(sub):
     p.add_argument("--count", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", type=int, help="first frame (default: scene start)")
+    p.add_argument("--tolerance", type=float, default=0.015,
+                   help="how far the keyed blade tip may stray from the exact path, metres")
     p.add_argument("--out", required=True, help=".blend to write")
     p.set_defaults(run="blender.strikes:cli_strikes")
 
@@ -131,6 +133,8 @@ def build_parser():
 
 def _handler(target):
     module, func = target.split(":")
+    if module.startswith("blender."):
+        importlib.import_module(f"{__package__}.blender").ensure_registered()
     return getattr(importlib.import_module(f"{__package__}.{module}"), func)
 
 

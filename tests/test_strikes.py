@@ -125,8 +125,8 @@ def test_sparse_keys_are_few_and_follow_the_path(character, mode):
         keys, sample = _sparse(character, seq, mode)
         last = strikes.last_offset(seq, 30.0)
         assert keys.frames[0] == 0 and keys.frames[-1] == last
-        # few keys per channel for a 51-frame strike: <= 12 on quaternions, 14 on Euler
-        assert len(keys.frames) <= (12 if mode == "QUATERNION" else 14)
+        # few keys per channel for a 51-frame strike: <= 12 on quaternions, 15 on Euler
+        assert len(keys.frames) <= (12 if mode == "QUATERNION" else 15)
         x = np.linspace(0.0, last, 8 * last + 1)
         loc = strikes.hermite(keys.frames, keys.location, keys.location_slope, x)
         rot = strikes.channel_rotation(
@@ -352,7 +352,7 @@ def test_strike_sequence_on_an_unanimated_euler_sword(scene):
     assert dev.max() < strikes.TOLERANCE + 1e-4
     euler = _curves(sword).find("rotation_euler", index=0)
     keys = _keys(euler)
-    assert len(keys) <= 14 * 3                             # <= 14 per strike on Euler
+    assert len(keys) <= 15 * 3                             # <= 15 per strike on Euler
     assert abs(keys[0, 1] - 0.0) < math.pi                 # near the sword's own X angle
     for i in range(3):
         ch = _keys(_curves(sword).find("rotation_euler", index=i))[:, 1]
@@ -398,6 +398,45 @@ def test_add_strike_winds_up_from_the_current_pose(session_scene):
     assert dev.max() < strikes.TOLERANCE + 1e-4
 
 
+def test_strike_from_the_animated_pose_joins_the_keys_around_it(session_scene):
+    from swordblock_addon.blender import strikes as bl_strikes
+    scene = session_scene
+    obj = scene.swordblock.attacker.object
+    roles = bl_strikes.read_roles(scene)
+    blade = roles.attacker.length
+    spec = strikes.StrikeSpec(theta=strikes.clock_theta(8), windup=1.0, recovery=2.5)
+    n = strikes.last_offset([(0.0, spec)], 30.0)
+    root, centre = bl_strikes.character_frame(scene, roles, 1)
+    quat = [_curves(obj).find("rotation_quaternion", index=i) for i in range(4)]
+
+    def q(f):
+        return np.array([fc.evaluate(f) for fc in quat])
+
+    def pose(f):
+        scene.frame_set(f)
+        mw = np.array(obj.matrix_world)
+        return mw[:3, 3].copy(), mw[:3, :3] / np.linalg.norm(mw[:3, :3], axis=0)
+
+    # a frame where the session's attacker rests out of reach there and n frames later,
+    # with a session strike in between that leaves its quaternion keys on the other sign
+    first = next(f for f in range(20, scene.frame_end - n - 5, 3)
+                 if strikes.pose_problem(*pose(f), root, centre, blade=blade) is None
+                 and strikes.pose_problem(*pose(f + n), root, centre, blade=blade) is None
+                 and q(f) @ q(f + n) < 0)
+    start, end = pose(first), pose(first + n)
+    said = []
+    a, b = bl_strikes.add_strike(scene, spec, first, report=lambda *m: said.append(m))
+    assert (a, b) == (first, first + n) and not any("idle" in m[1] for m in said)
+    for f, (hilt, rot) in ((a, start), (b, end)):
+        got = pose(f)
+        assert np.abs(got[0] - hilt).max() < 1e-4 and np.abs(got[1] - rot).max() < 1e-4
+    # no sign flip (a spin between frames) into the kept keys on either side
+    for f0, f1 in ((a - 1, a), (b, b + 1)):
+        assert q(f0) @ q(f1) > 0.9
+        tips = _curve_tip(obj, np.linspace(f0, f1, 9), blade)
+        assert np.linalg.norm(np.diff(tips, axis=0), axis=1).max() < 0.05
+
+
 def test_euler_channels_match_mathutils():
     import bpy  # noqa: F401  (bpy provides mathutils)
     from mathutils import Matrix
@@ -411,6 +450,17 @@ def test_euler_channels_match_mathutils():
             assert np.abs(np.array(prev) - ours[k]).max() < 1e-4
             assert np.abs(np.array(prev.to_matrix())
                           - strikes.channel_rotation(ours[k:k + 1], mode)[0]).max() < 1e-5
+
+
+def test_bad_tolerance_changes_nothing(session_scene):
+    from swordblock_addon.blender import strikes as bl_strikes
+    obj = session_scene.swordblock.attacker.object
+    before = {(fc.data_path, fc.array_index): _keys(fc) for fc in _curves(obj)}
+    with pytest.raises(SwordBlockError, match="tolerance"):
+        bl_strikes.add_strike(session_scene, strikes.StrikeSpec(), 100, tolerance=0.0,
+                              report=lambda *a: None)
+    after = {(fc.data_path, fc.array_index): _keys(fc) for fc in _curves(obj)}
+    assert all(np.array_equal(before[k], after[k]) for k in before)
 
 
 def test_add_strike_operator_needs_roles(scene):

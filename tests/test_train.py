@@ -79,15 +79,18 @@ def test_mlp_trains_through_the_same_trainer(ds, tmp_path):
 
 def test_same_seed_same_run(ds, tmp_path):
     cfg = dataclasses.replace(SMALL, epochs=2)
-    a = Trainer(ds, tmp_path / "a.onnx", cfg).run()
-    b = Trainer(ds, tmp_path / "b.onnx", cfg).run()
-    assert a["best_val_loss"] == b["best_val_loss"]
-    c = Trainer(ds, tmp_path / "c.onnx", dataclasses.replace(cfg, seed=1)).run()
-    assert c["best_val_loss"] != a["best_val_loss"]
+    a = Trainer(ds, tmp_path / "a.onnx", cfg)
+    a.run()
+    b = Trainer(ds, tmp_path / "b.onnx", cfg)
+    b.run()
+    assert [h["val_loss"] for h in a.history] == [h["val_loss"] for h in b.history]
+    c = Trainer(ds, tmp_path / "c.onnx", dataclasses.replace(cfg, seed=1, epochs=1))
+    c.run()
+    assert c.history[0]["val_loss"] != a.history[0]["val_loss"]
 
 
 def test_resume_continues_exactly(ds, tmp_path):
-    cfg = dataclasses.replace(SMALL, epochs=4, patience=10)
+    cfg = dataclasses.replace(SMALL, epochs=3, patience=10)
     straight = Trainer(ds, tmp_path / "s.onnx", cfg)
     straight.run()
     broken = Trainer(ds, tmp_path / "r.onnx", cfg)

@@ -27,6 +27,14 @@ def register():
     _cli.append(bpy.utils.register_cli_command("swordblock", cli.main))
 
 
+def ensure_registered():
+    """Register the add-on when running on the bare ``bpy`` module (``python -m``); inside
+    Blender (``blender --command swordblock``) it is registered already."""
+    if not hasattr(bpy.types.Scene, "swordblock"):
+        from .. import register as register_addon
+        register_addon()
+
+
 def unregister():
     while _cli:
         bpy.utils.unregister_cli_command(_cli.pop())

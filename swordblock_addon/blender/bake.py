@@ -24,7 +24,6 @@ from ..core.errors import SwordBlockError
 from ..core.files import atomic_path
 from ..core.model import Model
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion, orthonormal_frame
-from .export import ensure_registered
 from .preview import LiveDrive, load_model, scene_model_path, stop_playback
 
 PREVIOUS_TRACK = "SwordBlock: previous"
@@ -260,7 +259,6 @@ def cli_bake(args):
     if not os.path.isfile(args.blend):
         raise SwordBlockError(f"scene file {args.blend} does not exist")
     model = Model.load(args.model)
-    ensure_registered()
     bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     scene = bpy.context.scene
     start, end = args.frames if args.frames else (scene.frame_start, scene.frame_end)
@@ -361,7 +359,6 @@ def bench(args):
     """``bench live``: one full live step (read the attacker from Blender, features, inference,
     pose write) and bake speed, 24 joints, hidden 512, K = 8; medians of ``args.repeat``."""
     import json
-    ensure_registered()
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     arm = build_bench_scene(scene, frames=300)

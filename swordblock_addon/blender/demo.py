@@ -143,8 +143,8 @@ def render_frames(scene, frames, folder):
 
     images = []
     for frame in frames:
-        scene.frame_set(int(frame))
-        path = os.path.join(folder, f"frame_{int(frame):05d}.png")
+        scene.frame_set(int(round(frame)))
+        path = os.path.join(folder, f"frame_{len(images):03d}.png")
         scene.render.filepath = path
         bpy.ops.render.render(write_still=True)
         images.append(matplotlib.image.imread(path))
@@ -203,8 +203,10 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
     return root, end
 
 
-def test_block_rate(scene, sequence):
-    """Read the baked scene back (blender/take) and judge the keyed ``sequence``'s strikes."""
+def bake_block_rate(scene, sequence):
+    """Read the baked scene back (blender/take) and judge the keyed ``sequence``'s strikes:
+    (``metrics.block_rates`` dict, one moment per strike: the frame where the blades met, or
+    where the tip entered the body, or the strike's middle when neither happened)."""
     from .roles import read_roles
     from .take import read_take
 
@@ -216,8 +218,9 @@ def test_block_rate(scene, sequence):
     moments = []
     for s, (blocked, contact, hit) in zip(found, outcomes):
         row = contact if blocked else (hit if hit is not None else (s["start"] + s["stop"]) / 2)
-        moments.append({"frame": float(np.interp(row, np.arange(take.num_frames), take.frames)), "blocked": bool(blocked),
-                        "theta_deg": math.degrees(s["theta"]), "stab": s["stab"]})
+        frame = float(np.interp(row, np.arange(take.num_frames), take.frames))
+        moments.append({"frame": frame, "theta_deg": math.degrees(s["theta"]), "stab": s["stab"],
+                        "outcome": "blocked" if blocked else "hit" if hit is not None else "unmet"})
     return rates, moments
 
 
@@ -270,7 +273,7 @@ def run_demo(out, settings, *, seed=0):
     guard = take.slice(0, GUARD_ROWS)
     root, _end = build_demo_scene(scene, guard, models["direction"], sequence)
     scene.swordblock_preview.model_path = os.path.join(out, "model.onnx")
-    rates, moments = test_block_rate(scene, sequence)
+    rates, moments = bake_block_rate(scene, sequence)
     _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
     core_rates = core_evaluate.sequence_block_rate(models["direction"], take, sequence)
     _progress(f"test sequence without Blender (core controller): {core_rates['block_rate']:.0%} "
@@ -281,8 +284,8 @@ def run_demo(out, settings, *, seed=0):
     scene.swordblock.attacker.object.color = COLOURS["attacker"]
     with tempfile.TemporaryDirectory() as folder:
         images = render_frames(scene, [m["frame"] for m in moments], folder)
-    titles = [f"{_direction_name(math.radians(m['theta_deg']), m['stab'])}: "
-              f"{'blocked' if m['blocked'] else 'hit'} (frame {m['frame']:g})" for m in moments]
+    titles = [f"{_direction_name(math.radians(m['theta_deg']), m['stab'])}: {m['outcome']} "
+              f"(frame {m['frame']:.0f})" for m in moments]
     contact_sheet(images, titles, os.path.join(out, "contact_sheet.png"))
     _progress(f"rendered contact_sheet.png ({len(images)} frames)")
     scene.frame_set(scene.frame_start)

@@ -101,14 +101,6 @@ CLASSES = (SWORDBLOCK_OT_export_dataset,)
 # ---------------------------------------------------------------- command line
 
 
-def ensure_registered():
-    """Register the add-on when the command line runs on the bare ``bpy`` module (inside
-    Blender, ``blender --command swordblock``, it is registered already)."""
-    if not hasattr(bpy.types.Scene, "swordblock"):
-        from .. import register
-        register()
-
-
 def _cli_report(kinds, message=None):
     """``report`` for the command line: warnings and errors to stderr, the rest to stdout."""
     if message is None:
@@ -160,7 +152,6 @@ def _input_take(path, fps, hand, report):
 
 def cli_export(args):
     """``swordblock export INPUTS --out FILE [--append] [--fps N] [--hand BONE]``."""
-    ensure_registered()
     takes = []
     for i, path in enumerate(args.inputs, 1):
         t0 = time.perf_counter()
@@ -228,7 +219,6 @@ def bench(args):
         print(f"bench export: skipped: {BENCH_CLIP.name} not found in {MOCAP} "
               "(a fresh clone has no ../shared)", file=sys.stderr)
         return 0
-    ensure_registered()
     with _stdout_to_stderr():
         figures = _bench_figures(max(1, int(args.repeat)))
     if args.json:

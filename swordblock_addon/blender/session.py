@@ -141,12 +141,6 @@ def build_session(take, scene, name="SwordBlock session", *, info=None, report=p
     return arm
 
 
-def _ensure_registered():
-    if not hasattr(bpy.types.Scene, "swordblock"):
-        from .. import register
-        register()
-
-
 def _progress(message):
     print(f"SwordBlock: {message}", file=sys.stderr, flush=True)
 
@@ -166,7 +160,6 @@ def cli_sample(args):
         Dataset.from_takes([take], report=lambda *a: None).save(args.dataset)
         _progress(f"wrote {args.dataset}")
     if args.out:
-        _ensure_registered()
         bpy.ops.wm.read_homefile(use_empty=True)
         build_session(take, bpy.context.scene, info=info, report=lambda *a: None)
         with atomic_path(args.out) as tmp:

@@ -1,7 +1,8 @@
 """Strike authoring: key the attacker sword for one strike or a random sequence (the Strikes
 section of the panel), the ``strikes`` command, and attack synthesis for defender-only
 mocap. The trajectories are core's (``core.strikes``, ``core.synthesis``); this module reads
-the character's frame from the scene and writes plain, editable F-curve keys."""
+the character's frame from the scene and writes plain, editable F-curve keys: for authoring a
+few Bezier keys per phase (core.strikes.strike_keys), for synthesis every frame."""
 
 import math
 from dataclasses import dataclass
@@ -197,13 +198,28 @@ def _attacker_object(roles):
 
 def _pose_at(scene, obj, frame):
     """World (hilt, rotation) of ``obj`` at ``frame`` from its animation, and its rotation
-    channel values there."""
+    channel values there (None for axis-angle, which strikes key as quaternions)."""
     scene.frame_set(int(frame))
     mw = np.array(obj.matrix_world)
     rot = mw[:3, :3] / np.linalg.norm(mw[:3, :3], axis=0, keepdims=True)
-    channels = (obj.rotation_quaternion if obj.rotation_mode == 'QUATERNION'
-                else obj.rotation_euler)
-    return (mw[:3, 3], rot), np.array(channels)
+    channels = {'QUATERNION': obj.rotation_quaternion, 'AXIS_ANGLE': None}.get(
+        obj.rotation_mode, obj.rotation_euler)
+    return (mw[:3, 3], rot), None if channels is None else np.array(channels)
+
+
+def _keys_after(obj, path, frame):
+    """Whether ``obj`` has keys on its ``path`` F-curves after ``frame``."""
+    ad = obj.animation_data
+    if ad is None or ad.action is None or ad.action_slot is None:
+        return False
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    for fc in bag.fcurves if bag is not None else ():
+        if fc.data_path == path and len(fc.keyframe_points):
+            co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+            fc.keyframe_points.foreach_get("co", co)
+            if co[0::2].max() > frame + 0.5:
+                return True
+    return False
 
 
 def key_sequence(scene, sequence, frame, *, report=print, tolerance=None, from_pose=False):
@@ -220,11 +236,11 @@ def key_sequence(scene, sequence, frame, *, report=print, tolerance=None, from_p
     root, centre = character_frame(scene, roles, frame)
     fps, blade = scene_fps(scene), roles.attacker.length
     last = core_strikes.last_offset(sequence, fps)
-    mode = _rotation_mode(obj)
+    mode = 'QUATERNION' if obj.rotation_mode == 'AXIS_ANGLE' else obj.rotation_mode
     current = scene.frame_current
     try:
         start, compat = _pose_at(scene, obj, frame)
-        end, _ = _pose_at(scene, obj, frame + last)
+        end, end_channels = _pose_at(scene, obj, frame + last)
     finally:
         scene.frame_set(current)
     poses = {}
@@ -246,9 +262,17 @@ def key_sequence(scene, sequence, frame, *, report=print, tolerance=None, from_p
         key_object(obj, frames, world)
         count = "every frame"
     else:
+        path = "rotation_quaternion" if mode == 'QUATERNION' else "rotation_euler"
+        after = end_channels is not None and _keys_after(obj, path, frame + last)
         keys = core_strikes.strike_keys(sequence, root, centre, fps, blade=blade, mode=mode,
-                                        compat=compat, parent=_parent_matrix(obj),
+                                        compat=compat, end_compat=end_channels if after
+                                        else None, parent=_parent_matrix(obj),
                                         tolerance=tolerance, **poses)
+        if after and "end" in poses and np.abs(keys.rotation[-1] - end_channels).max() > 1e-3:
+            report({'WARNING'}, f"'{obj.name}': the strike's {mode} angles end on another "
+                                f"branch than the keys after frame {frame + last}, which will "
+                                "spin into them; a quaternion rotation mode avoids this")
+        obj.rotation_mode = mode
         key_channels(obj, frame + keys.frames, keys)
         count = (f"{len(keys.frames)} keys per channel, tip within "
                  f"{keys.error * 100:.1f} cm of the path")
@@ -477,13 +501,10 @@ def cli_strikes(args):
         raise SwordBlockError(f"no such file: {args.blend}")
     if args.count < 1:
         raise SwordBlockError("--count must be at least 1")
-    if not hasattr(bpy.types.Scene, "swordblock"):
-        from .. import register as register_addon
-        register_addon()
     bpy.ops.wm.open_mainfile(filepath=args.blend)
     scene = bpy.context.scene
     start = scene.frame_start if args.start is None else args.start
-    first, last = strike_sequence(scene, args.count, args.seed, start)
+    first, last = strike_sequence(scene, args.count, args.seed, start, tolerance=args.tolerance)
     if last > scene.frame_end:
         scene.frame_end = last
     with atomic_path(args.out) as tmp:

@@ -312,12 +312,12 @@ def _quaternion_mul(a, b):
     return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
 
 
-def unwound(segments):
-    """``segments`` of one strike turned so that its rotations add up to no full turn: a
-    strike's shortest-way turns (wind-up, swing, recovery) can add up to one full turn of the
-    sword, which then spins once per strike and ends its keys a turn (a quaternion sign) away
-    from where they began. The segment that turns nearest half a turn goes the other way
-    round instead (the cheapest change)."""
+def unwound(segments, *, full_turn=False):
+    """``segments`` of one strike turned so that its rotations add up to no full turn (or to
+    one, ``full_turn``): a strike's shortest-way turns (wind-up, swing, recovery) can add up
+    to one full turn of the sword, which then spins once per strike and ends its keys a turn
+    (a quaternion sign) away from where they began. The segment that turns nearest half a
+    turn goes the other way round instead (the cheapest change)."""
     q0 = matrix_to_quaternion(segments[0].r0)
     q = q0
     for seg in segments:
@@ -325,7 +325,7 @@ def unwound(segments):
     q_end = matrix_to_quaternion(segments[-1].r1)
     if np.dot(q_end, q0) < 0:          # the end nearest the start, the short way between
         q_end = -q_end
-    if np.dot(q, q_end) >= 0:
+    if (np.dot(q, q_end) >= 0) != full_turn:
         return list(segments)
     turns = [np.linalg.norm(seg.rotation_vector()) for seg in segments]
     k = int(np.argmax(turns))
@@ -336,24 +336,26 @@ def unwound(segments):
     return out
 
 
-def _sequence_segments(sequence, centre, blade, start, end, unwind=False):
+def _sequence_segments(sequence, centre, blade, start, end, unwind=False, end_turn=False):
     idle = idle_pose(centre)
     segs = []
     for k, (t, spec) in enumerate(sequence):
+        last = k == len(sequence) - 1
         rest = start if k == 0 and start is not None else idle
-        back = end if k == len(sequence) - 1 and end is not None else idle
+        back = end if last and end is not None else idle
         one = strike_segments(spec, t, centre, blade=blade, rest=rest, recover_to=back)[0]
-        segs.extend(unwound(one) if unwind else one)
+        segs.extend(unwound(one, full_turn=last and end_turn) if unwind else one)
     return segs
 
 
 def sequence_path(sequence, centre, times, *, blade=BLADE, start=None, end=None,
-                  unwind=False):
+                  unwind=False, end_turn=False):
     """Unblocked attacker hilt (N, 3) and rotation (N, 3, 3) of a strike sequence at
     ``times`` (seconds), root coordinates. ``start``: (hilt, rotation) the first wind-up
     starts from, ``end``: the pose the last recovery ends at (default ``idle_pose``);
-    ``unwind``: each strike ``unwound``."""
-    return evaluate(_sequence_segments(sequence, centre, blade, start, end, unwind), times)
+    ``unwind``: each strike ``unwound``, the last with one full turn if ``end_turn``."""
+    return evaluate(_sequence_segments(sequence, centre, blade, start, end, unwind,
+                                       end_turn), times)
 
 
 def _check(sequence):
@@ -374,12 +376,12 @@ def last_offset(sequence, fps):
 
 
 def world_sampler(sequence, root, centre, fps, *, blade=BLADE, start=None, end=None,
-                  unwind=False):
+                  unwind=False, end_turn=False):
     """``sample(offsets) -> (hilt (N, 3), rotation (N, 3, 3))``, world, of the unblocked
     attacker path of ``sequence`` at (fractional) frame offsets from its start, for a
     character whose root frame is ``root`` (4, 4 world) and centre bone head ``centre``
-    (3, world). ``start``/``end``: world (hilt, rotation) poses, and ``unwind``, as in
-    ``sequence_path``."""
+    (3, world). ``start``/``end``: world (hilt, rotation) poses, and ``unwind``/``end_turn``,
+    as in ``sequence_path``."""
     _check(sequence)
     root = np.asarray(root, dtype=np.float64)
     rot, origin = root[:3, :3], root[:3, 3]
@@ -390,7 +392,7 @@ def world_sampler(sequence, root, centre, fps, *, blade=BLADE, start=None, end=N
             return None
         return rot.T @ (np.asarray(pose[0], dtype=np.float64) - origin), rot.T @ pose[1]
 
-    segs = _sequence_segments(sequence, c, blade, local(start), local(end), unwind)
+    segs = _sequence_segments(sequence, c, blade, local(start), local(end), unwind, end_turn)
 
     def sample(offsets):
         hilt, r = evaluate(segs, np.asarray(offsets, dtype=np.float64) / float(fps))
@@ -668,14 +670,44 @@ def phase_offsets(sequence, fps):
     return np.array(out) * float(fps)
 
 
+def channel_quaternion(channels, mode):
+    """Quaternions (N, 4) of rotation channels that keep their turns: for Euler angles the
+    product of each axis's half-angle quaternion, so a channel a full turn away gives the
+    opposite sign (which a matrix would not tell)."""
+    _check_mode(mode)
+    ch = np.asarray(channels, dtype=np.float64)
+    if mode == "QUATERNION":
+        return ch / np.linalg.norm(ch, axis=-1, keepdims=True)
+    out = np.zeros((len(ch), 4))
+    out[:, 0] = 1.0
+    for letter in mode:
+        axis = "XYZ".index(letter)
+        step = np.zeros((len(ch), 4))
+        step[:, 0], step[:, 1 + axis] = np.cos(ch[:, axis] / 2), np.sin(ch[:, axis] / 2)
+        w1, v1, w2, v2 = step[:, 0], step[:, 1:], out[:, 0], out[:, 1:]
+        out = np.concatenate([(w1 * w2 - np.sum(v1 * v2, -1))[:, None],
+                              w1[:, None] * v2 + w2[:, None] * v1 + np.cross(v1, v2)], -1)
+    return out
+
+
 def strike_keys(sequence, root, centre, fps, *, blade=BLADE, start=None, end=None,
-                mode="QUATERNION", compat=None, parent=None, tolerance=TOLERANCE,
-                unwind=True):
+                mode="QUATERNION", compat=None, end_compat=None, parent=None,
+                tolerance=TOLERANCE, unwind=True):
     """Sparse keys (``Keys``, frame offsets from the sequence start) of the attacker path of
     ``world_path`` (its strikes ``unwound`` by default): keys at each strike's phases and
-    where the path needs them to keep the blade tip within ``tolerance`` m of it."""
-    sample = world_sampler(sequence, root, centre, fps, blade=blade, start=start, end=end,
-                           unwind=unwind)
-    return fit_keys(sample, last_offset(sequence, fps), phase_offsets(sequence, fps),
-                    mode=mode, compat=compat, parent=parent, blade=blade,
-                    tolerance=tolerance)
+    where the path needs them to keep the blade tip within ``tolerance`` m of it.
+    ``end_compat``: rotation channel values that the last key should be near (the keys
+    kept after the range): when the path would end a full turn away from them, its last
+    strike turns once more (``end_turn``) so that no spin follows into those keys."""
+    def fit(end_turn):
+        sample = world_sampler(sequence, root, centre, fps, blade=blade, start=start,
+                               end=end, unwind=unwind, end_turn=end_turn)
+        return fit_keys(sample, last_offset(sequence, fps), phase_offsets(sequence, fps),
+                        mode=mode, compat=compat, parent=parent, blade=blade,
+                        tolerance=tolerance)
+    keys = fit(False)
+    if end_compat is not None and unwind:
+        lifted = channel_quaternion(np.array([keys.rotation[-1], end_compat]), mode)
+        if np.dot(lifted[0], lifted[1]) < 0:
+            keys = fit(True)
+    return keys
