@@ -21,7 +21,7 @@ def mocap_file(path):
 @pytest.fixture(scope="session")
 def addon():
     """The add-on, registered in the PyPI bpy module for the whole session."""
-    bpy = pytest.importorskip("bpy")
+    pytest.importorskip("bpy")
     import swordblock_addon
     swordblock_addon.register()
     yield swordblock_addon

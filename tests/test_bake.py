@@ -190,7 +190,7 @@ def test_nan_model_is_caught(scene):
     ob, layout = make_scene(scene, user_action=False)
     start = feature_world(ob, layout.joint_names)
     messages = []
-    bake(scene, NaNModel(layout), 1, 10, report=messages.append)
+    bake(scene, NaNModel(layout), 1, 10, report=lambda kinds, text: messages.append(text))
     assert "9 unsafe predictions were held" in messages[-1] and "NaN" in messages[-1]
     scene.frame_set(10)
     np.testing.assert_allclose(feature_world(ob, layout.joint_names), start, atol=1e-5)

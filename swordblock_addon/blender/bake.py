@@ -25,6 +25,7 @@ from ..core.files import atomic_path
 from ..core.model import Model
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion, orthonormal_frame
 from .preview import LiveDrive, load_model, scene_model_path, stop_playback
+from ..core import console
 
 PREVIOUS_TRACK = "SwordBlock: previous"
 BAKE_TRACK = "SwordBlock bake"
@@ -183,7 +184,7 @@ def _assign(obj, action, slot, frame_start, nla):
         anim.action_slot = slot
 
 
-def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, report=print):
+def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, report=console.report):
     """Simulate ``frame_start``..``frame_end`` (default the scene range) with ``model`` and
     write the result into a new action assigned to the character (and a free character
     sword); ``nla``: put it in an NLA strip instead. Returns the action. Raises
@@ -209,7 +210,7 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, report=pr
         _assign(drive.sword_obj, action, sword_slot, frames[0], nla)
     scene.frame_set(current, subframe=sub)
     held = len(drive.messages)
-    report(f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
+    report({'INFO'}, f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
            f"'{action.name}'" + (f"; {held} unsafe predictions were held, first: "
                                  f"{drive.messages[0]}" if held else ""))
     return action
@@ -262,7 +263,7 @@ def cli_bake(args):
     bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     scene = bpy.context.scene
     start, end = args.frames if args.frames else (scene.frame_start, scene.frame_end)
-    bake(scene, model, start, end, nla=args.nla, report=print)
+    bake(scene, model, start, end, nla=args.nla, report=console.report)
     with atomic_path(args.out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
     print(f"SwordBlock: wrote {args.out}")
@@ -345,7 +346,7 @@ def bench_model(scene, path, *, hidden=None, sets=None):
     from ..core.onnx_export import export_onnx
     from .roles import read_roles
     from .take import read_take
-    take = read_take(scene, read_roles(scene), report=lambda *_: None)
+    take = read_take(scene, read_roles(scene), report=console.quiet)
     layout = features.Layout.for_take(take)
     X, Y, _, _ = features.take_features(take)
     net = Network("direction", layout.in_dim, layout.out_dim, hidden=hidden, sets=sets,
@@ -365,7 +366,7 @@ def bench(args):
     repeat = max(args.repeat, 1)
     with tempfile.TemporaryDirectory() as folder:
         model = bench_model(scene, os.path.join(folder, "bench.onnx"))
-        drive = LiveDrive(scene, model, frame_start=1, frame_end=8, report=lambda *_: None)
+        drive = LiveDrive(scene, model, frame_start=1, frame_end=8, report=console.quiet)
         for _ in range(20):
             drive.step()
         steps = []
@@ -384,7 +385,7 @@ def bench(args):
         rates = []
         for _ in range(repeat):
             t0 = time.perf_counter()
-            action = bake(scene, model, 1, 300, report=lambda *_: None)
+            action = bake(scene, model, 1, 300, report=console.quiet)
             rates.append(300 / (time.perf_counter() - t0))
             arm.animation_data.action = None
             bpy.data.actions.remove(action)

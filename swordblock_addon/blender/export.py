@@ -24,11 +24,12 @@ from ..core import dataset
 from ..core.errors import SwordBlockError
 from ..core.take import Take
 from . import mocap_import, roles, strikes, take
+from ..core import console
 
 MOCAP_EXTENSIONS = (".bvh", ".fbx")
 
 
-def scene_take(scene, *, fps=None, report=print, **options):
+def scene_take(scene, *, fps=None, report=console.report, **options):
     """The Take of a scene with its roles set, with provenance in ``take.source``."""
     params = roles.read_roles(scene)
     result = take.read_take(scene, params, fps=fps, report=report, **options)
@@ -36,7 +37,7 @@ def scene_take(scene, *, fps=None, report=print, **options):
     return result
 
 
-def export_takes(sources, path, *, append=False, fps=None, report=print):
+def export_takes(sources, path, *, append=False, fps=None, report=console.report):
     """Write (or with ``append`` extend) the dataset at ``path`` from scenes and/or Takes.
 
     Scenes are read with their roles (``read_roles``) at ``fps`` (default: each scene's model
@@ -101,15 +102,7 @@ CLASSES = (SWORDBLOCK_OT_export_dataset,)
 # ---------------------------------------------------------------- command line
 
 
-def _cli_report(kinds, message=None):
-    """``report`` for the command line: warnings and errors to stderr, the rest to stdout."""
-    if message is None:
-        kinds, message = {'INFO'}, kinds
-    stream = sys.stderr if kinds & {'WARNING', 'ERROR'} else sys.stdout
-    print(message, file=stream, flush=True)
-
-
-def mocap_scene(path, *, hand=None, report=print):
+def mocap_scene(path, *, hand=None, report=console.report):
     """A fresh scene holding the mocap file at ``path`` with roles auto-assigned, a sword on
     the hand (``hand``: the bone, default the auto-detected one) and an attacker sword
     synthesized from the character's blocks."""
@@ -155,12 +148,12 @@ def cli_export(args):
     takes = []
     for i, path in enumerate(args.inputs, 1):
         t0 = time.perf_counter()
-        result = _input_take(path, args.fps, args.hand, _cli_report)
+        result = _input_take(path, args.fps, args.hand, console.report)
         takes.append(result)
         print(f"[{i}/{len(args.inputs)}] {pathlib.Path(path).name}: {result.num_frames} frames "
               f"sampled at {result.fps:g} fps ({result.source['sampling']}, "
               f"{time.perf_counter() - t0:.1f} s)", flush=True)
-    ds = export_takes(takes, args.out, append=args.append, report=_cli_report)
+    ds = export_takes(takes, args.out, append=args.append, report=console.report)
     print(f"wrote {args.out}: {len(ds)} examples from {len(ds.takes)} take(s), "
           f"{ds.layout.in_dim} inputs, {ds.layout.out_dim} outputs", flush=True)
     return 0

@@ -13,6 +13,7 @@ from mathutils import Vector
 
 from ..core.errors import SwordBlockError
 from . import roles
+from ..core import console
 
 EXTENSIONS = (".bvh", ".fbx")
 _DATA = ("objects", "armatures", "actions", "meshes", "materials", "images", "collections",
@@ -233,7 +234,7 @@ def _context_for(context_or_scene):
     return context_or_scene.temp_override()
 
 
-def import_mocap(context_or_scene, paths, report=print):
+def import_mocap(context_or_scene, paths, report=console.report):
     """Import mocap files (.bvh, .fbx) into a scene; returns the new armature objects.
 
     BVH: units from the skeleton's size (``BvhHeader.scale``), Y up converted to Z up, Euler

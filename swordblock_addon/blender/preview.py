@@ -31,6 +31,7 @@ from ..core.take import MIN_FRAMES
 from .pose import PoseWriter
 from .roles import read_roles
 from .take import read_take, sample_frames
+from ..core import console
 
 
 def _matrix(m):
@@ -123,7 +124,7 @@ class LiveDrive:
     or the model does not fit the character (joints, parents, roles, fps, layout version).
     """
 
-    def __init__(self, scene, model, *, frame_start=None, frame_end=None, report=print):
+    def __init__(self, scene, model, *, frame_start=None, frame_end=None, report=console.report):
         self.scene, self.model, self.report = scene, model, report
         self.roles = roles = read_roles(scene)
         fps = roles.fps                 # the scene's model rate: a model at another is refused
@@ -143,7 +144,7 @@ class LiveDrive:
         constrained = [n for n in roles.joints
                        if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
         if constrained:
-            report(f"SwordBlock: constraints on {', '.join(constrained[:4])} act on top of the "
+            report({'WARNING'}, f"SwordBlock: constraints on {', '.join(constrained[:4])} act on top of the "
                    "driven pose")
         self.arm_world = _matrix(self.arm.matrix_world)
         self._arm_inv = np.linalg.inv(self.arm_world)
@@ -344,7 +345,7 @@ def playback_drive(scene):
     return _PLAYBACK.get(scene.name)
 
 
-def start_playback(scene, model, report=print):
+def start_playback(scene, model, report=console.report):
     """Drive the character from the attacker's animation while the timeline plays."""
     stop_playback(scene)
     drive = LiveDrive(scene, model, report=report)
@@ -438,7 +439,7 @@ class SWORDBLOCK_OT_preview_playback(bpy.types.Operator):
             self.report({'INFO'}, "Playback preview stopped; the character is restored")
             return {'FINISHED'}
         try:
-            start_playback(scene, load_model(scene_model_path(scene)), report=print)
+            start_playback(scene, load_model(scene_model_path(scene)), report=console.report)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

@@ -13,6 +13,7 @@ from mathutils import Matrix, Vector
 
 from ..core import rig_names
 from ..core.errors import SwordBlockError
+from ..core import console
 
 SCALE_TOLERANCE = 1e-4
 MIN_JOINTS = 3
@@ -159,7 +160,7 @@ def read_roles(scene):
                       _sword_params(s.sword), _sword_params(s.attacker), float(s.fps))
 
 
-def auto_assign(scene, armature, report=print):
+def auto_assign(scene, armature, report=console.report):
     """Fill the scene's roles (armature, feature joints, feet, centre, hand) from the bone
     names of ``armature``; returns the ``rig_names.RigGuess``. Raises SwordBlockError (and
     changes nothing) when no bone name is recognised."""
@@ -299,7 +300,7 @@ def _sword_basis(y_axis, z_axis, origin, scale):
     return m
 
 
-def add_sword_to_hand(scene, armature=None, hand_bone=None, length=0.9, report=print):
+def add_sword_to_hand(scene, armature=None, hand_bone=None, length=0.9, report=console.report):
     """Create a blade mesh held in ``hand_bone`` of ``armature`` (default: the scene's
     character and sword hand), parented to the bone, and make it the character sword.
 
@@ -345,7 +346,7 @@ def add_sword_to_hand(scene, armature=None, hand_bone=None, length=0.9, report=p
     return obj
 
 
-def add_attacker_sword(scene, length=0.9, distance=1.3, report=print):
+def add_attacker_sword(scene, length=0.9, distance=1.3, report=console.report):
     """Create an unparented sword object for the attacker and assign it. With a character
     armature set, the hilt is ``distance`` metres in front of the character at the centre
     bone's height (else at 1.3 m height in front of the world origin, facing -Y), the blade

@@ -18,6 +18,7 @@ from ..core.files import atomic_path
 from ..core.skeleton import (continuous_quaternions, local_basis, matrix_to_quaternion,
                              orthonormal_frame)
 from .roles import blade_mesh
+from ..core import console
 
 CLASSES = ()
 
@@ -88,7 +89,7 @@ def _attacker_rotation(take, info):
     return orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], blade.shape), blade)
 
 
-def build_session(take, scene, name="SwordBlock session", *, info=None, report=print):
+def build_session(take, scene, name="SwordBlock session", *, info=None, report=console.report):
     """Make ``take`` (a generated session) Blender data in ``scene``: an armature whose action
     plays the take back, the character sword parented to the hand bone, the attacker sword
     keyed from the take (its roll from ``info.attacker_rotation`` when given), the roles set,
@@ -157,11 +158,11 @@ def cli_sample(args):
               f"in {time.perf_counter() - start:.1f} s")
     if args.dataset:
         from ..core.dataset import Dataset
-        Dataset.from_takes([take], report=lambda *a: None).save(args.dataset)
+        Dataset.from_takes([take], report=console.quiet).save(args.dataset)
         _progress(f"wrote {args.dataset}")
     if args.out:
         bpy.ops.wm.read_homefile(use_empty=True)
-        build_session(take, bpy.context.scene, info=info, report=lambda *a: None)
+        build_session(take, bpy.context.scene, info=info, report=console.quiet)
         with atomic_path(args.out) as tmp:
             bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
         _progress(f"wrote {args.out}")

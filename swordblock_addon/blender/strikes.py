@@ -19,6 +19,7 @@ from ..core.features import root_frame
 from ..core.files import atomic_path
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
 from .roles import read_roles
+from ..core import console
 
 GROUP = "Object Transforms"
 
@@ -222,7 +223,7 @@ def _keys_after(obj, path, frame):
     return False
 
 
-def key_sequence(scene, sequence, frame, *, report=print, tolerance=None, from_pose=False):
+def key_sequence(scene, sequence, frame, *, report=console.report, tolerance=None, from_pose=False):
     """Key the attacker sword for ``sequence`` [(start seconds, StrikeSpec)] from ``frame``;
     the character's root frame is read at ``frame``. Returns (first, last) keyed frame.
 
@@ -282,7 +283,7 @@ def key_sequence(scene, sequence, frame, *, report=print, tolerance=None, from_p
     return first, last
 
 
-def add_strike(scene, spec, frame=None, *, report=print, tolerance=core_strikes.TOLERANCE,
+def add_strike(scene, spec, frame=None, *, report=console.report, tolerance=core_strikes.TOLERANCE,
                from_pose=True):
     """Key one strike (StrikeSpec) on the attacker sword starting at ``frame`` (default the
     current frame), as sparse editable keys (see ``key_sequence``). Returns (first, last)
@@ -292,7 +293,7 @@ def add_strike(scene, spec, frame=None, *, report=print, tolerance=core_strikes.
                         from_pose=from_pose)
 
 
-def strike_sequence(scene, count, seed, frame=None, *, report=print,
+def strike_sequence(scene, count, seed, frame=None, *, report=console.report,
                     tolerance=core_strikes.TOLERANCE, from_pose=True):
     """Key ``count`` random strikes (with idle gaps, from ``seed``) from ``frame``, as sparse
     editable keys (see ``key_sequence``)."""
@@ -308,7 +309,7 @@ def block_markers(scene):
     return sorted(m.frame for m in scene.timeline_markers if m.name.strip().lower() == "block")
 
 
-def synthesize_attacker(scene, roles=None, report=print):
+def synthesize_attacker(scene, roles=None, report=console.report):
     """Key an attacker sword for defender-only mocap: its strikes meet the character's blade
     at each block (timeline markers named 'block' when there are any, else the blade's fast
     moves that settle). Creates and assigns an attacker sword object if none is set. Returns
@@ -319,11 +320,11 @@ def synthesize_attacker(scene, roles=None, report=print):
 
     created = None
     if scene.swordblock.attacker.object is None:
-        created = add_attacker_sword(scene, report=lambda *a: None)
+        created = add_attacker_sword(scene, report=console.quiet)
     try:
         roles = read_roles(scene) if roles is None or created is not None else roles
         obj = _attacker_object(roles)
-        take = read_take(scene, roles, fps=scene_fps(scene), report=lambda *a: None)
+        take = read_take(scene, roles, fps=scene_fps(scene), report=console.quiet)
         marks = [int(np.argmin(np.abs(take.frames - f))) for f in block_markers(scene)]
         rows = synthesis.detect_blocks(take.sword, take.fps, markers=marks)
         if not rows:

@@ -23,6 +23,7 @@ from bpy_extras import anim_utils
 from ..core.errors import SwordBlockError
 from ..core.skeleton import forward_kinematics, quaternion_to_matrix
 from ..core.take import MIN_FRAMES, Take
+from ..core import console
 
 CLASSES = ()
 
@@ -468,7 +469,7 @@ def _read_frame_set(scene, frames, arm, names, swords):
 
 
 def read_take(scene, roles, *, frame_start=None, frame_end=None, fps=None, method="auto",
-              report=print):
+              report=console.report):
     """Sample the scene into a validated Take at the model rate (``roles.fps`` unless ``fps``).
 
     ``roles`` is a ``blender.roles.RoleParams``; the frame range defaults to the scene's.

@@ -23,6 +23,7 @@ from . import features
 from .errors import SwordBlockError
 from .files import atomic_path
 from .take import Take
+from . import console
 
 FORMAT = "swordblock-dataset"
 VERSION = 1
@@ -93,7 +94,7 @@ class Dataset:
         return int(self.X.shape[0])
 
     @classmethod
-    def from_takes(cls, takes, report=print):
+    def from_takes(cls, takes, report=console.report):
         """Features of ``takes`` (all of one layout); SwordBlockError naming a mismatch."""
         takes = list(takes)
         if not takes:
@@ -230,7 +231,7 @@ def _check_layouts(layout, takes, mine):
             raise SwordBlockError(problem)
 
 
-def append_takes(path, takes, report=print):
+def append_takes(path, takes, report=console.report):
     """Add ``takes`` to the dataset at ``path`` (rewritten atomically) and return it.
 
     Refuses, naming the difference, when a take's layout does not match the dataset's.

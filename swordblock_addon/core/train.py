@@ -117,7 +117,7 @@ class _Adam:
         self.lr, self.b1, self.b2, self.eps = lr, b1, b2, eps
         self.m = [np.zeros_like(p) for p, _ in self.flat]
         self.v = [np.zeros_like(p) for p, _ in self.flat]
-        self.tmp = np.empty(self.CHUNK, np.float32 if not self.flat else self.flat[0][0].dtype)
+        self.tmp = np.empty(self.CHUNK, self.flat[0][0].dtype)
         self.t = 0
 
     def step(self):
@@ -412,15 +412,13 @@ def cli_train(args):
     from .dataset import Dataset
 
     ds = Dataset.load(args.dataset)
-    overrides = {k: getattr(args, k) for k in ("epochs", "hidden") if getattr(args, k, None)}
-    if getattr(args, "sets", None):
-        overrides["sets"] = args.sets
+    overrides = {k: getattr(args, k) for k in ("epochs", "hidden", "sets") if getattr(args, k, None)}
     config = TrainConfig(arch=args.arch, seed=args.seed, **overrides)
     trainer = Trainer(ds, args.out, config, resume=args.resume, emit=_print_json,
                       source=os.path.basename(args.dataset))
     if getattr(args, "stdin_cancel", False):
         _watch_stdin(trainer)
-    if hasattr(signal, "SIGTERM"):
+    if hasattr(signal, "SIGTERM") and threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: trainer.cancel())
     try:
         final = trainer.run()
