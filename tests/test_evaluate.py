@@ -217,3 +217,19 @@ def test_fast_strike_met_between_frames_counts_as_blocked():
     # the tip comes within CONTACT of the blade at y = 0.48: row (2.4 - 0.48) / (3.0 / 11)
     assert blocked and contact == pytest.approx((2.4 - 0.45 - body.CONTACT) / (3.0 / 11), abs=0.1)
     assert hit > contact
+
+
+def test_compare_side_by_side(tmp_path):
+    take = small_take()
+    table = ev.compare({"exact": Oracle(take), "off": Oracle(take, shift=(0.02, 0.0, 0.0))},
+                       None, takes=[take], report=lambda m: None)
+    json.dumps(table)
+    assert table["models"] == ["exact", "off"]
+    row = table["table"]["one_step_joint_pos_cm"]
+    assert row["exact"] == pytest.approx(0.0, abs=1e-3) and row["off"] == pytest.approx(2.0, abs=1e-3)
+    assert table["better"]["one_step_joint_pos_cm"] == "exact"
+    lines = ev.format_table(table)
+    assert "exact" in lines[0] and any(line.startswith("one-step joint position") for line in lines)
+    paths = ev.write_report(table, tmp_path, name="cmp")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cmp.json", "cmp_directions.png"]
+    assert json.loads(open(paths[0]).read())["better"]["one_step_joint_pos_cm"] == "exact"

@@ -2,10 +2,12 @@
 
 Defaults for about 26,000 frames (15 minutes at 30 fps): batch 256 (about 90 steps an epoch,
 large enough for efficient GEMMs, small enough to keep Adam's noise useful), learning rate
-1e-3 halved when the validation loss has not improved for 3 epochs, dropout 0.2 on each
+2e-3 halved when the validation loss has not improved for 3 epochs, dropout 0.05 on each
 layer's input, no weight decay (dropout and early stopping regularise; the sets start equal,
 see network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the
-MSE in normalised (z-scored) space.
+MSE in normalised (z-scored) space. Chosen on a 5-minute generated session, 12 epochs, best
+validation loss: dropout 0.2 / lr 1e-3: 0.093; dropout 0.05 / lr 1e-3: 0.057; dropout 0.05 /
+lr 2e-3: 0.049 (batch 512 was faster per epoch but no better per second).
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
@@ -48,8 +50,8 @@ class TrainConfig:
     sets: int = None
     epochs: int = 30
     batch: int = 256
-    lr: float = 1e-3
-    dropout: float = 0.2
+    lr: float = 2e-3
+    dropout: float = 0.05
     patience: int = 6
     lr_patience: int = 3
     val_every: int = 7       # every seventh time block is validation
