@@ -1,0 +1,216 @@
+"""A fast predictor for live use: the model file's network in numpy with a cache of blended
+weights per quantised direction (PFNN's "constant" mode, filled lazily).
+
+The exact model blends four weight sets per layer at every step (core/model.py: onnxruntime,
+about 1.3 ms at batch 1, bound by reading 9.2 MB of weights). ``CachedBlend`` reads the same
+weights from the ONNX file's initializers and quantises the direction into ``bins`` evenly
+spaced edges theta_i = 2 pi i / bins. Each edge's Catmull-Rom blend of the sets is computed
+once, when first needed, and kept in an LRU cache bounded by ``capacity`` bytes. A row at
+direction theta between edges i and i + 1 (fraction s) runs each layer as
+
+    z = (1 - s) (x W_i + b_i) + s (x W_{i+1} + b_{i+1})
+
+(two cache-resident matrix-vector products per layer), which is the exact network with its
+weights linearly interpolated between the two edges' blends. The spline is cubic, so the
+weight error is at most h^2 / 8 max|W''| (h = K / bins, the edge spacing in spline units);
+``max_relative_deviation`` measures what reaches the output, and the bench reports it.
+Edges on a set's own direction (bins a multiple of K) are that set itself, exactly.
+
+The MLP architecture has one weight set: it runs the plain network. The interface is the
+model's (``layout``, ``meta``, ``arch``, ``sets``, ``hidden``, ``path``, ``fits``,
+``predict``), so the controller, the live drive and the bake take either. Evaluation keeps
+the exact model.
+"""
+
+import math
+from collections import OrderedDict
+
+import numpy as np
+
+from .errors import SwordBlockError
+from .network import LAYERS, catmull_rom
+
+DEFAULT_BINS = 128
+DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
+TWO_PI = 2.0 * math.pi
+
+
+def _initializers(path):
+    import onnx
+    from onnx import numpy_helper
+    try:
+        graph = onnx.load(path).graph
+    except Exception as err:  # protobuf raises its own DecodeError
+        raise SwordBlockError(f"model {path} cannot be read ({err})") from None
+    return {t.name: numpy_helper.to_array(t) for t in graph.initializer}
+
+
+def _elu(z):
+    """ELU in place on float32 ``z``."""
+    neg = np.minimum(z, 0.0)
+    np.expm1(neg, out=neg)
+    np.copyto(z, neg, where=z <= 0)
+    return z
+
+
+class CachedBlend:
+    """The network of ``model`` (a core.model.Model) with blended weights cached per
+    direction bin.
+
+    Args:
+        model: the exact model; its file's initializers give the weights.
+        bins: direction edges around the circle (a multiple of the model's K is best).
+        capacity: bytes of blended weights kept (least recently used edges go first; at
+            least two edges are always kept).
+    """
+
+    def __init__(self, model, bins=DEFAULT_BINS, capacity=DEFAULT_CAPACITY):
+        self.model = model
+        self.layout, self.meta, self.path = model.layout, model.meta, model.path
+        self.arch, self.sets, self.hidden = model.arch, model.sets, model.hidden
+        bins = int(bins)
+        if bins < 2:
+            raise ValueError(f"CachedBlend needs at least 2 direction bins, not {bins}")
+        self.bins = bins
+        init = _initializers(self.path)
+        try:
+            self._x_mean = init["x_mean"].astype(np.float32)
+            self._x_std = init["x_std"].astype(np.float32)
+            self._y_std = init["y_std"].astype(np.float32)
+            self._y_mean = init["y_mean"].astype(np.float32)
+            W = [init[f"W{l}"] for l in range(LAYERS)]
+            b = [init[f"b{l}"] for l in range(LAYERS)]
+        except KeyError as err:
+            raise SwordBlockError(f"model {self.path} lacks weight {err} of a SwordBlock "
+                                  "network") from None
+        self.mlp = self.arch == "mlp" or self.sets <= 1
+        if self.mlp:
+            self._plain = [(np.ascontiguousarray(w, np.float32).reshape(-1, bb.shape[-1]),
+                            np.ascontiguousarray(bb, np.float32).reshape(-1)) for w, bb in zip(W, b)]
+            self._sets = None
+        else:
+            K = self.sets
+            # K + 3 stored sets (K-1, 0 .. K-1, 0, 1): every segment's four sets are one block
+            wrap = np.r_[K - 1, np.arange(K), 0, 1]
+            self._sets = []
+            for w, bb in zip(W, b):
+                din, dout = w.shape[0] // K, w.shape[1]
+                ws = w.reshape(K, din * dout)[wrap]
+                self._sets.append((ws, np.asarray(bb, np.float32)[wrap], din, dout))
+        entry = sum(ws.shape[1] * 4 + bb.shape[1] * 4 for ws, bb, _, _ in self._sets or [])
+        self.capacity = int(capacity)
+        self.max_entries = max(2, self.capacity // max(entry, 1))
+        self._cache = OrderedDict()
+        self.fills = 0
+
+    def fits(self, layout):
+        """As Model.fits: None, or SwordBlockError naming what differs."""
+        return self.model.fits(layout)
+
+    # ------------------------------------------------------------------ the cache
+
+    def _edge(self, i):
+        """The blended layers [(W (din, dout), b (dout,)), ...] at edge ``i`` (cached)."""
+        cache = self._cache
+        layers = cache.get(i)
+        if layers is not None:
+            cache.move_to_end(i)
+            return layers
+        K = self.sets
+        p = i * K / self.bins                    # spline position of the edge
+        k = int(math.floor(p))
+        t = p - k
+        k %= K
+        layers = []
+        if t == 0.0:                             # the set's own direction: the set itself
+            for ws, bb, din, dout in self._sets:
+                layers.append((ws[k + 1].reshape(din, dout), bb[k + 1]))
+        else:
+            c = catmull_rom(np.float64(t)).astype(np.float32)
+            for ws, bb, din, dout in self._sets:
+                layers.append(((c @ ws[k:k + 4]).reshape(din, dout), c @ bb[k:k + 4]))
+        self.fills += 1
+        cache[i] = layers
+        while len(cache) > self.max_entries:
+            cache.popitem(last=False)
+        return layers
+
+    def _bin(self, direction):
+        """(edge index (N,), fraction s (N,)) of directions in radians (any real value)."""
+        d = np.asarray(direction, dtype=np.float64).reshape(-1)
+        u = np.mod(d, TWO_PI) * (self.bins / TWO_PI)
+        i = np.floor(u)
+        return i.astype(np.int64) % self.bins, (u - i).astype(np.float32)
+
+    # ------------------------------------------------------------------ prediction
+
+    def _forward_pair(self, xn, i, s):
+        """Normalised output rows for normalised rows ``xn`` (n, din) between edges i, i+1."""
+        lo, hi = self._edge(i), self._edge((i + 1) % self.bins)
+        h = xn
+        for l in range(LAYERS):
+            (W0, b0), (W1, b1) = lo[l], hi[l]
+            z = h @ W0
+            z += b0
+            z1 = h @ W1
+            z1 += b1
+            z1 -= z
+            z1 *= s
+            z += z1
+            h = _elu(z) if l < LAYERS - 1 else z
+        return h
+
+    def _forward_plain(self, xn):
+        h = xn
+        for l, (W, b) in enumerate(self._plain):
+            z = h @ W
+            z += b
+            h = _elu(z) if l < LAYERS - 1 else z
+        return h
+
+    def predict(self, x, direction):
+        """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,),
+        as Model.predict."""
+        x = np.asarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
+        d = np.asarray(direction, dtype=np.float32).reshape(-1)
+        if len(x) != len(d):
+            raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
+        xn = (x - self._x_mean) / self._x_std
+        if self.mlp:
+            d = d[:, None]
+            y = self._forward_plain(np.concatenate([xn, np.cos(d), np.sin(d)], axis=1))
+        elif len(x) == 1:
+            i, s = self._bin(d)
+            y = self._forward_pair(xn, int(i[0]), s[:, None])
+        else:
+            i, s = self._bin(d)
+            y = np.empty((len(x), self.layout.out_dim), np.float32)
+            for edge in np.unique(i):
+                rows = np.flatnonzero(i == edge)
+                y[rows] = self._forward_pair(xn[rows], int(edge), s[rows, None])
+        y *= self._y_std
+        y += self._y_mean
+        return y
+
+
+def max_relative_deviation(exact, cached, rows=2048, seed=0):
+    """The largest deviation of ``cached`` from ``exact`` over random inputs and directions,
+    relative to the scale of the exact output: max over output columns of
+    max |y_cached - y_exact| / std(y_exact) (std over the rows, per column).
+
+    Inputs are drawn around the model's training statistics (mean + std * N(0, 1));
+    directions are uniform on [0, 2 pi) plus the seam (0, just below 2 pi, 2 pi, -1e-6) and
+    every set's own direction.
+    """
+    rng = np.random.default_rng(seed)
+    x = (cached._x_mean + cached._x_std * rng.standard_normal(
+        (rows, exact.layout.in_dim))).astype(np.float32)
+    K = max(int(cached.sets), 1)
+    special = np.r_[0.0, np.nextafter(np.float32(TWO_PI), np.float32(0)), TWO_PI, -1e-6,
+                    np.arange(K) * TWO_PI / K]
+    d = np.r_[special, rng.uniform(0.0, TWO_PI, rows - len(special))].astype(np.float32)
+    y = np.asarray(exact.predict(x, d), np.float64)
+    yc = np.asarray(cached.predict(x, d), np.float64)
+    std = y.std(axis=0)
+    std = np.maximum(std, 1e-9 * max(float(std.max()), 1e-30))
+    return float((np.abs(yc - y).max(axis=0) / std).max())
