@@ -24,12 +24,14 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
+from ..core import console
 from ..core import evaluate as core_evaluate
 from ..core import features, metrics
 from ..core import session as core_session
 from ..core.dataset import Dataset
 from ..core.errors import SwordBlockError
 from ..core.files import atomic_path, write_text
+from .blendfile import save_blend
 from ..core.model import Model
 from ..core.train import Trainer, TrainConfig
 
@@ -58,21 +60,20 @@ def _progress(message):
     print(f"demo: {message}", flush=True)
 
 
-def _ensure_registered():
-    if not hasattr(bpy.types.Scene, "swordblock"):
-        from .. import register
-        register()
+def _report(_kinds, message):
+    """``report`` for the steps the demo calls: their messages as progress lines."""
+    _progress(message)
 
 
-def train_model(dataset, path, config, *, label, report=_progress):
+def train_model(dataset, path, config, *, label, report=_report):
     """Train ``config`` on ``dataset`` into ``path`` with one progress line an epoch."""
     def emit(record):
         if record.get("done"):
-            report(f"{label}: done after {record['epochs_run']} epochs, best validation loss "
+            report({'INFO'}, f"{label}: done after {record['epochs_run']} epochs, best validation loss "
                    f"{record['best_val_loss']:.4f} (predicting the mean: "
                    f"{record['mean_predictor_val_loss']:.4f})")
         else:
-            report(f"{label}: epoch {record['epoch']}/{record['epochs']}, train loss "
+            report({'INFO'}, f"{label}: epoch {record['epoch']}/{record['epochs']}, train loss "
                    f"{record['train_loss']:.4f}, validation {record['val_loss']:.4f}, "
                    f"{record['samples_per_s']:.0f} samples/s, about {record['eta_s']:.0f} s left")
 
@@ -185,7 +186,7 @@ def _direction_name(theta, stab):
 # ------------------------------------------------------------------ the command
 
 
-def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
+def build_demo_scene(scene, guard, model, sequence, *, report=_report):
     """The character at guard (``guard``, a short session take), the test strikes keyed on
     the attacker sword, the reactions baked with ``model``. Returns (root (4, 4), last
     frame)."""
@@ -193,13 +194,13 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_progress):
     from .session import build_session
     from .strikes import key_sequence
 
-    build_session(guard, scene, name="SwordBlock", report=lambda *a: None)
+    build_session(guard, scene, name="SwordBlock", report=console.quiet)
     root = features.root_frames(guard)[0]
-    _first, end = key_sequence(scene, sequence, scene.frame_start, report=lambda *a: None)
+    _first, end = key_sequence(scene, sequence, scene.frame_start, report=console.quiet)
     scene.frame_end = end
     add_body(scene, scene.swordblock.armature, guard)
-    report(f"scene: {len(sequence)} test strikes keyed, frames {scene.frame_start}-{end}; baking")
-    bake(scene, model, scene.frame_start, end, report=lambda m: report(str(m)))
+    report({'INFO'}, f"scene: {len(sequence)} test strikes keyed, frames {scene.frame_start}-{end}; baking")
+    bake(scene, model, scene.frame_start, end, report=report)
     return root, end
 
 
@@ -210,7 +211,7 @@ def bake_block_rate(scene, sequence):
     from .roles import read_roles
     from .take import read_take
 
-    take = read_take(scene, read_roles(scene), report=lambda *a: None)
+    take = read_take(scene, read_roles(scene), report=console.quiet)
     found = metrics.sequence_strikes(sequence, take.fps)
     outcomes = metrics.strike_results(take, [(s["start"], s["stop"]) for s in found])
     rates = metrics.block_rates([s["theta"] for s in found], [o[0] for o in outcomes],
@@ -222,13 +223,6 @@ def bake_block_rate(scene, sequence):
         moments.append({"frame": frame, "theta_deg": math.degrees(s["theta"]), "stab": s["stab"],
                         "outcome": "blocked" if blocked else "hit" if hit is not None else "unmet"})
     return rates, moments
-
-
-def save_blend(path):
-    """Save the open file as a copy at ``path`` atomically (no .blend1 backup left)."""
-    with atomic_path(path) as tmp:
-        os.remove(tmp)               # Blender would back an existing file up as .blend1
-        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
 
 
 def cli_demo(args):
@@ -247,7 +241,7 @@ def run_demo(out, settings, *, seed=0):
     take, info = core_session.generate_session(settings.minutes, seed)
     _progress(f"generated a {settings.minutes:g}-minute sparring session (seed {seed}): "
               f"{take.num_frames} frames, {len(info.strikes)} strikes")
-    dataset = Dataset.from_takes([take], report=lambda *a: None)
+    dataset = Dataset.from_takes([take], report=console.quiet)
     dataset.save(os.path.join(out, "dataset.npz"))
     _progress(f"exported {len(dataset)} training examples to dataset.npz")
 
@@ -259,14 +253,13 @@ def run_demo(out, settings, *, seed=0):
         models[arch] = train_model(dataset, os.path.join(out, name), config,
                                    label=f"train {arch}")
 
-    comparison = core_evaluate.compare(models, dataset, report=_progress)
+    comparison = core_evaluate.compare(models, dataset, report=_report)
     for line in core_evaluate.format_table(comparison):
         _progress(line)
     robust = core_evaluate.robustness(models["direction"], take,
                                       minutes=settings.robust_minutes, seed=seed,
-                                      report=_progress)
+                                      report=_report)
 
-    _ensure_registered()
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     sequence = core_evaluate.demo_strikes()

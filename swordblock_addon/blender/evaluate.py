@@ -4,6 +4,7 @@ rollout errors) shown in the panel. The work is core/evaluate's."""
 import bpy
 from bpy.props import FloatProperty, PointerProperty, StringProperty
 
+from ..core import console
 from ..core.errors import SwordBlockError
 
 
@@ -25,7 +26,7 @@ def _params(scene):
     return bpy.path.abspath(props.model_path), bpy.path.abspath(props.dataset_path)
 
 
-def run_evaluation(model_path, dataset_path, *, report=print):
+def run_evaluation(model_path, dataset_path, *, report=console.report):
     """Load both files and evaluate; returns (figures dict, summary lines)."""
     from ..core.dataset import Dataset
     from ..core.evaluate import evaluate, format_summary
@@ -57,7 +58,7 @@ class SWORDBLOCK_OT_evaluate(bpy.types.Operator):
         model_path, dataset_path = _params(context.scene)
         try:
             fig, lines = run_evaluation(model_path, dataset_path,
-                                        report=lambda m: self.report({'INFO'}, m))
+                                        report=self.report)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

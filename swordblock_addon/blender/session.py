@@ -14,9 +14,9 @@ from mathutils import Matrix
 
 from ..core import session as core_session
 from ..core.errors import SwordBlockError
-from ..core.files import atomic_path
 from ..core.skeleton import (continuous_quaternions, local_basis, matrix_to_quaternion,
                              orthonormal_frame)
+from .blendfile import save_blend
 from .roles import blade_mesh
 from ..core import console
 
@@ -163,8 +163,7 @@ def cli_sample(args):
     if args.out:
         bpy.ops.wm.read_homefile(use_empty=True)
         build_session(take, bpy.context.scene, info=info, report=console.quiet)
-        with atomic_path(args.out) as tmp:
-            bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+        save_blend(args.out)
         _progress(f"wrote {args.out}")
     return 0
 

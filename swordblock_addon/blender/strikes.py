@@ -16,8 +16,8 @@ from mathutils import Matrix
 from ..core import strikes as core_strikes
 from ..core.errors import SwordBlockError
 from ..core.features import root_frame
-from ..core.files import atomic_path
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
+from .blendfile import save_blend
 from .roles import read_roles
 from ..core import console
 
@@ -508,7 +508,6 @@ def cli_strikes(args):
     first, last = strike_sequence(scene, args.count, args.seed, start, tolerance=args.tolerance)
     if last > scene.frame_end:
         scene.frame_end = last
-    with atomic_path(args.out) as tmp:
-        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+    save_blend(args.out)
     print(f"SwordBlock: keyed {args.count} strikes, frames {first}-{last}; wrote {args.out}")
     return 0

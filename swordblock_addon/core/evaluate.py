@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from . import metrics, strikes
+from . import console, metrics, strikes
 from .controller import Controller
 from .errors import SwordBlockError
 from .features import HISTORY, Layout, root_frames
@@ -99,7 +99,7 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
     return out
 
 
-def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=print):
+def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.report):
     """Figures of ``model`` on ``dataset``'s held-out segments (or on ``takes``, a list of
     Take, instead) as a JSON-serialisable dict: one-step and rollout errors (cm, degrees),
     block rate overall and per direction bin, jitter, sword-in-hand error (mm).
@@ -123,7 +123,7 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=print):
             raise SwordBlockError(f"the model does not fit take '{take.name}': {problem}")
     parts = []
     for i, take in enumerate(takes):
-        report(f"evaluate: segment {i + 1}/{len(takes)}: take '{take.name}', "
+        report({'INFO'}, f"evaluate: segment {i + 1}/{len(takes)}: take '{take.name}', "
                f"{take.num_frames} rows")
         parts.append(segment_figures(model, take, window_s=window_s))
     fig = {"format": FORMAT, "version": VERSION, "arch": getattr(model, "arch", None),
@@ -241,7 +241,7 @@ def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1]):
     return metrics.block_rates([s["theta"] for s in found], blocked, [s["stab"] for s in found])
 
 
-def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=print):
+def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=console.report):
     """A long free rollout of random strikes (faster and from farther than in training)
     from the guard pose at ``row`` of ``take``. Checks: no NaN, no stretched bone (bone
     lengths constant to ``STRETCH_TOL``), back in guard (mean joint distance under
@@ -258,7 +258,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=pri
     times = np.arange(steps) / fps
     local = strike_track(sequence, centre, times)
     attacker = local @ root[:3, :3].T + root[:3, 3]
-    report(f"robustness: {len(sequence)} strikes over {minutes:g} minutes ({steps} steps)")
+    report({'INFO'}, f"robustness: {len(sequence)} strikes over {minutes:g} minutes ({steps} steps)")
     run = rollout(model, take, row, steps, attacker)
     joints = np.concatenate([take.joints[row:row + 1], run["joints"]])   # rows 0..steps
     heads = joints[:, :, :3, 3]
@@ -296,7 +296,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=pri
         problems.append(f"{GUARD_AFTER_S:g} s after the last strike the pose is "
                         f"{'?' if dist is None else f'{dist:.1f}'} cm from guard on average")
     fig["ok"], fig["problems"] = not problems, problems
-    report(f"robustness: {'ok' if not problems else '; '.join(problems)}")
+    report({'INFO'}, f"robustness: {'ok' if not problems else '; '.join(problems)}")
     return fig
 
 
@@ -315,7 +315,7 @@ TABLE = (("block_rate", "block rate", "{:.1%}"),
          ("one_step_sword_in_hand_mm_mean", "network's own hilt off the hand (mm)", "{:.1f}"))
 
 
-def compare(models, dataset, *, takes=None, report=print):
+def compare(models, dataset, *, takes=None, report=console.report):
     """Evaluate several models on the same held-out data; ``models``: {name: predictor}.
 
     Returns {"models": [names], "figures": {name: evaluate dict}, "table": {figure: {name:
@@ -323,7 +323,7 @@ def compare(models, dataset, *, takes=None, report=print):
     """
     results = {}
     for name, model in models.items():
-        report(f"evaluate: model '{name}'")
+        report({'INFO'}, f"evaluate: model '{name}'")
         results[name] = evaluate(model, dataset, takes=takes, report=report)
     table, better = {}, {}
     for key, _label, _fmt in TABLE:
@@ -401,8 +401,8 @@ def cli_evaluate(args):
     model = Model.load(args.model)
     dataset = Dataset.load(args.dataset)
 
-    def report(message):
-        print(message, file=sys.stderr if args.json else sys.stdout)
+    def report(_kinds, message):
+        print(message, file=sys.stderr if args.json else sys.stdout, flush=True)
 
     fig = evaluate(model, dataset, report=report)
     if args.report:
