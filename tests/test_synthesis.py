@@ -115,3 +115,12 @@ def test_no_blocks_leaves_the_scene_as_it_was(scene):
     assert set(bpy.data.objects.keys()) == names
     assert scene.swordblock.attacker.object is None
     assert old is not None and math.isfinite(old.location.x)
+
+
+def test_operator_synthesizes_attacks_like_the_function(scene, bandai_bvh):
+    import bpy
+    _bandai_scene(scene, bandai_bvh)
+    assert bpy.ops.swordblock.synthesize_attacks() == {'FINISHED'}
+    take, dist = _paired(scene)
+    rows = synthesis.detect_blocks(take.sword, take.fps)
+    assert rows and all(dist[r] < 0.02 for r in rows)

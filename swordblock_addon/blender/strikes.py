@@ -453,6 +453,34 @@ class SWORDBLOCK_OT_strike_sequence(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class SWORDBLOCK_OT_synthesize_attacks(bpy.types.Operator):
+    """Key an attacker sword that strikes the character's blade at each of its recorded blocks
+    (timeline markers named 'block', or the blade's fast moves that settle)"""
+
+    bl_idname = "swordblock.synthesize_attacks"
+    bl_label = "Attacks from Blocks"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        s = context.scene.swordblock
+        if s.armature is None or s.sword.object is None:
+            cls.poll_message_set("Set the character and its sword in Roles first")
+            return False
+        if s.attacker.object is not None and s.attacker.kind != 'OBJECT':
+            cls.poll_message_set("Attacks are keyed on an attacker sword object, not a bone")
+            return False
+        return True
+
+    def execute(self, context):
+        try:
+            synthesize_attacker(context.scene, report=self.report)
+        except SwordBlockError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
 class SWORDBLOCK_PT_strikes(bpy.types.Panel):
     """Key attacker strikes to test the character's reactions"""
 
@@ -479,10 +507,13 @@ class SWORDBLOCK_PT_strikes(bpy.types.Panel):
         row.prop(p, "count")
         row.prop(p, "seed")
         col.operator(SWORDBLOCK_OT_strike_sequence.bl_idname, icon='KEYFRAME_HLT')
+        col.separator()
+        col.label(text="Defender-only mocap:")
+        col.operator(SWORDBLOCK_OT_synthesize_attacks.bl_idname, icon='MOD_PHYSICS')
 
 
 CLASSES = (SWORDBLOCK_PG_strikes, SWORDBLOCK_OT_add_strike, SWORDBLOCK_OT_strike_sequence,
-           SWORDBLOCK_PT_strikes)
+           SWORDBLOCK_OT_synthesize_attacks, SWORDBLOCK_PT_strikes)
 
 
 def register():
