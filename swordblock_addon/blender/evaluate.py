@@ -6,6 +6,7 @@ from bpy.props import FloatProperty, PointerProperty, StringProperty
 
 from ..core import console
 from ..core.errors import SwordBlockError
+from .panel import Section
 
 
 class SWORDBLOCK_PG_evaluate(bpy.types.PropertyGroup):
@@ -69,14 +70,11 @@ class SWORDBLOCK_OT_evaluate(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class SWORDBLOCK_PT_evaluate(bpy.types.Panel):
+class SWORDBLOCK_PT_evaluate(Section, bpy.types.Panel):
+    """How well a model blocks: block rate and rollout errors on a dataset's held-out takes"""
+
     bl_label = "Evaluate"
     bl_idname = "SWORDBLOCK_PT_evaluate"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = 'SwordBlock'
-    bl_parent_id = 'SWORDBLOCK_PT_main'
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
         layout = self.layout

@@ -6,13 +6,22 @@ import bpy
 from . import roles
 
 
-class _Section:
+class Tab:
+    """Where SwordBlock's panels live: the 3D viewport's sidebar, tab SwordBlock."""
+
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "SwordBlock"
 
 
-class SWORDBLOCK_PT_main(_Section, bpy.types.Panel):
+class Section(Tab):
+    """A section of the main panel (closed at first); other modules' sections use it too."""
+
+    bl_parent_id = "SWORDBLOCK_PT_main"
+    bl_options = {'DEFAULT_CLOSED'}
+
+
+class SWORDBLOCK_PT_main(Tab, bpy.types.Panel):
     """Sword-fighting mocap to a character that blocks by itself"""
 
     bl_idname = "SWORDBLOCK_PT_main"
@@ -60,11 +69,11 @@ def _draw_sword(layout, sword, label):
     return box
 
 
-class SWORDBLOCK_PT_roles(_Section, bpy.types.Panel):
+class SWORDBLOCK_PT_roles(Section, bpy.types.Panel):
     """Which armature is the character, its feature joints and role bones, and the swords"""
 
     bl_label = "Roles"
-    bl_parent_id = "SWORDBLOCK_PT_main"
+    bl_options = set()
 
     def draw(self, context):
         layout = self.layout
@@ -100,11 +109,11 @@ class SWORDBLOCK_PT_roles(_Section, bpy.types.Panel):
             layout.label(text="Roles complete", icon='CHECKMARK')
 
 
-class SWORDBLOCK_PT_data(_Section, bpy.types.Panel):
+class SWORDBLOCK_PT_data(Section, bpy.types.Panel):
     """Mocap in, training features out"""
 
     bl_label = "Data"
-    bl_parent_id = "SWORDBLOCK_PT_main"
+    bl_options = set()
 
     def draw(self, context):
         layout = self.layout

@@ -18,6 +18,7 @@ from ..core.errors import SwordBlockError
 from ..core.features import root_frame
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
 from .blendfile import save_blend
+from .panel import Section
 from .roles import read_roles
 from ..core import console
 
@@ -481,15 +482,10 @@ class SWORDBLOCK_OT_synthesize_attacks(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class SWORDBLOCK_PT_strikes(bpy.types.Panel):
+class SWORDBLOCK_PT_strikes(Section, bpy.types.Panel):
     """Key attacker strikes to test the character's reactions"""
 
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "SwordBlock"
-    bl_parent_id = "SWORDBLOCK_PT_main"
     bl_label = "Strikes"
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
         p = context.scene.swordblock_strikes

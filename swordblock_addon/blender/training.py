@@ -26,6 +26,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, P
                        StringProperty)
 
 from ..core.errors import SwordBlockError
+from .panel import Section
 
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CANCEL_GRACE_S = 20.0
@@ -351,13 +352,10 @@ class SWORDBLOCK_OT_train_cancel(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class SWORDBLOCK_PT_training(bpy.types.Panel):
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "SwordBlock"
-    bl_parent_id = "SWORDBLOCK_PT_main"
+class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
+    """Train a model on a dataset in a separate process, with progress and cancel"""
+
     bl_label = "Training"
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
         layout = self.layout
