@@ -5,7 +5,6 @@ The operator, the ``export`` subcommand and the ``bench export`` figures all go 
 """
 
 import contextlib
-import json
 import math
 import os
 import pathlib
@@ -214,11 +213,7 @@ def bench(args):
         return 0
     with _stdout_to_stderr():
         figures = _bench_figures(max(1, int(args.repeat)))
-    if args.json:
-        print(json.dumps(figures))
-    else:
-        for key, value in figures.items():
-            print(f"{key:24s} {value:.4g}" if isinstance(value, float) else f"{key:24s} {value}")
+    console.figures(figures, args.json)
     return 0
 
 

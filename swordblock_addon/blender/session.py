@@ -2,7 +2,6 @@
 character's sword in its right hand and the attacker's keyed sword, roles assigned. Also the
 ``sample`` command and ``bench sample``."""
 
-import json
 import statistics
 import sys
 import time
@@ -176,9 +175,6 @@ def bench(args):
         start = time.perf_counter()
         take, _ = core_session.generate_session(1.0, k, 30.0)
         rates.append(take.num_frames / (time.perf_counter() - start))
-    figures = {"sample_frames_per_s": statistics.median(rates), "repeat": len(rates)}
-    if args.json:
-        print(json.dumps(figures))
-    else:
-        print(f"sample: {figures['sample_frames_per_s']:.0f} frames/s (median of {len(rates)})")
+    console.figures({"sample_frames_per_s": statistics.median(rates), "repeat": len(rates)},
+                    args.json)
     return 0

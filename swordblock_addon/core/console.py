@@ -13,3 +13,13 @@ def report(kinds, message):
 
 def quiet(_kinds, _message):
     """A ``report`` that says nothing."""
+
+
+def figures(values, as_json):
+    """Print a benchmark's ``values``: one JSON object (``as_json``), else a line each."""
+    import json
+    if as_json:
+        print(json.dumps(values), flush=True)
+        return
+    for key, value in values.items():
+        print(f"{key:24s} {value:.4g}" if isinstance(value, float) else f"{key:24s} {value}")
