@@ -245,3 +245,25 @@ def test_scene_at_twice_the_model_rate(scene):
         scene.frame_set(1 + 2 * k)
         np.testing.assert_allclose(feature_world(ob, layout.joint_names), expected[k].joints,
                                    atol=1e-4)
+
+
+def test_bake_of_a_model_file_runs_the_exact_numpy_blend(scene, tmp_path):
+    from swordblock_addon.blender.bake import bake, bench_model
+    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.core.cached import NumpyBlend
+    ob, layout = make_scene(scene, user_action=False)
+    model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
+    runs = {}
+    for blend in ("exact", "onnx"):
+        drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES, blend=blend)
+        runs[blend] = np.array([r.joints for r in drive.simulate()])
+        assert isinstance(drive.model, NumpyBlend) == (blend == "exact")
+        drive.restore()
+    # numpy and onnxruntime compute the same blend
+    np.testing.assert_allclose(runs["exact"], runs["onnx"], atol=1e-5)
+    assert np.abs(runs["exact"][-1] - runs["exact"][0]).max() > 1e-4       # it moved
+    bake(scene, model, 1, FRAMES, report=lambda *_: None)
+    for k in (0, 17, FRAMES - 1):
+        scene.frame_set(k + 1)
+        np.testing.assert_allclose(feature_world(ob, layout.joint_names), runs["exact"][k],
+                                   atol=1e-4)

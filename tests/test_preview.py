@@ -155,3 +155,30 @@ def test_bone_attacker_is_read_from_its_pose(scene):
     np.testing.assert_allclose(tip, foe.matrix_world @ pb.tail, atol=1e-6)
     assert not drive.step().held
     drive.restore()
+
+
+def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path):
+    from mathutils import Vector
+    from swordblock_addon.blender.bake import bench_model
+    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.core.cached import CachedBlend
+    ob, layout = make_scene(scene, user_action=False)
+    model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
+    attacker = scene.swordblock.attacker.object
+    attacker.animation_data.action = None
+    poses = {}
+    for blend in ("cached", "onnx"):
+        attacker.location = Vector((0.4, -1.0, 1.2))
+        scene.frame_set(5)
+        drive = LiveDrive(scene, model, frame_start=5, frame_end=5, blend=blend)
+        assert isinstance(drive.model, CachedBlend) == (blend == "cached")
+        poses[blend] = []
+        for k in range(8):
+            attacker.location = Vector((0.4 - 0.1 * k, -1.0, 1.2 + 0.05 * k))
+            bpy.context.view_layer.update()
+            poses[blend].append(drive.step().joints)
+        drive.restore()
+    cached, exact = np.array(poses["cached"]), np.array(poses["onnx"])
+    scale = np.abs(exact - exact[0]).max()
+    assert scale > 1e-4                                                    # it moved
+    assert np.abs(cached - exact).max() < 1e-3 * scale

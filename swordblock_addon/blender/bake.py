@@ -152,7 +152,8 @@ def _key_sword(action, drive, poses, frames):
     obj = drive.sword_obj
     slot = action.slots.new(id_type='OBJECT', name=obj.name)
     bag = _channelbag(action, slot)
-    world = np.array([drive.sword_matrix(r.sword, r.sword_normal) for r in poses])
+    world = drive.sword_matrix(np.array([r.sword for r in poses]),
+                               np.array([r.sword_normal for r in poses]))
     if obj.parent is not None:
         parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
         world = np.linalg.inv(parent) @ world
@@ -184,15 +185,18 @@ def _assign(obj, action, slot, frame_start, nla):
         anim.action_slot = slot
 
 
-def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, report=console.report):
+def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="exact",
+         report=console.report):
     """Simulate ``frame_start``..``frame_end`` (default the scene range) with ``model`` and
     write the result into a new action assigned to the character (and a free character
-    sword); ``nla``: put it in an NLA strip instead. Returns the action. Raises
+    sword); ``nla``: put it in an NLA strip instead. ``blend``: how a loaded Model runs
+    (preview.live_model: 'exact' numpy, 'cached' or 'onnx'). Returns the action. Raises
     SwordBlockError, changing nothing, when the roles are incomplete or the model does not
     fit the character."""
     current, sub = scene.frame_current, scene.frame_subframe
     stop_playback(scene)
-    drive = LiveDrive(scene, model, frame_start=frame_start, frame_end=frame_end, report=report)
+    drive = LiveDrive(scene, model, frame_start=frame_start, frame_end=frame_end, blend=blend,
+                      report=report)
     try:
         poses = drive.simulate()
     finally:
@@ -340,8 +344,9 @@ def build_bench_scene(scene, frames=300):
 
 
 def bench_model(scene, path, *, hidden=None, sets=None):
-    """A model of the default shape (direction network, random weights) for the bench scene,
-    its statistics from the scene so that it predicts poses near the start pose."""
+    """A model of the default shape (direction network, independent random weight sets)
+    for the bench scene, its statistics from the scene so that it predicts poses near the
+    start pose."""
     from ..core.network import Network
     from ..core.onnx_export import export_onnx
     from .roles import read_roles
@@ -352,47 +357,71 @@ def bench_model(scene, path, *, hidden=None, sets=None):
     net = Network("direction", layout.in_dim, layout.out_dim, hidden=hidden, sets=sets,
                   x_mean=X.mean(0), x_std=X.std(0) + 1e-2, y_mean=Y[0], y_std=np.full(
                       layout.out_dim, 1e-3, np.float32), seed=0)
+    rng = np.random.default_rng(1)        # independent sets: the cache's worst case
+    for l in range(3):
+        W, b = net.sets(l)
+        bound = np.sqrt(6.0 / sum(W.shape[1:]))
+        W[...] = rng.uniform(-bound, bound, W.shape)
+        b[...] = rng.uniform(-0.1, 0.1, b.shape)
+    net.sync()
     export_onnx(net, layout, path, {"bench": True})
     return Model.load(path)
 
 
+def _median_ms(fn, n):
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3
+
+
 def bench(args):
-    """``bench live``: one full live step (read the attacker from Blender, features, inference,
-    pose write) and bake speed, 24 joints, hidden 512, K = 8; medians of ``args.repeat``."""
+    """``bench live``: one full live step (read the attacker from Blender, features,
+    inference, pose write) with the cached blend and, as the baseline in the same run, with
+    the exact ONNX model; cached inference alone and its deviation from the exact blend;
+    bake speed (exact numpy blend, and the ONNX model as baseline); 24 joints, hidden 512,
+    K = 8; medians of ``args.repeat``."""
     import json
+    from ..core.cached import max_relative_deviation
+    from .preview import live_model
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     arm = build_bench_scene(scene, frames=300)
     repeat = max(args.repeat, 1)
+    figures = {}
     with tempfile.TemporaryDirectory() as folder:
         model = bench_model(scene, os.path.join(folder, "bench.onnx"))
-        drive = LiveDrive(scene, model, frame_start=1, frame_end=8, report=console.quiet)
-        for _ in range(20):
-            drive.step()
-        steps = []
-        for _ in range(repeat * 100):
-            t0 = time.perf_counter()
-            drive.step()
-            steps.append(time.perf_counter() - t0)
-        drive.restore()
+        for blend, key in (("cached", "live_step_ms_p50"), ("onnx", "live_step_exact_ms_p50")):
+            drive = LiveDrive(scene, model, frame_start=1, frame_end=8, blend=blend,
+                              report=console.quiet)
+            for _ in range(20):
+                drive.step()
+            figures[key] = statistics.median(
+                _median_ms(drive.step, 100) for _ in range(repeat))
+            drive.restore()
+        cached = live_model(model, "cached")
         x = np.zeros((1, model.layout.in_dim), np.float32)
-        d = np.zeros(1, np.float32)
-        infer = []
-        for _ in range(repeat * 100):
-            t0 = time.perf_counter()
-            model.predict(x, d)
-            infer.append(time.perf_counter() - t0)
-        rates = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            action = bake(scene, model, 1, 300, report=console.quiet)
-            rates.append(300 / (time.perf_counter() - t0))
-            arm.animation_data.action = None
-            bpy.data.actions.remove(action)
-    figures = {"live_step_ms_p50": statistics.median(steps) * 1e3,
-               "inference_ms_p50": statistics.median(infer) * 1e3,
-               "bake_frames_per_s": statistics.median(rates),
-               "joints": model.layout.num_joints, "hidden": model.hidden, "sets": model.sets}
+        d = np.full(1, 1.0, np.float32)
+        for name, predictor in (("infer_cached_ms_p50", cached), ("infer_onnx_ms_p50", model),
+                                ("infer_numpy_ms_p50", live_model(model, "exact"))):
+            predictor.predict(x, d)
+            figures[name] = statistics.median(
+                _median_ms(lambda: predictor.predict(x, d), 100) for _ in range(repeat))
+        figures["cached_max_rel_dev"] = max_relative_deviation(model, cached)
+        figures["cached_bins"] = cached.bins
+        for blend, key in (("exact", "bake_frames_per_s"), ("cached", "bake_cached_frames_per_s"),
+                           ("onnx", "bake_onnx_frames_per_s")):
+            rates = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                action = bake(scene, model, 1, 300, blend=blend, report=console.quiet)
+                rates.append(300 / (time.perf_counter() - t0))
+                arm.animation_data.action = None
+                bpy.data.actions.remove(action)
+            figures[key] = statistics.median(rates)
+    figures.update(joints=model.layout.num_joints, hidden=model.hidden, sets=model.sets)
     if args.json:
         print(json.dumps(figures))
     else:

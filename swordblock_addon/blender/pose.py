@@ -21,23 +21,34 @@ from ..core.errors import SwordBlockError
 CLASSES = ()
 
 
-def _cross(u, v):
-    return np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
-                     u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
-                     u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], axis=-1)
+def _cofactor_indices():
+    """Flat (row-major 4x4) indices a, b, c, d such that the inverse of a 3x3 block times
+    its determinant is ``f[a] * f[b] - f[c] * f[d]`` (row-major 3x3)."""
+    idx = [[], [], [], []]
+    for i in range(3):
+        for j in range(3):          # inv[i, j] = cofactor[j, i] / det
+            r1, r2, c1, c2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
+            for k, v in enumerate((4 * r1 + c1, 4 * r2 + c2, 4 * r1 + c2, 4 * r2 + c1)):
+                idx[k].append(v)
+    return tuple(np.array(i) for i in idx)
+
+
+_COF = _cofactor_indices()
 
 
 def _affine_inverse(m):
     """Inverse of affine matrices (..., 4, 4) (last row 0 0 0 1), by the adjugate of the 3x3
     part: exact, and several times faster than np.linalg.inv on small batches."""
-    a, b, c = m[..., :3, 0], m[..., :3, 1], m[..., :3, 2]
-    rows = np.stack([_cross(b, c), _cross(c, a), _cross(a, b)], axis=-2)   # adj = det * inv
-    det = np.sum(a * rows[..., 0, :], axis=-1)
-    inv = np.zeros_like(m)
-    inv[..., :3, :3] = rows / det[..., None, None]
-    inv[..., :3, 3] = -(inv[..., :3, :3] @ m[..., :3, 3:])[..., 0]
-    inv[..., 3, 3] = 1.0
-    return inv
+    f = m.reshape(-1, 16)
+    a, b, c, d = _COF
+    adj = f[:, a] * f[:, b] - f[:, c] * f[:, d]
+    det = f[:, 0] * adj[:, 0] + f[:, 1] * adj[:, 3] + f[:, 2] * adj[:, 6]
+    inv = np.zeros((len(f), 4, 4))
+    inv3 = inv[:, :3, :3]
+    np.divide(adj.reshape(-1, 3, 3), det[:, None, None], out=inv3)
+    inv[:, :3, 3] = -(inv3 @ f[:, [3, 7, 11], None])[:, :, 0]
+    inv[:, 3, 3] = 1.0
+    return inv.reshape(m.shape)
 
 
 def _get_matrices(collection, attr):
@@ -117,8 +128,7 @@ class PoseWriter:
     def bases(self, matrices):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``."""
         m = np.asarray(matrices, dtype=np.float64)
-        inv = _affine_inverse(m)
-        parent_inv = inv[..., self._parent_index, :, :]
+        parent_inv = _affine_inverse(m[..., self._parent_index, :, :])
         parent_inv[..., self._is_root, :, :] = np.eye(4)
         out = self._inv_chain @ parent_inv @ m
         keep = ~self._is_root

@@ -11,6 +11,11 @@ in ``restore``. Two thin wrappers use it:
   keys and transform, checked each frame) re-reads its track and clears the cache.
 - Interactive: a modal operator that steps at the model's fps from the attacker sword's
   current world matrix while the user moves it; Esc ends it and restores the character.
+
+A loaded Model runs in numpy (``live_model``, core/cached.py): the interactive drive with
+the CachedBlend (blended weights cached per direction bin, within 1e-3 of the exact blend),
+playback and bake with the exact NumpyBlend (their direction sweeps, so a cache would refill
+every frame). Hand-made predictors (tests) run as they are.
 """
 
 import hashlib
@@ -23,6 +28,7 @@ from bpy.props import StringProperty
 from mathutils import Matrix
 
 from ..core import features
+from ..core.cached import CachedBlend, NumpyBlend
 from ..core.controller import Controller, PoseResult
 from ..core.errors import SwordBlockError
 from ..core.model import Model, bundled_model_path
@@ -120,12 +126,15 @@ class LiveDrive:
 
     ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
     the frame whose pose the drive starts from. The scene is sampled at its Model fps
-    setting. Raises SwordBlockError, before changing anything, when the roles are incomplete
-    or the model does not fit the character (joints, parents, roles, fps, layout version).
+    setting. ``blend``: how a loaded Model runs ('cached', 'exact' or 'onnx', see
+    ``live_model``). Raises SwordBlockError, before changing anything, when the roles are
+    incomplete or the model does not fit the character (joints, parents, roles, fps, layout
+    version).
     """
 
-    def __init__(self, scene, model, *, frame_start=None, frame_end=None, report=console.report):
-        self.scene, self.model, self.report = scene, model, report
+    def __init__(self, scene, model, *, frame_start=None, frame_end=None, blend="cached",
+                 report=console.report):
+        self.scene, self.report = scene, report
         self.roles = roles = read_roles(scene)
         fps = roles.fps                 # the scene's model rate: a model at another is refused
         start = scene.frame_start if frame_start is None else int(frame_start)
@@ -136,6 +145,7 @@ class LiveDrive:
         take = read_take(scene, roles, frame_start=start, frame_end=read_end, fps=fps,
                          report=report)
         model.fits(features.Layout.for_take(take))
+        self.model = live_model(model, blend)
         count = len(sample_frames(scene, fps, start, end)) if end >= start else 1
         self.frame_start, self.frame_end = start, end
         self.frames = take.frames[:max(count, 1)]
@@ -260,15 +270,20 @@ class LiveDrive:
     def sword_matrix(self, sword, normal):
         """World matrix (4, 4) of the free sword object for a hilt/tip and a flat normal
         perpendicular to the blade (as the controller gives them): the object's start matrix
-        turned as the blade turned (its scale kept)."""
-        b = (sword[1] - sword[0]) / max(np.linalg.norm(sword[1] - sword[0]), 1e-12)
-        n = normal
-        frame = np.array([[n[0], b[0], n[1] * b[2] - n[2] * b[1]],
-                          [n[1], b[1], n[2] * b[0] - n[0] * b[2]],
-                          [n[2], b[2], n[0] * b[1] - n[1] * b[0]]])
-        out = np.eye(4)
-        out[:3, :3] = frame @ self._sword_turn
-        out[:3, 3] = sword[0]
+        turned as the blade turned (its scale kept). Batched: (N, 2, 3), (N, 3) -> (N, 4, 4)."""
+        sword, n = np.asarray(sword, dtype=np.float64), np.asarray(normal, dtype=np.float64)
+        blade = sword[..., 1, :] - sword[..., 0, :]
+        b = blade / np.maximum(np.sqrt(np.einsum("...i,...i->...", blade, blade)),
+                               1e-12)[..., None]
+        frame = np.empty(n.shape[:-1] + (3, 3))
+        frame[..., :, 0], frame[..., :, 1] = n, b
+        frame[..., 0, 2] = n[..., 1] * b[..., 2] - n[..., 2] * b[..., 1]
+        frame[..., 1, 2] = n[..., 2] * b[..., 0] - n[..., 0] * b[..., 2]
+        frame[..., 2, 2] = n[..., 0] * b[..., 1] - n[..., 1] * b[..., 0]
+        out = np.zeros(n.shape[:-1] + (4, 4))
+        out[..., :3, :3] = frame @ self._sword_turn
+        out[..., :3, 3] = sword[..., 0, :]
+        out[..., 3, 3] = 1.0
         return out
 
     def frame(self, frame):
@@ -313,6 +328,27 @@ class LiveDrive:
 # ---------------------------------------------------------------------- the model
 
 _MODELS = {}
+_BLENDS = {}        # blend kind -> numpy predictor of one Model (the last used)
+
+
+def live_model(model, blend="cached"):
+    """The predictor a drive steps with: for a loaded Model, ``blend`` 'cached' gives its
+    CachedBlend (blended weights cached per direction bin, for a direction that moves
+    little from step to step: the interactive drive), 'exact' its NumpyBlend (the exact
+    blend in numpy, whatever the direction does: playback and bake), 'onnx' the model
+    itself; kept across drives of the same model. Any other predictor is used as it is."""
+    if blend not in ("cached", "exact", "onnx"):
+        raise ValueError(f"blend must be 'cached', 'exact' or 'onnx', not {blend!r}")
+    if not isinstance(model, Model) or blend == "onnx":
+        return model
+    for other in [k for k, v in _BLENDS.items() if v.model is not model]:
+        del _BLENDS[other]
+    held = _BLENDS.get(blend)
+    if held is None:
+        share = next(iter(_BLENDS.values()), None)          # one copy of the weights
+        held = _BLENDS[blend] = (CachedBlend if blend == "cached" else NumpyBlend)(
+            model, weights_from=share)
+    return held
 
 
 def scene_model_path(scene):
@@ -348,7 +384,7 @@ def playback_drive(scene):
 def start_playback(scene, model, report=console.report):
     """Drive the character from the attacker's animation while the timeline plays."""
     stop_playback(scene)
-    drive = LiveDrive(scene, model, report=report)
+    drive = LiveDrive(scene, model, blend="exact", report=report)    # re-simulates sweeps
     _PLAYBACK[scene.name] = drive
     drive.frame(scene.frame_current)
     return drive
@@ -394,6 +430,7 @@ def _on_save_post(*_args):
 def _on_load_pre(*_args):
     _PLAYBACK.clear()       # the objects are about to go away
     _MODELS.clear()
+    _BLENDS.clear()
 
 
 # ---------------------------------------------------------------------- UI

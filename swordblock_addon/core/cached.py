@@ -28,11 +28,12 @@ from collections import OrderedDict
 import numpy as np
 
 from .errors import SwordBlockError
-from .network import LAYERS, catmull_rom
+from .network import LAYERS, catmull_rom, segments
 
-DEFAULT_BINS = 128
+DEFAULT_BINS = 1024   # 128 gives 1e-2 relative on trained models, 1024 about 3e-4
 DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
 TWO_PI = 2.0 * math.pi
+_TWO_PI32 = np.float32(TWO_PI)
 
 
 def _initializers(path):
@@ -53,25 +54,24 @@ def _elu(z):
     return z
 
 
-class CachedBlend:
-    """The network of ``model`` (a core.model.Model) with blended weights cached per
-    direction bin.
-
-    Args:
-        model: the exact model; its file's initializers give the weights.
-        bins: direction edges around the circle (a multiple of the model's K is best).
-        capacity: bytes of blended weights kept (least recently used edges go first; at
-            least two edges are always kept).
+class NumpyBlend:
+    """The network of ``model`` (a core.model.Model) run in numpy, exactly: each row blends
+    its four sets (one matrix-vector product per layer with the four sets side by side, as
+    core/network.py trains). Same interface as the model; about half of onnxruntime's time
+    at batch 1, and the cost does not depend on how the direction moves (the bake's case).
+    ``weights_from``: a NumpyBlend (or CachedBlend) of the same model whose arrays to share.
     """
 
-    def __init__(self, model, bins=DEFAULT_BINS, capacity=DEFAULT_CAPACITY):
+    def __init__(self, model, *, weights_from=None):
         self.model = model
         self.layout, self.meta, self.path = model.layout, model.meta, model.path
         self.arch, self.sets, self.hidden = model.arch, model.sets, model.hidden
-        bins = int(bins)
-        if bins < 2:
-            raise ValueError(f"CachedBlend needs at least 2 direction bins, not {bins}")
-        self.bins = bins
+        if weights_from is not None:         # another NumpyBlend of the same model: share
+            if weights_from.model is not model:
+                raise ValueError("weights_from must be a NumpyBlend of the same model")
+            for name in ("_x_mean", "_x_std", "_y_std", "_y_mean", "mlp", "_plain", "_sets"):
+                setattr(self, name, getattr(weights_from, name))
+            return
         init = _initializers(self.path)
         try:
             self._x_mean = init["x_mean"].astype(np.float32)
@@ -90,22 +90,101 @@ class CachedBlend:
             self._sets = None
         else:
             K = self.sets
+            self._plain = None
             # K + 3 stored sets (K-1, 0 .. K-1, 0, 1): every segment's four sets are one block
             wrap = np.r_[K - 1, np.arange(K), 0, 1]
             self._sets = []
             for w, bb in zip(W, b):
                 din, dout = w.shape[0] // K, w.shape[1]
-                ws = w.reshape(K, din * dout)[wrap]
+                ws = np.ascontiguousarray(w.reshape(K, din * dout)[wrap])
                 self._sets.append((ws, np.asarray(bb, np.float32)[wrap], din, dout))
+
+    def fits(self, layout):
+        """As Model.fits: None, or SwordBlockError naming what differs."""
+        return self.model.fits(layout)
+
+    def _forward_plain(self, xn):
+        h = xn
+        for l, (W, b) in enumerate(self._plain):
+            z = h @ W
+            z += b
+            h = _elu(z) if l < LAYERS - 1 else z
+        return h
+
+    def _forward_exact(self, xn, k, coef):
+        """Normalised output rows for rows ``xn`` (n, din) of segment ``k``, coefficients
+        ``coef`` (n, 4)."""
+        h = xn
+        for l, (ws, bb, din, dout) in enumerate(self._sets):
+            xs = (coef[:, :, None] * h[:, None, :]).reshape(len(h), 4 * din)
+            z = xs @ ws[k:k + 4].reshape(4 * din, dout)
+            z += coef @ bb[k:k + 4]
+            h = _elu(z) if l < LAYERS - 1 else z
+        return h
+
+    def _forward(self, xn, d):
+        if len(xn) == 1:                 # network.segments' float32 arithmetic, on scalars
+            theta = d[0]
+            wrapped = theta - _TWO_PI32 * np.floor(theta / _TWO_PI32)
+            p = wrapped * np.float32(self.sets / TWO_PI)
+            k = np.floor(p)
+            t = p - k
+            t2 = t * t
+            t3 = t2 * t
+            h, one = np.float32(0.5), np.float32(1.0)
+            coef = np.array([[-h * t + t2 - h * t3, one - np.float32(2.5) * t2 + np.float32(1.5) * t3,
+                              h * t + np.float32(2.0) * t2 - np.float32(1.5) * t3,
+                              -h * t2 + h * t3]], np.float32)
+            return self._forward_exact(xn, int(k) % self.sets if np.isfinite(k) else 0, coef)
+        k, coef = segments(d, self.sets)
+        y = np.empty((len(xn), self.layout.out_dim), np.float32)
+        for seg in np.unique(k):
+            rows = np.flatnonzero(k == seg)
+            y[rows] = self._forward_exact(xn[rows], int(seg), coef[rows])
+        return y
+
+    def predict(self, x, direction):
+        """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,),
+        as Model.predict."""
+        x = np.asarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
+        d = np.asarray(direction, dtype=np.float32).reshape(-1)
+        if len(x) != len(d):
+            raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
+        xn = (x - self._x_mean) / self._x_std
+        if self.mlp:
+            d = d[:, None]
+            y = self._forward_plain(np.concatenate([xn, np.cos(d), np.sin(d)], axis=1))
+        else:
+            y = self._forward(xn, d)
+        y *= self._y_std
+        y += self._y_mean
+        return y
+
+
+class CachedBlend(NumpyBlend):
+    """The network of ``model`` (a core.model.Model) with blended weights cached per
+    direction bin (see the module docstring; for the MLP, the plain network).
+
+    Args:
+        model: the exact model; its file's initializers give the weights.
+        bins: direction edges around the circle (a multiple of the model's K is best).
+        capacity: bytes of blended weights kept (least recently used edges go first; at
+            least two edges are always kept).
+        weights_from: a NumpyBlend of the same model whose arrays to share.
+    """
+
+    def __init__(self, model, bins=DEFAULT_BINS, capacity=DEFAULT_CAPACITY, *,
+                 weights_from=None):
+        super().__init__(model, weights_from=weights_from)
+        bins = int(bins)
+        if bins < 2:
+            raise ValueError(f"CachedBlend needs at least 2 direction bins, not {bins}")
+        self.bins = bins
         entry = sum(ws.shape[1] * 4 + bb.shape[1] * 4 for ws, bb, _, _ in self._sets or [])
         self.capacity = int(capacity)
         self.max_entries = max(2, self.capacity // max(entry, 1))
         self._cache = OrderedDict()
         self.fills = 0
-
-    def fits(self, layout):
-        """As Model.fits: None, or SwordBlockError naming what differs."""
-        return self.model.fits(layout)
 
     # ------------------------------------------------------------------ the cache
 
@@ -137,6 +216,12 @@ class CachedBlend:
 
     def _bin(self, direction):
         """(edge index (N,), fraction s (N,)) of directions in radians (any real value)."""
+        if len(direction) == 1:
+            u = (float(direction[0]) % TWO_PI) * (self.bins / TWO_PI)
+            if not math.isfinite(u):
+                return (0,), np.array([np.nan], np.float32)     # NaN out, as the model's
+            i = math.floor(u)
+            return (i % self.bins,), np.array([u - i], np.float32)
         d = np.asarray(direction, dtype=np.float64).reshape(-1)
         u = np.mod(d, TWO_PI) * (self.bins / TWO_PI)
         i = np.floor(u)
@@ -160,36 +245,14 @@ class CachedBlend:
             h = _elu(z) if l < LAYERS - 1 else z
         return h
 
-    def _forward_plain(self, xn):
-        h = xn
-        for l, (W, b) in enumerate(self._plain):
-            z = h @ W
-            z += b
-            h = _elu(z) if l < LAYERS - 1 else z
-        return h
-
-    def predict(self, x, direction):
-        """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,),
-        as Model.predict."""
-        x = np.asarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
-        d = np.asarray(direction, dtype=np.float32).reshape(-1)
-        if len(x) != len(d):
-            raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
-        xn = (x - self._x_mean) / self._x_std
-        if self.mlp:
-            d = d[:, None]
-            y = self._forward_plain(np.concatenate([xn, np.cos(d), np.sin(d)], axis=1))
-        elif len(x) == 1:
-            i, s = self._bin(d)
-            y = self._forward_pair(xn, int(i[0]), s[:, None])
-        else:
-            i, s = self._bin(d)
-            y = np.empty((len(x), self.layout.out_dim), np.float32)
-            for edge in np.unique(i):
-                rows = np.flatnonzero(i == edge)
-                y[rows] = self._forward_pair(xn[rows], int(edge), s[rows, None])
-        y *= self._y_std
-        y += self._y_mean
+    def _forward(self, xn, d):
+        i, s = self._bin(d)
+        if len(xn) == 1:
+            return self._forward_pair(xn, int(i[0]), s[:, None])
+        y = np.empty((len(xn), self.layout.out_dim), np.float32)
+        for edge in np.unique(i):
+            rows = np.flatnonzero(i == edge)
+            y[rows] = self._forward_pair(xn[rows], int(edge), s[rows, None])
         return y
 
 

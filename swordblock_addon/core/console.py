@@ -22,4 +22,6 @@ def figures(values, as_json):
         print(json.dumps(values), flush=True)
         return
     for key, value in values.items():
-        print(f"{key:24s} {value:.4g}" if isinstance(value, float) else f"{key:24s} {value}")
+        if isinstance(value, float):
+            value = f"{value:.1f}" if abs(value) >= 100 else f"{value:.4g}"
+        print(f"{key:24s} {value}")

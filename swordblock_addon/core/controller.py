@@ -22,6 +22,7 @@ The predictor is any object with ``.layout`` (features.Layout) and
 ``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)`` (core.model.Model).
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,6 +136,21 @@ class Controller:
         self.attacker_tips = _history(attacker_history, att_tip, "attacker")
         self.frame = 0
         self.held_count = 0
+        self._precompute()
+
+    def _precompute(self):
+        """What every step reuses: the root frame's parts, output slices, buffers."""
+        layout, J = self.layout, len(self.parents)
+        self._R = np.ascontiguousarray(self.root[:3, :3])
+        self._RT = np.ascontiguousarray(self._R.T)
+        self._o = self.root[:3, 3].copy()
+        self._pick = [-1 - h for h in features.HISTORY]
+        self._points = np.empty((2 * J + 10, 3))
+        self._out = {name: slice(a, b) for name, a, b in layout.outputs}
+        self._parent_index = np.maximum(self.parents, 0)
+        self._offsets3 = np.ascontiguousarray(self.offsets[:, :3, None])
+        self._scale3 = self.scale[:, None, :]
+        self._root_index = np.flatnonzero(self._roots)
 
     @classmethod
     def from_take(cls, model, take, row, **kwargs):
@@ -165,18 +181,23 @@ class Controller:
     # ------------------------------------------------------------------ stepping
 
     def _input(self, attacker_seg):
-        R, o = self.root[:3, :3], self.root[:3, 3]
-
-        def pts(p):
-            return (p - o) @ R
-
-        pos = pts(self.joints[:, :3, 3])
-        rot_xy = np.swapaxes(self.joints[:, :3, :2], -1, -2) @ R
-        pick = [-1 - h for h in features.HISTORY]
+        R, o = self._R, self._o
+        J = len(self.parents)
+        P = self._points                                   # every point, one transform
+        P[:J] = self.joints[:, :3, 3]
+        P[J:2 * J] = self.prev_heads
+        P[2 * J:2 * J + 3] = self.sword_tips[self._pick]
+        P[2 * J + 3:2 * J + 6] = self.attacker_tips[self._pick]
+        P[2 * J + 6:2 * J + 8] = self.sword
+        P[2 * J + 8:] = attacker_seg
+        P -= o
+        Q = P @ R
+        rot_xy = (np.swapaxes(self.joints[:, :3, :2], 1, 2).reshape(2 * J, 3) @ R
+                  ).reshape(J, 2, 3)
+        pos = Q[:J]
         return features.step_input(
-            self.layout, pos, pts(self.prev_heads), rot_xy, pts(self.sword_tips[pick]),
-            pts(self.attacker_tips[pick]), pts(self.sword), pts(attacker_seg),
-            pos[self.centre])
+            self.layout, pos, Q[J:2 * J], rot_xy, Q[2 * J:2 * J + 3], Q[2 * J + 3:2 * J + 6],
+            Q[2 * J + 6:2 * J + 8], Q[2 * J + 8:], pos[self.centre])
 
     def _check_input(self, x):
         if not np.all(np.isfinite(x)):
@@ -190,48 +211,56 @@ class Controller:
                         "training data (is the attacker sword far away?)")
         return ""
 
-    def _pose(self, d):
-        """World joints, sword segment and normal from a decoded prediction."""
-        R, o = self.root[:3, :3], self.root[:3, 3]
+    def _pose(self, y):
+        """World joints, sword segment and normal from a raw prediction (out_dim,) float64."""
+        R, RT, o, out, J = self._R, self._RT, self._o, self._out, len(self.parents)
+        rot = y[out["joint_rot"]].reshape(J, 2, 3)
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
-        frames = R @ orthonormal_frame(np.concatenate([d["x_axis"], d["sword_normal"][None]]),
-                                       np.concatenate([d["y_axis"], d["sword_dir"][None]]))
-        joints = np.zeros_like(self.joints)
-        joints[:, :3, :3] = frames[:-1] * self.scale[:, None, :]
+        xs = np.empty((J + 1, 3))
+        ys = np.empty((J + 1, 3))
+        xs[:J], ys[:J] = rot[:, 0], rot[:, 1]
+        xs[J], ys[J] = y[out["sword_normal"]], y[out["sword_dir"]]
+        frames = R @ orthonormal_frame(xs, ys)
+        joints = np.empty_like(self.joints)
+        joints[:, :3, :3] = frames[:-1] * self._scale3
+        joints[:, 3, :3] = 0.0
         joints[:, 3, 3] = 1.0
-        roots = self._roots
-        joints[roots, :3, 3] = o + d["pos"][roots] @ R.T
-        turned = np.einsum("jab,jb->ja", joints[np.maximum(self.parents, 0), :3, :3],
-                           self.offsets[:, :3])                     # 0 for roots (0 offset)
+        roots = self._root_index
+        pos = y[out["joint_pos"]].reshape(J, 3)
+        joints[roots, :3, 3] = o + pos[roots] @ RT
+        turned = (joints[self._parent_index, :3, :3] @ self._offsets3)[:, :, 0]  # 0 for roots
         joints[:, :3, 3] = joints[self._root_of, :3, 3] + self._ancestry @ turned
         hand = joints[self.hand]
-        hilt = (hand @ self.grip)[:3]
+        hilt = hand[:3, :3] @ self.grip[:3] + hand[:3, 3] * self.grip[3]
         if self.rigid_sword:
             blade = _unit(hand[:3, :3] @ self.grip_dir)
             normal = _unit(hand[:3, :3] @ self.grip_normal)
         else:
             blade, normal = frames[-1][:, 1], frames[-1][:, 0]
-        return joints, np.stack([hilt, hilt + self.sword_length * blade]), normal
+        sword = np.empty((2, 3))
+        sword[0] = hilt
+        sword[1] = hilt + self.sword_length * blade
+        return joints, sword, normal
 
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
         attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
-        attacker_seg = np.array([attacker_hilt, attacker_tip], dtype=np.float64)
+        attacker_seg = np.empty((2, 3))
+        attacker_seg[0], attacker_seg[1] = attacker_hilt, attacker_tip
         self.attacker_tips[-1] = attacker_seg[1]
         x, theta = self._input(attacker_seg)
         message = self._check_input(x)
         if not message:
             y = np.asarray(self.model.predict(x[None], np.array([theta], dtype=np.float32)))[0]
-            if not np.all(np.isfinite(y)):
+            if not np.isfinite(y).all():
                 message = "the model predicted NaN or infinite values"
         if not message:
-            joints, sword, normal = self._pose(features.decode_output(self.layout,
-                                                                      y.astype(np.float64)))
-            if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(sword))):
+            joints, sword, normal = self._pose(y.astype(np.float64))
+            if not (np.isfinite(joints).all() and np.isfinite(sword).all()):
                 message = "the predicted pose is not finite"
             else:
-                moved = float(np.linalg.norm(joints[:, :3, 3] - self.joints[:, :3, 3],
-                                             axis=-1).max())
+                step = joints[:, :3, 3] - self.joints[:, :3, 3]
+                moved = math.sqrt(float(np.einsum("ij,ij->i", step, step).max()))
                 if moved > self.max_step:
                     message = (f"a joint jumped {moved:.3g} in one frame (limit "
                                f"{self.max_step:.3g}); the prediction is exploding")
@@ -243,8 +272,10 @@ class Controller:
         else:
             self.prev_heads = self.joints[:, :3, 3]
         self.joints, self.sword, self.sword_normal = joints, sword, normal
-        self.sword_tips = np.concatenate([self.sword_tips[1:], sword[1][None]])
-        self.attacker_tips = np.concatenate([self.attacker_tips[1:], attacker_seg[1][None]])
+        self.sword_tips[:-1] = self.sword_tips[1:]
+        self.sword_tips[-1] = sword[1]
+        self.attacker_tips[:-1] = self.attacker_tips[1:]
+        self.attacker_tips[-1] = attacker_seg[1]
         self.frame += 1
         return PoseResult(joints=joints.copy(), sword=sword.copy(), sword_normal=normal.copy(),
                           held=held, message=message and f"frame {self.frame}: {message}; "

@@ -14,7 +14,9 @@ the output describing frame t+1 in root(t). Maths is float64; feature matrices a
 """
 
 import json
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -29,6 +31,7 @@ TWO_PI = 2.0 * np.pi
 _EPS = 1e-12
 
 
+@lru_cache(maxsize=None)
 def _input_groups(J):
     sizes = (("joint_pos", 3 * J), ("joint_vel", 3 * J), ("joint_rot", 6 * J),
              ("sword_tips", 3 * len(HISTORY)), ("attacker_tips", 3 * len(HISTORY)),
@@ -36,6 +39,7 @@ def _input_groups(J):
     return _spans(sizes)
 
 
+@lru_cache(maxsize=None)
 def _output_groups(J):
     sizes = (("joint_pos", 3 * J), ("joint_vel", 3 * J), ("joint_rot", 6 * J),
              ("sword_tip", 3), ("sword_dir", 3), ("sword_normal", 3))
@@ -62,6 +66,8 @@ def closest_points(p0, p1, q0, q1):
     segments (Ericson, Real-Time Collision Detection, 5.1.9).
     """
     p0, p1, q0, q1 = (np.asarray(a, dtype=np.float64) for a in (p0, p1, q0, q1))
+    if p0.shape == p1.shape == q0.shape == q1.shape == (3,):
+        return _closest_pair(p0, p1, q0, q1)
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
     c, f = _dot(d1, r), _dot(d2, r)
@@ -77,6 +83,29 @@ def closest_points(p0, p1, q0, q1):
     c_q = q0 + d2 * t[..., None]
     gap = c_p - c_q
     return np.sqrt(_dot(gap, gap)), c_p, c_q
+
+
+def _closest_pair(p0, p1, q0, q1):
+    """closest_points for one pair of segments (3,), in Python floats: the same arithmetic,
+    without the per-call cost of a dozen tiny array operations (the live step's case)."""
+    a0, a1, a2 = p0.tolist()
+    b0, b1, b2 = q0.tolist()
+    d10, d11, d12 = (p1 - p0).tolist()
+    d20, d21, d22 = (q1 - q0).tolist()
+    r0, r1, r2 = a0 - b0, a1 - b1, a2 - b2
+    a = d10 * d10 + d11 * d11 + d12 * d12
+    e = d20 * d20 + d21 * d21 + d22 * d22
+    b = d10 * d20 + d11 * d21 + d12 * d22
+    c = d10 * r0 + d11 * r1 + d12 * r2
+    f = d20 * r0 + d21 * r1 + d22 * r2
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
+    t = min(max((b * s + f) / e, 0.0), 1.0) if e > _EPS else 0.0
+    s = min(max((b * t - c) / a, 0.0), 1.0) if a > _EPS else 0.0
+    c_p = np.array((a0 + d10 * s, a1 + d11 * s, a2 + d12 * s))
+    c_q = np.array((b0 + d20 * t, b1 + d21 * t, b2 + d22 * t))
+    g0, g1, g2 = (c_p - c_q).tolist()
+    return np.float64(math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)), c_p, c_q
 
 
 def _dot(u, v):
@@ -338,6 +367,9 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
         np.asarray(a, dtype=np.float64) for a in
         (pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre))
     lead = pos.shape[:-2]
+    if not lead:
+        return _inputs_one(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
+                           attacker_seg, centre)
     dist, c_sword, c_att = closest_points(sword_seg[..., 0, :], sword_seg[..., 1, :],
                                           attacker_seg[..., 0, :], attacker_seg[..., 1, :])
     to_tip = attacker_seg[..., 1, :] - centre
@@ -347,6 +379,33 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
         np.concatenate([dist[..., None], c_sword, c_att], axis=-1),
         np.stack([yaw, pitch], axis=-1)))
     return x, strike_direction(to_tip)
+
+
+def _inputs_one(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg,
+                centre):
+    """``_inputs`` for one frame: the same formulas, element for element, written for
+    unbatched arrays (the runtime step), where a dozen tiny array operations would cost
+    more than the arithmetic. Returns (x float32, theta float)."""
+    J = pos.shape[0]
+    x = np.empty(12 * J + 27, dtype=np.float32)
+    x[:3 * J] = pos.ravel()
+    x[3 * J:6 * J] = (pos - prev_pos).ravel()
+    r = rot_xy.reshape(2 * J, 3)
+    norm = np.sqrt(np.einsum("ij,ij->i", r, r))
+    x[6 * J:12 * J] = (r / np.maximum(norm, _EPS)[:, None]).ravel()
+    k = 12 * J
+    x[k:k + 9] = sword_hist.ravel()
+    x[k + 9:k + 18] = attacker_hist.ravel()
+    dist, c_sword, c_att = _closest_pair(sword_seg[0], sword_seg[1], attacker_seg[0],
+                                         attacker_seg[1])
+    x[k + 18] = dist
+    x[k + 19:k + 22] = c_sword
+    x[k + 22:k + 25] = c_att
+    tx, ty, tz = (attacker_seg[1] - centre).tolist()
+    x[k + 25] = math.atan2(tx, ty)
+    x[k + 26] = math.atan2(tz, float(np.hypot(tx, ty)))
+    theta = math.atan2(tz, tx) % TWO_PI
+    return x, (0.0 if theta >= TWO_PI else theta)
 
 
 def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
@@ -365,6 +424,9 @@ def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_s
                          f"and axes {np.shape(rot_xy)}")
     x, theta = _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
                        attacker_seg, centre)
+    if isinstance(theta, float):                 # one frame
+        theta32 = np.float32(theta)
+        return x, (0.0 if theta32 >= np.float32(TWO_PI) else float(theta32))
     theta = _direction32(theta)
     return x, (float(theta) if theta.ndim == 0 else theta)
 

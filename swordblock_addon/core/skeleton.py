@@ -55,18 +55,28 @@ def orthonormal_frame(x_axis, y_axis):
     """
     y = np.asarray(y_axis, dtype=np.float64)
     x = np.asarray(x_axis, dtype=np.float64)
-    y = y / np.maximum(np.linalg.norm(y, axis=-1, keepdims=True), 1e-12)
-    x = x - np.sum(x * y, axis=-1, keepdims=True) * y
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    bad = norm[..., 0] < 1e-8
-    if np.any(bad):
+    y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
+    x = x - _dot(x, y)[..., None] * y
+    norm = np.sqrt(_dot(x, x))
+    bad = norm < 1e-8
+    if bad.any():
         helper = np.where(np.abs(y[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-        alt = helper - np.sum(helper * y, axis=-1, keepdims=True) * y
+        alt = helper - _dot(helper, y)[..., None] * y
         x = np.where(bad[..., None], alt, x)
-        norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    x = x / norm
-    z = np.cross(x, y)
-    return np.stack([x, y, z], axis=-1)
+        norm = np.sqrt(_dot(x, x))
+    x = x / norm[..., None]
+    out = np.empty(x.shape + (3,))
+    out[..., :, 0], out[..., :, 1] = x, y
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    out[..., 0, 2] = x1 * y2 - x2 * y1            # Z = X x Y, written out (np.cross is slow
+    out[..., 1, 2] = x2 * y0 - x0 * y2            # on small arrays)
+    out[..., 2, 2] = x0 * y1 - x1 * y0
+    return out
+
+
+def _dot(u, v):
+    return np.einsum("...i,...i->...", u, v)
 
 
 def matrix_to_quaternion(m):

@@ -39,6 +39,7 @@ from .onnx_export import export_onnx
 
 CHECKPOINT_SUFFIX = ".ckpt.npz"
 CHECKPOINT_VERSION = 1
+NOISE_GROUPS = ("joint_pos", "joint_vel", "joint_rot", "sword_tips")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +59,10 @@ class TrainConfig:
     block: int = 240         # rows per time block
     gap: int = 8             # rows left out of training on each side of a validation block
     seed: int = 0
+    input_noise: float = 0.0   # std (normalised units) of noise on the pose inputs
+    rollouts: int = 0          # self-rollouts per epoch (needs the dataset's takes)
+    rollout_steps: int = 30    # frames per self-rollout
+    rollout_from: int = 2      # first epoch that trains on self-rollouts
 
 
 def checkpoint_path(model_path):
@@ -173,10 +178,18 @@ class Trainer:
         self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
         self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
         self.seg, self.coef = self.net.blend_of(direction)
+        self.noise_scale = np.zeros(self.Xn.shape[1], np.float32)
+        for name, a, b in self.layout.inputs:
+            if name in NOISE_GROUPS:
+                self.noise_scale[a:b] = cfg.input_noise
         self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
                                                         cfg.val_every, cfg.gap)
         self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
                                      float(Y[:, 0].sum())], np.float64)
+        self.takes = getattr(dataset, "takes", None)
+        self.ex_take = np.asarray(dataset.take)
+        self.ex_row = np.asarray(dataset.row)
+        self.rollout_starts = self._rollout_starts(cfg.rollout_steps)
         mean = self.Yn[self.train_idx].mean(axis=0)
         self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
         self.adam = _Adam(self.net.parameters(), cfg.lr)
@@ -195,6 +208,19 @@ class Trainer:
         if resume:
             self._load_checkpoint()
 
+    def _rollout_starts(self, steps):
+        """Training examples i whose next ``steps`` examples i .. i+steps-1 are the
+        consecutive training rows of the same take (a self-rollout's targets)."""
+        train = np.zeros(len(self.ex_row), bool)
+        train[self.train_idx] = True
+        ok = train.copy()
+        for k in range(1, steps):
+            nxt = np.zeros_like(ok)
+            nxt[:-k] = (train[k:] & (self.ex_take[k:] == self.ex_take[:-k])
+                        & (self.ex_row[k:] == self.ex_row[:-k] + k))
+            ok &= nxt
+        return np.flatnonzero(ok)
+
     # ---- control ----
     def cancel(self):
         """Stop at the next mini-batch; the best model so far stays on disk. Thread-safe."""
@@ -212,16 +238,25 @@ class Trainer:
             return None
         cfg, net = self.config, self.net
         t0 = time.perf_counter()
-        order = self.rng.permutation(self.train_idx)
+        Xn, Yn, seg, coef, pool = self.Xn, self.Yn, self.seg, self.coef, self.train_idx
+        extra = self._self_rollouts()
+        if extra is not None:
+            Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
+            seg, coef = np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]])
+            pool = np.concatenate([pool, len(self.Xn) + np.arange(len(extra[0]))])
+        order = self.rng.permutation(pool)
         total, seen = 0.0, 0
         for start in range(0, len(order), cfg.batch):
             if self._cancel.is_set():
                 return self._stop(cancelled=True)
             idx = order[start:start + cfg.batch]
-            idx = idx[np.argsort(self.seg[idx], kind="stable")]
-            y = net.forward(self.Xn[idx], self.seg[idx], self.coef[idx], dropout=cfg.dropout,
+            idx = idx[np.argsort(seg[idx], kind="stable")]
+            xb = Xn[idx]
+            if cfg.input_noise > 0:
+                xb = xb + self.noise_scale * self.rng.standard_normal(xb.shape, np.float32)
+            y = net.forward(xb, seg[idx], coef[idx], dropout=cfg.dropout,
                             rng=self.rng, keep=True)
-            err = y - self.Yn[idx]
+            err = y - Yn[idx]
             n = len(idx)
             total += float(np.dot(err.ravel(), err.ravel()))
             seen += n
@@ -259,6 +294,38 @@ class Trainer:
         if self.done:
             self._stop(cancelled=False)
         return record
+
+    def _self_rollouts(self):
+        """(Xn, Yn, seg, coef) of this epoch's self-rollouts, or None: the runtime controller
+        driven by the current weights from random training rows with the recorded attacker,
+        each input it builds paired with the recorded next frame as the target."""
+        cfg = self.config
+        if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
+            return None
+        from .controller import Controller
+        steps = cfg.rollout_steps
+        starts = self.rollout_starts
+        if not len(starts):
+            return None
+        predictor = _Recorder(self.net, self.layout)
+        xs, ys = [], []
+        for i in self.rng.choice(starts, size=cfg.rollouts):
+            t, row = int(self.ex_take[i]), int(self.ex_row[i])
+            take = self.takes[t]
+            ctrl = Controller.from_take(predictor, take, row)
+            for k in range(steps):
+                predictor.x = None
+                res = ctrl.step(take.attacker[row + k, 0], take.attacker[row + k, 1])
+                if predictor.x is None or res.held:
+                    break
+                xs.append(predictor.x)
+                ys.append(i + k)
+        if not xs:
+            return None
+        X = np.array([x for x, _ in xs], np.float32)
+        d = np.array([d for _, d in xs], np.float32)
+        seg, coef = self.net.blend_of(d)
+        return self.net.normalise(X, d), self.Yn[np.array(ys)], seg, coef
 
     def run(self):
         """Train to the end (or a cancel); return the final record."""
@@ -390,6 +457,19 @@ class Trainer:
         self.rng.bit_generator.state = progress["rng"]
         if self.epoch >= self.config.epochs or self.bad_epochs >= self.config.patience:
             self.done = True
+
+
+class _Recorder:
+    """A predictor over a Network for the controller that keeps the last input it saw."""
+
+    def __init__(self, net, layout):
+        self.net, self.layout = net, layout
+        self.x_mean, self.x_std = net.x_mean, net.x_std
+        self.x = None
+
+    def predict(self, x, direction):
+        self.x = (np.array(x[0], np.float32), float(direction[0]))
+        return self.net.predict(x, direction)
 
 
 def _print_json(record):
