@@ -162,7 +162,7 @@ def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path
     from swordblock_addon.blender.bake import bench_model
     from swordblock_addon.blender.preview import LiveDrive
     from swordblock_addon.core.cached import CachedBlend
-    ob, layout = make_scene(scene, user_action=False)
+    make_scene(scene, user_action=False)
     model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
     attacker = scene.swordblock.attacker.object
     attacker.animation_data.action = None
@@ -176,7 +176,12 @@ def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path
         for k in range(8):
             attacker.location = Vector((0.4 - 0.1 * k, -1.0, 1.2 + 0.05 * k))
             bpy.context.view_layer.update()
-            poses[blend].append(drive.step().joints)
+            res = drive.step()
+            poses[blend].append(res.joints)
+        # the sword object as the one-frame path drew it is the batched (bake) matrix
+        np.testing.assert_allclose(np.array(scene.swordblock.sword.object.matrix_world),
+                                   drive.sword_matrix(res.sword[None], res.sword_normal[None])[0],
+                                   atol=1e-6)
         drive.restore()
     cached, exact = np.array(poses["cached"]), np.array(poses["onnx"])
     scale = np.abs(exact - exact[0]).max()

@@ -23,7 +23,8 @@ def small_dataset(minutes=1.5):
     return Dataset.from_takes([take], report=lambda *a: None)
 
 
-SMALL = TrainConfig(hidden=48, sets=4, epochs=6, batch=64, block=100, lr=2e-3, dropout=0.1)
+SMALL = TrainConfig(hidden=48, sets=4, epochs=6, batch=64, block=100, lr=2e-3, dropout=0.1,
+                    rollouts=6, rollout_steps=8)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +65,24 @@ def test_training_beats_predicting_the_mean(ds, tmp_path):
     assert (tmp_path / "m.loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not os.path.exists(checkpoint_path(out))
     assert not glob.glob(str(tmp_path / ".*tmp*"))
+
+
+def test_self_rollouts_start_at_recorded_rows_and_target_training_rows(ds, tmp_path):
+    tr = Trainer(ds, tmp_path / "m.onnx", dataclasses.replace(SMALL, rollouts=5, rollout_steps=6))
+    assert tr._self_rollouts() is None               # epoch 1 trains on the recordings only
+    tr.step()
+    Xn, Yn, seg, coef = tr._self_rollouts()
+    assert 5 <= len(Xn) <= 30 and Yn.shape == (len(Xn), ds.Y.shape[1])
+    assert seg.shape == (len(Xn),) and coef.shape == (len(Xn), 4)
+    train_y = (ds.Y[tr.train_idx] - tr.net.y_mean) / tr.net.y_std
+    val_y = (ds.Y[tr.val_idx] - tr.net.y_mean) / tr.net.y_std
+    # every target is a recorded training row's target, never a validation row's
+    near = lambda a, b: np.abs(a[:, None] - b[None]).max(axis=2).min(axis=1)
+    assert near(Yn, train_y).max() < 1e-6 and near(Yn, val_y).min() > 1e-3
+    # each rollout's first input is the dataset's own row (the controller starts on the
+    # recorded pose); later inputs are the network's own states
+    first = near(Xn, tr.Xn[tr.train_idx]) < 1e-4
+    assert first.sum() >= 5 and not first.all()
 
 
 def test_mlp_trains_through_the_same_trainer(ds, tmp_path):

@@ -19,13 +19,12 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
-from ..core import features
+from ..core import console, features
 from ..core.errors import SwordBlockError
 from ..core.files import atomic_path
 from ..core.model import Model
 from ..core.skeleton import continuous_quaternions, matrix_to_quaternion, orthonormal_frame
 from .preview import LiveDrive, load_model, scene_model_path, stop_playback
-from ..core import console
 
 PREVIOUS_TRACK = "SwordBlock: previous"
 BAKE_TRACK = "SwordBlock bake"
@@ -65,9 +64,20 @@ def continuous_euler(m, order):
     e1, e2 = matrix_to_euler(m, order)
     pick = np.where(np.sum(np.abs(e1), -1, keepdims=True) <= np.sum(np.abs(e2), -1,
                                                                      keepdims=True), e1, e2)
+    two_pi = 2 * np.pi
+    if e1.ndim == 2:        # one rotation over time (a bone, an object): the same loop on floats
+        prev = pick[0].tolist()
+        out = [prev]
+        for a0, b0 in zip(e1[1:].tolist(), e2[1:].tolist()):
+            a = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, a0)]
+            b = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, b0)]
+            da = sum((x - p) * (x - p) for x, p in zip(a, prev))
+            db = sum((x - p) * (x - p) for x, p in zip(b, prev))
+            prev = a if da <= db else b
+            out.append(prev)
+        return np.array(out).reshape(e1.shape)
     out = np.empty_like(e1)
     out[0] = pick[0]
-    two_pi = 2 * np.pi
     for t in range(1, len(out)):
         prev = out[t - 1]
         a = e1[t] + two_pi * np.round((prev - e1[t]) / two_pi)
@@ -383,7 +393,6 @@ def bench(args):
     the exact ONNX model; cached inference alone and its deviation from the exact blend;
     bake speed (exact numpy blend, and the ONNX model as baseline); 24 joints, hidden 512,
     K = 8; medians of ``args.repeat``."""
-    import json
     from ..core.cached import max_relative_deviation
     from .preview import live_model
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -408,7 +417,7 @@ def bench(args):
                                 ("infer_numpy_ms_p50", live_model(model, "exact"))):
             predictor.predict(x, d)
             figures[name] = statistics.median(
-                _median_ms(lambda: predictor.predict(x, d), 100) for _ in range(repeat))
+                _median_ms(lambda p=predictor: p.predict(x, d), 100) for _ in range(repeat))
         figures["cached_max_rel_dev"] = max_relative_deviation(model, cached)
         figures["cached_bins"] = cached.bins
         for blend, key in (("exact", "bake_frames_per_s"), ("cached", "bake_cached_frames_per_s"),
@@ -422,9 +431,5 @@ def bench(args):
                 bpy.data.actions.remove(action)
             figures[key] = statistics.median(rates)
     figures.update(joints=model.layout.num_joints, hidden=model.hidden, sets=model.sets)
-    if args.json:
-        print(json.dumps(figures))
-    else:
-        for key, value in figures.items():
-            print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
+    console.figures(figures, args.json)
     return 0

@@ -34,6 +34,7 @@ def _cofactor_indices():
 
 
 _COF = _cofactor_indices()
+_EYE = np.eye(4)
 
 
 def _affine_inverse(m):
@@ -124,16 +125,18 @@ class PoseWriter:
         self._translation = basis[self.feature, :3, 3].copy()
         self._is_root = fparent < 0
         self._parent_index = np.maximum(fparent, 0)
+        self._root_slots = np.flatnonzero(self._is_root)
+        self._child_slots = np.flatnonzero(~self._is_root)
+        self._child_translation = self._translation[self._child_slots]
 
     def bases(self, matrices):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``."""
         m = np.asarray(matrices, dtype=np.float64)
         parent_inv = _affine_inverse(m[..., self._parent_index, :, :])
-        parent_inv[..., self._is_root, :, :] = np.eye(4)
+        parent_inv[..., self._root_slots, :, :] = _EYE
         out = self._inv_chain @ parent_inv @ m
-        keep = ~self._is_root
         heads = out[..., :3, 3]                 # a view: (..., J, 3)
-        heads[..., keep, :] = self._translation[keep]
+        heads[..., self._child_slots, :] = self._child_translation
         return out
 
     def all_bases(self, matrices):

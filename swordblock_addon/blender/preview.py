@@ -19,6 +19,7 @@ every frame). Hand-made predictors (tests) run as they are.
 """
 
 import hashlib
+import math
 import os
 
 import bpy
@@ -27,7 +28,7 @@ from bpy.app.handlers import persistent
 from bpy.props import StringProperty
 from mathutils import Matrix
 
-from ..core import features
+from ..core import console, features
 from ..core.cached import CachedBlend, NumpyBlend
 from ..core.controller import Controller, PoseResult
 from ..core.errors import SwordBlockError
@@ -37,7 +38,6 @@ from ..core.take import MIN_FRAMES
 from .pose import PoseWriter
 from .roles import read_roles
 from .take import read_take, sample_frames
-from ..core import console
 
 
 def _matrix(m):
@@ -272,6 +272,18 @@ class LiveDrive:
         perpendicular to the blade (as the controller gives them): the object's start matrix
         turned as the blade turned (its scale kept). Batched: (N, 2, 3), (N, 3) -> (N, 4, 4)."""
         sword, n = np.asarray(sword, dtype=np.float64), np.asarray(normal, dtype=np.float64)
+        if n.ndim == 1:                     # the live step: the same arithmetic on floats
+            (h0, h1, h2), (t0, t1, t2) = sword.tolist()
+            b0, b1, b2 = t0 - h0, t1 - h1, t2 - h2
+            length = max(math.sqrt(b0 * b0 + b1 * b1 + b2 * b2), 1e-12)
+            b0, b1, b2 = b0 / length, b1 / length, b2 / length
+            n0, n1, n2 = n.tolist()
+            frame = np.array(((n0, b0, n1 * b2 - n2 * b1), (n1, b1, n2 * b0 - n0 * b2),
+                              (n2, b2, n0 * b1 - n1 * b0)))
+            out = np.eye(4)
+            out[:3, :3] = frame @ self._sword_turn
+            out[:3, 3] = h0, h1, h2
+            return out
         blade = sword[..., 1, :] - sword[..., 0, :]
         b = blade / np.maximum(np.sqrt(np.einsum("...i,...i->...", blade, blade)),
                                1e-12)[..., None]

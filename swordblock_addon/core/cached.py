@@ -1,26 +1,35 @@
-"""A fast predictor for live use: the model file's network in numpy with a cache of blended
-weights per quantised direction (PFNN's "constant" mode, filled lazily).
+"""Fast predictors for live use and the bake: the model file's network in numpy, read from
+the ONNX file's initializers (the graph of core/onnx_export.py: ``x_mean``, ``x_std``,
+``W{l}`` (K din, dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std``, ``y_mean``).
 
-The exact model blends four weight sets per layer at every step (core/model.py: onnxruntime,
-about 1.3 ms at batch 1, bound by reading 9.2 MB of weights). ``CachedBlend`` reads the same
-weights from the ONNX file's initializers and quantises the direction into ``bins`` evenly
-spaced edges theta_i = 2 pi i / bins. Each edge's Catmull-Rom blend of the sets is computed
-once, when first needed, and kept in an LRU cache bounded by ``capacity`` bytes. A row at
-direction theta between edges i and i + 1 (fraction s) runs each layer as
+The exact model blends four weight sets per layer at every step (core/model.py:
+onnxruntime, about 1.3 ms at batch 1, bound by reading 9.2 MB of weights):
 
-    z = (1 - s) (x W_i + b_i) + s (x W_{i+1} + b_{i+1})
+- ``NumpyBlend``: the same exact blend in numpy (one matrix-vector product per layer with
+  the segment's four sets side by side), about half onnxruntime's time; its cost does not
+  depend on how the direction moves (playback and bake, whose direction sweeps).
+- ``CachedBlend``: PFNN's "constant" mode, filled lazily. The direction is quantised into
+  ``bins`` evenly spaced edges theta_i = 2 pi i / bins; each edge's Catmull-Rom blend of the
+  sets is computed when first needed and kept in an LRU cache bounded by ``capacity``
+  bytes. A row between edges i and i + 1 (fraction s) runs each layer as
 
-(two cache-resident matrix-vector products per layer), which is the exact network with its
-weights linearly interpolated between the two edges' blends. The spline is cubic, so the
-weight error is at most h^2 / 8 max|W''| (h = K / bins, the edge spacing in spline units);
-``max_relative_deviation`` measures what reaches the output, and the bench reports it.
-Edges on a set's own direction (bins a multiple of K) are that set itself, exactly.
+      z = (1 - s) (x W_i + b_i) + s (x W_{i+1} + b_{i+1})
 
-The MLP architecture has one weight set: it runs the plain network. The interface is the
+  (two matrix-vector products per layer; the two edges, 4.6 MB for hidden 512, stay in the
+  CPU cache while the direction stays near): the network with its weights interpolated
+  linearly between the two edges' blends. The error is second order in the edge spacing: measured with
+  ``max_relative_deviation`` (max abs error / std of the exact output, per output
+  column), trained K = 8 models give about 1e-2 at 128 bins, 3.5e-3 at 256 and 2e-4 to
+  3.5e-4 at 1024; independent random sets (the bench model, the worst case) 5.7e-4 at 1024.
+  Hence 1024 bins by default (64 MB hold 27 edges of a hidden-512 network). The results
+  do not depend on what the cache holds (scrubbing stays deterministic).
+
+The MLP architecture has one weight set: both run the plain network. The interface is the
 model's (``layout``, ``meta``, ``arch``, ``sets``, ``hidden``, ``path``, ``fits``,
-``predict``), so the controller, the live drive and the bake take either. Evaluation keeps
-the exact model.
+``predict``), so the controller, the live drive and the bake take any of them. Evaluation
+keeps the exact model.
 """
+
 
 import math
 from collections import OrderedDict
@@ -30,7 +39,7 @@ import numpy as np
 from .errors import SwordBlockError
 from .network import LAYERS, catmull_rom, segments
 
-DEFAULT_BINS = 1024   # 128 gives 1e-2 relative on trained models, 1024 about 3e-4
+DEFAULT_BINS = 1024                 # see the module docstring
 DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
 TWO_PI = 2.0 * math.pi
 _TWO_PI32 = np.float32(TWO_PI)
@@ -41,7 +50,7 @@ def _initializers(path):
     from onnx import numpy_helper
     try:
         graph = onnx.load(path).graph
-    except Exception as err:  # protobuf raises its own DecodeError
+    except Exception as err:  # noqa: BLE001 (protobuf raises its own DecodeError)
         raise SwordBlockError(f"model {path} cannot be read ({err})") from None
     return {t.name: numpy_helper.to_array(t) for t in graph.initializer}
 
@@ -197,7 +206,7 @@ class CachedBlend(NumpyBlend):
             return layers
         K = self.sets
         p = i * K / self.bins                    # spline position of the edge
-        k = int(math.floor(p))
+        k = math.floor(p)
         t = p - k
         k %= K
         layers = []

@@ -16,7 +16,7 @@ the output describing frame t+1 in root(t). Maths is float64; feature matrices a
 import json
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -31,7 +31,7 @@ TWO_PI = 2.0 * np.pi
 _EPS = 1e-12
 
 
-@lru_cache(maxsize=None)
+@cache
 def _input_groups(J):
     sizes = (("joint_pos", 3 * J), ("joint_vel", 3 * J), ("joint_rot", 6 * J),
              ("sword_tips", 3 * len(HISTORY)), ("attacker_tips", 3 * len(HISTORY)),
@@ -39,7 +39,7 @@ def _input_groups(J):
     return _spans(sizes)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _output_groups(J):
     sizes = (("joint_pos", 3 * J), ("joint_vel", 3 * J), ("joint_rot", 6 * J),
              ("sword_tip", 3), ("sword_dir", 3), ("sword_normal", 3))

@@ -9,6 +9,19 @@ MSE in normalised (z-scored) space. Chosen on a 5-minute generated session, 12 e
 validation loss: dropout 0.2 / lr 1e-3: 0.093; dropout 0.05 / lr 1e-3: 0.057; dropout 0.05 /
 lr 2e-3: 0.049 (batch 512 was faster per epoch but no better per second).
 
+Self-rollouts (against exposure bias): trained on recorded frames only, the network never
+sees its own slightly wrong poses, and its autoregressive rollouts left the data within a
+second or two (one-step joint error 0.2 cm, rollout 30-70 cm, almost no blocks). From the
+second epoch on, each epoch first drives the runtime controller (core/controller, the
+same code the add-on runs) with the current weights from ``rollouts`` random training rows
+for ``rollout_steps`` frames against the recorded attacker sword, and adds every input it
+built, paired with the recorded next frame as the target, to that epoch's examples
+(DAgger-style, the recording as the expert): the network learns to pull its own drift back
+to the data. The targets are training rows only; validation stays on recorded frames. One
+epoch's rollouts cost about 6,000 controller steps (about 5 s here). Chosen by closed-loop
+figures (figures in the STABILITY note of the report to the lead), not one-step loss,
+which self-rollouts raise a little.
+
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
 their t-6 history and t+1 target, so a random frame split would leak.
@@ -39,12 +52,16 @@ from .onnx_export import export_onnx
 
 CHECKPOINT_SUFFIX = ".ckpt.npz"
 CHECKPOINT_VERSION = 1
-NOISE_GROUPS = ("joint_pos", "joint_vel", "joint_rot", "sword_tips")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Training settings; None for ``hidden`` / ``sets`` takes the architecture's default."""
+    """Training settings; None for ``hidden`` / ``sets`` takes the architecture's default.
+
+    ``rollouts``, ``rollout_steps``, ``rollout_from``: self-rollouts per epoch (0: none; a
+    dataset without ``takes`` gets none), their length in frames, and the first epoch (1 is
+    the first) that adds them (see the module docstring).
+    """
 
     arch: str = "direction"
     hidden: int = None
@@ -59,10 +76,9 @@ class TrainConfig:
     block: int = 240         # rows per time block
     gap: int = 8             # rows left out of training on each side of a validation block
     seed: int = 0
-    input_noise: float = 0.0   # std (normalised units) of noise on the pose inputs
-    rollouts: int = 0          # self-rollouts per epoch (needs the dataset's takes)
-    rollout_steps: int = 30    # frames per self-rollout
-    rollout_from: int = 2      # first epoch that trains on self-rollouts
+    rollouts: int = 200
+    rollout_steps: int = 30
+    rollout_from: int = 2
 
 
 def checkpoint_path(model_path):
@@ -178,10 +194,6 @@ class Trainer:
         self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
         self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
         self.seg, self.coef = self.net.blend_of(direction)
-        self.noise_scale = np.zeros(self.Xn.shape[1], np.float32)
-        for name, a, b in self.layout.inputs:
-            if name in NOISE_GROUPS:
-                self.noise_scale[a:b] = cfg.input_noise
         self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
                                                         cfg.val_every, cfg.gap)
         self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
@@ -251,10 +263,7 @@ class Trainer:
                 return self._stop(cancelled=True)
             idx = order[start:start + cfg.batch]
             idx = idx[np.argsort(seg[idx], kind="stable")]
-            xb = Xn[idx]
-            if cfg.input_noise > 0:
-                xb = xb + self.noise_scale * self.rng.standard_normal(xb.shape, np.float32)
-            y = net.forward(xb, seg[idx], coef[idx], dropout=cfg.dropout,
+            y = net.forward(Xn[idx], seg[idx], coef[idx], dropout=cfg.dropout,
                             rng=self.rng, keep=True)
             err = y - Yn[idx]
             n = len(idx)

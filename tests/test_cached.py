@@ -1,0 +1,191 @@
+"""The live predictors of core/cached.py against the exact ONNX model and a float64 reference
+written here (no bpy)."""
+
+import math
+
+import numpy as np
+import pytest
+from test_controller import rig_take
+
+from swordblock_addon.core import features
+from swordblock_addon.core.cached import CachedBlend, NumpyBlend, max_relative_deviation
+from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.model import Model
+from swordblock_addon.core.network import Network, blend_sets
+from swordblock_addon.core.onnx_export import export_onnx
+
+TWO_PI = 2 * math.pi
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return features.Layout.for_take(rig_take())
+
+
+def _net(arch, layout, seed=0, hidden=48):
+    """Independent random sets (the cache's worst case: trained sets start equal)."""
+    rng = np.random.default_rng(seed)
+    din, dout = layout.in_dim, layout.out_dim
+    net = Network(arch, din, dout, hidden=hidden, sets=8, x_mean=rng.normal(size=din),
+                  x_std=rng.uniform(0.2, 3, din), y_mean=rng.normal(size=dout),
+                  y_std=rng.uniform(0.2, 3, dout))
+    for l in range(3):
+        W, b = net.sets(l)
+        W[...] = rng.normal(scale=1.5 / math.sqrt(W.shape[1]), size=W.shape)
+        b[...] = rng.normal(scale=0.3, size=b.shape)
+    net.sync()
+    return net
+
+
+@pytest.fixture(scope="module")
+def direction_model(layout, tmp_path_factory):
+    net = _net("direction", layout)
+    path = tmp_path_factory.mktemp("cached") / "direction.onnx"
+    export_onnx(net, layout, path)
+    return net, Model.load(path)
+
+
+def _inputs(net, rng, n):
+    x = (rng.normal(size=(n, net.in_dim)) * net.x_std + net.x_mean).astype(np.float32)
+    seam = np.array([0.0, 1e-7, -1e-7, TWO_PI, np.nextafter(np.float32(TWO_PI), 0),
+                     TWO_PI - 1e-4, -TWO_PI, 3 * TWO_PI + 0.1], np.float32)
+    d = np.concatenate([seam, rng.uniform(-TWO_PI, 2 * TWO_PI, n - len(seam))]).astype(np.float32)
+    return x, d
+
+
+def _reference(net, x, direction, bins):
+    """Float64: blend the sets at the two neighbouring edges (network.blend_sets, the spline
+    by definition), interpolate the layers' outputs linearly between them."""
+    out = []
+    for xi, di in zip(np.asarray(x, np.float64), direction):
+        u = (float(di) % TWO_PI) * bins / TWO_PI
+        i = math.floor(u)
+        s = u - i
+        h = (xi - net.x_mean) / net.x_std
+        for l in range(3):
+            W, b = net.sets(l)
+            z = []
+            for edge in (i % bins, (i + 1) % bins):
+                theta = TWO_PI * edge / bins
+                z.append(h @ blend_sets(W.astype(np.float64), theta)
+                         + blend_sets(b.astype(np.float64), theta))
+            h = (1 - s) * z[0] + s * z[1]
+            if l < 2:
+                h = np.where(h > 0, h, np.expm1(np.minimum(h, 0)))
+        out.append(h * net.y_std + net.y_mean)
+    return np.array(out)
+
+
+def test_cached_blend_is_within_1e3_of_the_exact_blend(direction_model):
+    net, model = direction_model
+    cached = CachedBlend(model)
+    dev = max_relative_deviation(model, cached, rows=3000, seed=1)
+    assert dev < 1e-3
+    # and in a second draw that crosses the seam from both sides
+    rng = np.random.default_rng(2)
+    x, d = _inputs(net, rng, 400)
+    exact = model.predict(x, d)
+    got = cached.predict(x, d)
+    assert (np.abs(got - exact).max(axis=0) / exact.std(axis=0)).max() < 1e-3
+    # the coarse bins of PFNN's usual setting are far off for independent sets: the
+    # measure is not blind
+    assert max_relative_deviation(model, CachedBlend(model, bins=16), rows=500) > 1e-2
+
+
+def test_cached_blend_is_the_interpolation_it_describes(direction_model):
+    net, model = direction_model
+    rng = np.random.default_rng(3)
+    x, d = _inputs(net, rng, 40)
+    for bins in (16, 1024):
+        got = CachedBlend(model, bins=bins).predict(x, d)
+        want = _reference(net, x, d, bins)
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
+
+
+def test_at_the_sets_own_directions_it_is_exact(direction_model):
+    net, model = direction_model
+    rng = np.random.default_rng(4)
+    x, _ = _inputs(net, rng, 8)
+    d = (np.arange(8) * TWO_PI / 8).astype(np.float32)
+    exact = model.predict(x, d)
+    got = CachedBlend(model, bins=64).predict(x, d)
+    np.testing.assert_allclose(got, exact, rtol=1e-5, atol=1e-5 * np.abs(exact).max())
+
+
+def test_numpy_blend_equals_onnxruntime(direction_model):
+    net, model = direction_model
+    rng = np.random.default_rng(5)
+    x, d = _inputs(net, rng, 300)
+    exact = model.predict(x, d)
+    np.testing.assert_allclose(NumpyBlend(model).predict(x, d), exact, rtol=1e-5,
+                               atol=1e-5 * np.abs(exact).max())
+    np.testing.assert_allclose(NumpyBlend(model).predict(x[:1], d[:1]), exact[:1], rtol=1e-5,
+                               atol=1e-5 * np.abs(exact).max())
+
+
+def test_the_cache_is_bounded_and_does_not_change_results(direction_model):
+    net, model = direction_model
+    rng = np.random.default_rng(6)
+    x, d = _inputs(net, rng, 200)
+    big = CachedBlend(model, bins=256)
+    small = CachedBlend(model, bins=256, capacity=1)        # two edges at most
+    assert small.max_entries == 2
+    want = np.array([big.predict(x[i:i + 1], d[i:i + 1])[0] for i in range(len(x))])
+    rows = [small.predict(x[i:i + 1], d[i:i + 1])[0] for i in range(len(x))]
+    assert len(small._cache) <= 2
+    np.testing.assert_array_equal(np.array(rows), want)
+    # the same steps again, from a cache in another state, give the same bits
+    again = [small.predict(x[i:i + 1], d[i:i + 1])[0] for i in range(len(x))]
+    np.testing.assert_array_equal(np.array(again), want)
+    entry = sum(W.nbytes // 8 + b.nbytes // 8 for W, b in (net.sets(l) for l in range(3)))
+    assert CachedBlend(model, bins=256, capacity=10 * entry).max_entries == 10
+
+
+def test_mlp_runs_the_plain_network(layout, tmp_path):
+    net = _net("mlp", layout, hidden=60)
+    export_onnx(net, layout, tmp_path / "mlp.onnx")
+    model = Model.load(tmp_path / "mlp.onnx")
+    rng = np.random.default_rng(7)
+    x, d = _inputs(net, rng, 100)
+    exact = model.predict(x, d)
+    np.testing.assert_allclose(CachedBlend(model).predict(x, d), exact, rtol=1e-5,
+                               atol=1e-5 * np.abs(exact).max())
+
+
+def test_the_interface_is_the_models(direction_model, layout):
+    _, model = direction_model
+    cached = CachedBlend(model)
+    assert cached.layout == model.layout and cached.meta is model.meta
+    assert (cached.arch, cached.sets, cached.hidden) == (model.arch, model.sets, model.hidden)
+    assert cached.fits(layout) is None
+    other = features.Layout.for_take(rig_take().slice(0, 30))
+    other = type(layout)(**{**other.__dict__, "fps": 60.0})
+    with pytest.raises(SwordBlockError, match="fps"):
+        cached.fits(other)
+    with pytest.raises(ValueError):
+        cached.predict(np.zeros((2, layout.in_dim), np.float32), np.zeros(3, np.float32))
+
+
+def test_single_rows_and_shared_weights(direction_model):
+    net, model = direction_model
+    rng = np.random.default_rng(8)
+    x, d = _inputs(net, rng, 24)                     # the seam directions come first
+    exact = model.predict(x, d)
+    numpy_blend = NumpyBlend(model)
+    cached = CachedBlend(model, weights_from=numpy_blend)
+    assert cached._sets is numpy_blend._sets
+    tol = 1e-5 * np.abs(exact).max()
+    for i in range(len(x)):
+        np.testing.assert_allclose(numpy_blend.predict(x[i:i + 1], d[i:i + 1])[0], exact[i],
+                                   rtol=1e-5, atol=tol)
+        np.testing.assert_array_equal(cached.predict(x[i:i + 1], d[i:i + 1])[0],
+                                      CachedBlend(model).predict(x[i:i + 1], d[i:i + 1])[0])
+
+
+def test_a_nan_direction_gives_nan_as_the_model_does(direction_model):
+    net, model = direction_model
+    x = (net.x_mean[None] + 0 * net.x_std).astype(np.float32)
+    d = np.array([np.nan], np.float32)
+    assert np.isnan(model.predict(x, d)).all()
+    for predictor in (NumpyBlend(model), CachedBlend(model)):
+        assert np.isnan(predictor.predict(x, d)).all()
