@@ -267,3 +267,53 @@ def test_bake_of_a_model_file_runs_the_exact_numpy_blend(scene, tmp_path):
         scene.frame_set(k + 1)
         np.testing.assert_allclose(feature_world(ob, layout.joint_names), runs["exact"][k],
                                    atol=1e-4)
+
+
+def test_bake_operator_end_to_end(scene, tmp_path):
+    from swordblock_addon.blender.bake import bench_model
+    ob, _ = make_scene(scene)
+    bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
+    scene.swordblock_preview.model_path = str(tmp_path / "m.onnx")
+    assert bpy.ops.swordblock.bake(frame_start=1, frame_end=12) == {'FINISHED'}
+    action = ob.animation_data.action
+    assert action.name == "Bench_SwordBlock" and action.users >= 1
+    frames = keys_of(action)[('pose.bones["hips"].location', 0)][::2]
+    assert frames[0] == 1.0 and frames[-1] == 12.0
+    assert ob.animation_data.nla_tracks["SwordBlock: previous"].strips[0].action.name == \
+        "UserAction"
+
+
+def test_cli_bake_leaves_no_stray_files(scene, tmp_path):
+    from swordblock_addon import cli
+    from swordblock_addon.blender.bake import bench_model
+    make_scene(scene)
+    bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = tmp_path / "out"
+    out.mkdir()
+    assert cli.main(["bake", str(blend), "--model", str(tmp_path / "m.onnx"), "--frames", "1-8",
+                     "--out", str(out / "baked.blend")]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["baked.blend"]
+
+
+def test_animation_keys_in_bulk_and_reads_the_assigned_bag(scene):
+    from swordblock_addon.blender.animation import (assigned_channelbag, ensure_channelbag,
+                                                    key_columns, new_action)
+    obj = bpy.data.objects.new("Keyed", None)
+    scene.collection.objects.link(obj)
+    assert assigned_channelbag(obj) is None
+    action, bag = new_action(obj, "KeyedAction")
+    assert obj.animation_data.action == action and assigned_channelbag(obj) == bag
+    assert ensure_channelbag(obj, "unused") == bag and "unused" not in bpy.data.actions
+    values = np.array([[0.0, 1.0, 2.0], [1.0, 2.0, 4.0], [3.0, 0.0, 1.0]])
+    curves = key_columns(bag, "location", [1, 5, 9], values, group="Object Transforms",
+                         interpolation='LINEAR')
+    assert [fc.array_index for fc in curves] == [0, 1, 2]
+    assert all(k.interpolation == 'LINEAR' for fc in curves for k in fc.keyframe_points)
+    assert bag.groups["Object Transforms"].channels[0] == curves[0]
+    scene.frame_set(3)
+    np.testing.assert_allclose(obj.location, values[:2].mean(0), atol=1e-6)
+    other = bpy.data.objects.new("Other", None)
+    bag2 = ensure_channelbag(other, "OtherAction")
+    assert other.animation_data.action.name == "OtherAction" and bag2 is not None

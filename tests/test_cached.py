@@ -189,3 +189,38 @@ def test_a_nan_direction_gives_nan_as_the_model_does(direction_model):
     assert np.isnan(model.predict(x, d)).all()
     for predictor in (NumpyBlend(model), CachedBlend(model)):
         assert np.isnan(predictor.predict(x, d)).all()
+
+
+def test_scalar_catmull_rom_is_the_networks_bit_for_bit():
+    from swordblock_addon.core.cached import catmull_rom_scalar
+    from swordblock_addon.core.network import catmull_rom
+    t = np.r_[0.0, 1.0, np.nextafter(np.float32(1), 0),
+              np.random.default_rng(3).uniform(0, 1, 5000)].astype(np.float32)
+    want = catmull_rom(t)                                       # the array form, float32
+    got = np.concatenate([catmull_rom_scalar(v) for v in t])
+    assert want.dtype == got.dtype == np.float32 and np.array_equal(got, want)
+
+
+def test_input_statistics_are_exposed_and_the_file_is_read_once(direction_model, tmp_path):
+    """Model, NumpyBlend and CachedBlend give x_mean / x_std (the controller's input range
+    check reads them); the blends take the arrays Model.load kept, not the file again."""
+    import shutil
+
+    from swordblock_addon.core.controller import Controller
+    net, model = direction_model
+    path = tmp_path / "copy.onnx"
+    shutil.copy(model.path, path)
+    loaded = Model.load(path)
+    path.unlink()                                    # a second parse would fail now
+    blends = (NumpyBlend(loaded), CachedBlend(loaded))
+    for m in (loaded, *blends):
+        assert m.x_mean.dtype == m.x_std.dtype == np.float32
+        np.testing.assert_array_equal(m.x_mean, net.x_mean.astype(np.float32))
+        np.testing.assert_array_equal(m.x_std, net.x_std.astype(np.float32))
+    assert set(loaded.initializers()) >= {"x_mean", "x_std", "y_mean", "y_std", "W0", "b2"}
+    x, d = _inputs(net, np.random.default_rng(4), 32)
+    np.testing.assert_array_equal(blends[0].predict(x, d), NumpyBlend(model).predict(x, d))
+    take = rig_take()
+    for m in (loaded, *blends):
+        c = Controller.from_take(m, take, 6)
+        assert c._x_mean is not None and c._x_std is not None      # the check is active

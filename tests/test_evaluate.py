@@ -1,4 +1,5 @@
-"""core/evaluate on a small hand-made take with stand-in predictors (no bpy)."""
+"""core/evaluate on a small hand-made take with stand-in predictors (no bpy), and the
+Evaluate section of blender/evaluate (real bpy: its shared paths and block-rate headline)."""
 
 import json
 import math
@@ -6,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import evaluate as ev
 from swordblock_addon.core import console, features, skeleton
+from swordblock_addon.core import evaluate as ev
 from swordblock_addon.core.dataset import Dataset
 from swordblock_addon.core.take import Take
 
@@ -197,6 +198,7 @@ def test_sequence_block_rate_of_stabs_against_a_blade_in_front_or_aside():
 def test_bundled_model_blocks_the_demo_strikes():
     """The issue's bar for the bundled model (skipped until assets/model.onnx exists)."""
     import os
+
     from swordblock_addon.core.model import Model, bundled_model_path
     from swordblock_addon.core.session import generate_session
     if not os.path.isfile(bundled_model_path()):
@@ -233,6 +235,57 @@ def test_compare_side_by_side(tmp_path):
     assert table["better"]["one_step_joint_pos_cm"] == "exact"
     lines = ev.format_table(table)
     assert "exact" in lines[0] and any(line.startswith("one-step joint position") for line in lines)
-    paths = ev.write_report(table, tmp_path, name="cmp")
+    paths = ev.write_evaluation_report(table, tmp_path, name="cmp")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cmp.json", "cmp_directions.png"]
     assert json.loads(open(paths[0]).read())["better"]["one_step_joint_pos_cm"] == "exact"
+
+
+def test_evaluate_section_uses_the_shared_paths_and_shows_the_block_rate(scene):
+    """blender/evaluate (real bpy): the paths are scene.swordblock's (the old names are
+    aliases), and the panel shows the block rate as its headline."""
+    from types import SimpleNamespace
+
+    import bpy
+
+    from swordblock_addon.blender import evaluate as bl_evaluate
+
+    props = scene.swordblock_evaluate
+    assert not bpy.ops.swordblock.evaluate.poll()
+    scene.swordblock.model_path = "/tmp/m.onnx"
+    scene.swordblock.dataset_path = "/tmp/d.npz"
+    assert (props.model_path, props.dataset_path) == ("/tmp/m.onnx", "/tmp/d.npz")
+    assert bpy.ops.swordblock.evaluate.poll()
+    props.dataset_path = "/tmp/e.npz"                        # an alias writes through
+    assert scene.swordblock.dataset_path == "/tmp/e.npz"
+    assert bl_evaluate._params(scene) == ("/tmp/m.onnx", "/tmp/e.npz")
+
+    calls = []
+
+    class Layout:
+        def __getattr__(self, name):
+            return lambda *a, **k: calls.append((name, a, k)) or Layout()
+
+    def labels():
+        calls.clear()
+        bl_evaluate.SWORDBLOCK_PT_evaluate.draw(SimpleNamespace(layout=Layout()), bpy.context)
+        return [k.get("text") for name, _, k in calls if name == "label"]
+
+    assert labels() == []                                    # nothing evaluated yet
+    props.block_rate, props.summary = 0.96, "first line\nsecond line"
+    assert labels() == ["Blocks 96% of strikes", "first line", "second line"]
+    props.block_rate = -1.0
+    assert labels()[0] == "No strikes to block in the held-out takes"
+    drawn = [(a[0], a[1]) for name, a, _ in calls if name == "prop"]
+    assert drawn == [(scene.swordblock, "model_path"), (scene.swordblock, "dataset_path")]
+
+
+def test_strike_track_uses_the_blade_length_given():
+    sequence = ev.random_strikes(4.0, 1)
+    times = np.arange(0, 4.0, 1 / 30)
+    centre = np.array([0.0, 0.0, 1.3])
+    for blade in (0.9, 0.7):
+        track = ev.strike_track(sequence, centre, times, blade=blade)
+        np.testing.assert_allclose(np.linalg.norm(track[:, 1] - track[:, 0], axis=-1), blade,
+                                   rtol=1e-9)
+    np.testing.assert_array_equal(ev.strike_track(sequence, centre, times),
+                                  ev.strike_track(sequence, centre, times, blade=0.9))

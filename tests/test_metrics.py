@@ -112,3 +112,25 @@ def test_polar_plot_writes_a_png(tmp_path):
                         "mlp": [0.8] * 8}, path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir()] == ["polar.png"]
+
+
+def test_grip_offset_full_and_rigid():
+    """The full matrix's local offset (sword_in_hand applies it) and the rigid one (a
+    prediction's orthonormal axes apply it) agree for an unscaled hand, and differ by the
+    scale for a scaled one."""
+    rng = np.random.default_rng(5)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    hand = np.eye(4)
+    hand[:3, :3], hand[:3, 3] = q, (0.3, 0.2, 1.1)
+    joints = np.stack([np.eye(4), hand])
+    sword = np.array([[0.35, 0.25, 1.0], [0.9, 0.3, 1.4]])
+    full = metrics.grip_offset(joints, sword, 1)
+    rigid = metrics.grip_offset(joints, sword, 1, rigid=True)
+    np.testing.assert_allclose(rigid, full, atol=1e-12)
+    np.testing.assert_allclose(q @ rigid + hand[:3, 3], sword[0], atol=1e-12)
+    joints[1, :3, :3] *= 0.01                                   # a centimetre rig
+    np.testing.assert_allclose(metrics.grip_offset(joints, sword, 1), full * 100, rtol=1e-9)
+    np.testing.assert_allclose(metrics.grip_offset(joints, sword, 1, rigid=True), rigid,
+                               atol=1e-12)
+    assert not hasattr(metrics, "_max")

@@ -1,6 +1,8 @@
 """Live preview: the playback handler (scrubbing is deterministic, key edits invalidate the
 cache, stopping restores the character) and the interactive stepping class, headless."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -187,3 +189,81 @@ def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path
     scale = np.abs(exact - exact[0]).max()
     assert scale > 1e-4                                                    # it moved
     assert np.abs(cached - exact).max() < 1e-3 * scale
+
+
+def test_saving_during_interactive_preview_keeps_the_user_action(scene, tmp_path):
+    from mathutils import Vector
+    from swordblock_addon.blender.preview import (interactive_drive, start_interactive,
+                                                  stop_interactive)
+    ob, layout = make_scene(scene)
+    scene.frame_set(5)
+    drive = start_interactive(scene, Wobble(layout))
+    assert interactive_drive(scene) is drive and ob.animation_data.action is None
+    attacker = scene.swordblock.attacker.object
+    attacker.animation_data.action = None
+    for k in range(3):
+        attacker.location = Vector((0.4 - 0.15 * k, -1.0, 1.2))
+        bpy.context.view_layer.update()
+        drive.step()
+    bpy.context.view_layer.update()
+    shown = feature_world(ob, layout.joint_names)
+    path = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    with bpy.data.libraries.load(str(path)) as (src, _):
+        assert "UserAction" in list(src.actions)
+    assert ob.animation_data.action is None                  # driving again after the save
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(feature_world(ob, layout.joint_names), shown, atol=1e-6)
+    assert stop_interactive(scene) is drive and interactive_drive(scene) is None
+    assert ob.animation_data.action.name == "UserAction"
+
+
+def test_failing_playback_frame_restores_the_character(scene):
+    from swordblock_addon.blender.preview import playback_drive, start_playback
+    from swordblock_addon.core.errors import SwordBlockError
+    ob, layout = make_scene(scene)
+    scene.frame_set(1)
+    before = bases(ob)
+    drive = start_playback(scene, Wobble(layout))
+    assert ob.animation_data.action is None
+
+    def fail(_frame):
+        raise SwordBlockError("the attacker went away")
+    drive.frame = fail
+    scene.frame_set(9)                                       # the handler fails
+    assert playback_drive(scene) is None
+    assert ob.animation_data.action.name == "UserAction"
+    assert ob.animation_data.action.users >= 1
+    scene.frame_set(1)
+    np.testing.assert_array_equal(bases(ob), before)
+
+
+def test_drive_that_cannot_start_leaves_the_frame(scene):
+    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.core.errors import SwordBlockError
+    ob, layout = make_scene(scene)
+    ob.data.bones["forearm.r"].use_inherit_rotation = False
+    scene.frame_set(7)
+    with pytest.raises(SwordBlockError, match="inheritance"):
+        LiveDrive(scene, Wobble(layout), frame_start=1, frame_end=FRAMES)
+    assert scene.frame_current == 7
+    assert ob.animation_data.action.name == "UserAction"
+
+
+def test_preview_operators_say_what_is_missing(scene, tmp_path):
+    from swordblock_addon.blender.bake import bench_model
+    from swordblock_addon.core.model import bundled_model_path
+    assert not bpy.ops.swordblock.preview_playback.poll()
+    assert not bpy.ops.swordblock.preview_interactive.poll()
+    make_scene(scene, user_action=False)
+    if not os.path.isfile(bundled_model_path()):
+        assert not bpy.ops.swordblock.preview_playback.poll()
+    bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
+    scene.swordblock_preview.model_path = str(tmp_path / "m.onnx")
+    assert bpy.ops.swordblock.preview_playback.poll()
+    assert bpy.ops.swordblock.preview_interactive.poll()
+    from swordblock_addon.blender.preview import playback_drive
+    assert bpy.ops.swordblock.preview_playback() == {'FINISHED'}       # starts
+    assert playback_drive(scene) is not None
+    assert bpy.ops.swordblock.preview_playback() == {'FINISHED'}       # stops
+    assert playback_drive(scene) is None

@@ -4,8 +4,8 @@ the sword in the hand on both shared BVH files, save and reload, operators and b
 import re
 
 import pytest
-
 from conftest import BANDAI, CMU, mocap_file
+
 from swordblock_addon.core.errors import SwordBlockError
 
 bpy = pytest.importorskip("bpy")
@@ -79,7 +79,7 @@ def test_read_roles_bandai(scene, blends):
     assert offset.dot(forward) == pytest.approx(1.3, abs=1e-4)
     assert attacker.matrix_world.translation.z == pytest.approx(world["Chest"].z, abs=1e-4)
     assert p.fps == 30.0
-    assert roles.missing_roles(scene) == []
+    assert roles.problems(scene) == []
 
 
 def test_roles_survive_save_and_reload(scene, blends, tmp_path):
@@ -157,7 +157,7 @@ def test_operators(scene, blends):
     s.joints_index = 19
     assert bpy.ops.swordblock.joint_remove() == {'FINISHED'}
     assert "Toes_R" not in [j.name for j in s.joints]
-    assert roles.missing_roles(scene) == []
+    assert roles.problems(scene) == []
 
 
 def test_panels_registered(addon):
@@ -182,7 +182,7 @@ def bad(scene, message):
     with pytest.raises(SwordBlockError, match=message):
         roles.read_roles(scene)
     assert objects_and_actions() == before
-    assert any(re.search(message, m) for m in roles.missing_roles(scene))
+    assert any(re.search(message, m) for m in roles.problems(scene))
 
 
 def test_bad_roles(scene, blends):
@@ -258,3 +258,60 @@ def test_add_sword_bad_input(scene, blends):
     with pytest.raises(SwordBlockError, match="length must be positive"):
         roles.add_sword_to_hand(scene, arm, "Hand_R", length=0)
     assert objects_and_actions() == before
+
+
+def test_sword_length_is_the_blade_not_the_mesh(scene, blends):
+    """SwordBlock's blade mesh reaches 19.5 cm below the hilt (grip and pommel): the role
+    length is the blade's, hilt (origin) to tip, also when Length is reset to 0."""
+    scene, _arm = open_rig(blends, "bandai", BANDAI)
+    obj = roles.add_sword_to_hand(scene, length=0.8, report=lambda *m: None)
+    attacker = roles.add_attacker_sword(scene, length=1.0, report=lambda *m: None)
+    ys = [v.co.y for v in obj.data.vertices]
+    blade = max(ys)                                       # the tip; the hilt is the origin
+    assert blade == pytest.approx(0.8) and min(ys) == pytest.approx(-0.195)
+    s = scene.swordblock
+    assert s.sword.length == pytest.approx(blade)
+    assert roles.read_roles(scene).sword.length == pytest.approx(blade)
+    s.sword.length = 0.0
+    bpy.context.view_layer.update()
+    assert obj[roles.BLADE_LENGTH_KEY] == pytest.approx(0.8)
+    assert roles.read_roles(scene).sword.length == pytest.approx(0.8, abs=1e-5)
+    s.attacker.length = 0.0
+    bpy.context.view_layer.update()
+    assert attacker.dimensions.y == pytest.approx(1.195, abs=1e-5)
+    assert roles.read_roles(scene).attacker.length == pytest.approx(1.0, abs=1e-5)
+    other = bpy.data.objects.new("stick", roles.blade_mesh("stick", 0.5))   # not ours: Y extent
+    scene.collection.objects.link(other)
+    s.attacker.object = other
+    bpy.context.view_layer.update()
+    assert roles.read_roles(scene).attacker.length == pytest.approx(0.695, abs=1e-5)
+
+
+class _Layout:
+    """A stand-in UILayout that records the operators and labels a panel draws."""
+
+    def __init__(self, calls=None):
+        self.calls = [] if calls is None else calls
+
+    def __getattr__(self, name):
+        def call(*args, **kwargs):
+            self.calls.append((name, args, kwargs))
+            return _Layout(self.calls)
+        return call
+
+
+def draw(panel, context):
+    from types import SimpleNamespace
+    layout = _Layout()
+    panel.draw(SimpleNamespace(layout=layout), context)
+    return layout.calls
+
+
+def test_roles_panel_draws_auto_roles_once_and_the_problems(scene, blends):
+    from swordblock_addon.blender.panel import SWORDBLOCK_PT_roles
+    scene, _arm = open_rig(blends, "bandai", BANDAI)
+    calls = draw(SWORDBLOCK_PT_roles, bpy.context)
+    ops = [a[0] for name, a, _ in calls if name == "operator"]
+    assert ops.count("swordblock.auto_roles") == 1
+    labels = [k.get("text") for name, _, k in calls if name == "label"]
+    assert roles.problems(scene) and set(roles.problems(scene)) <= set(labels)

@@ -57,3 +57,60 @@ def test_orthonormal_frame_keeps_y_and_makes_x_perpendicular():
     np.testing.assert_allclose(f @ f.T, np.eye(3), atol=1e-12)
     g = sk.orthonormal_frame([[0.0, 1.0, 0.0]], [[0.0, 1.0, 0.0]])[0]  # parallel: any perpendicular X
     np.testing.assert_allclose(g @ g.T, np.eye(3), atol=1e-12)
+
+
+def test_quaternion_multiply_matches_mathutils():
+    pytest.importorskip("bpy")
+    from mathutils import Quaternion
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(20, 4)), rng.normal(size=(20, 4))
+    ours = sk.quaternion_multiply(a, b)
+    for qa, qb, q in zip(a, b, ours):
+        np.testing.assert_allclose(np.array(Quaternion(qa) @ Quaternion(qb)), q, atol=1e-5)  # float32
+
+
+def test_rotation_channels_match_mathutils():
+    pytest.importorskip("bpy")
+    from mathutils import Euler, Matrix, Quaternion
+    rng = np.random.default_rng(8)
+    rot = sk.quaternion_to_matrix(rng.normal(size=(40, 4)))
+    turn = sk.quaternion_to_matrix(np.stack([np.cos(np.linspace(0, 6, 120)), 0.3 * np.sin(
+        np.linspace(0, 6, 120)), 0.8 * np.sin(np.linspace(0, 6, 120)),
+        0.5 * np.sin(np.linspace(0, 6, 120))], -1))
+    for order in sk.EULER_AXES:
+        prop, eul = sk.rotation_channels(rot, order)
+        assert prop == "rotation_euler"
+        for r, e in zip(rot, eul):
+            np.testing.assert_allclose(np.array(Euler(e, order).to_matrix()), r, atol=1e-6)
+        # continuity as to_euler(order, previous), from to_euler(order) or from compat
+        for compat in (None, (0.1, 0.0, 2 * np.pi)):
+            ours = sk.matrix_to_euler(turn, order, compat)
+            prev = None if compat is None else Euler(compat, order)
+            for m, e in zip(turn, ours):
+                prev = Matrix(m.tolist()).to_euler(order, *([prev] if prev else []))
+                np.testing.assert_allclose(np.array(prev), e, atol=1e-4)
+        batched = sk.matrix_to_euler(np.stack([turn, rot[:1].repeat(120, 0)], 1), order)
+        np.testing.assert_allclose(batched[:, 0], sk.matrix_to_euler(turn, order),
+                                   atol=1e-12)
+    prop, q = sk.rotation_channels(turn, 'QUATERNION', compat=(-1.0, 0, 0, 0))
+    assert prop == "rotation_quaternion" and q[0, 0] < 0
+    assert np.all(np.sum(q[1:] * q[:-1], -1) > 0)
+    for r, qq in zip(turn, q):
+        np.testing.assert_allclose(np.array(Quaternion(qq).to_matrix()), r, atol=1e-6)
+    prop, aa = sk.rotation_channels(rot, 'AXIS_ANGLE')
+    assert prop == "rotation_axis_angle"
+    for r, (angle, *axis) in zip(rot, aa):
+        np.testing.assert_allclose(np.array(Matrix.Rotation(angle, 3, axis)), r, atol=1e-6)
+    with pytest.raises(ValueError):
+        sk.rotation_channels(rot, 'XXY')
+
+
+def test_orthonormal_frame_of_one_pair_is_the_batched_one():
+    rng = np.random.default_rng(9)
+    x, y = rng.normal(size=(30, 3)), rng.normal(size=(30, 3))
+    x[:3] = y[:3] * 2.0                                   # parallel: the fallback axis
+    x[3], y[4] = 0.0, (0.95, 0.1, 0.0)
+    x[4] = y[4]
+    batched = sk.orthonormal_frame(x, y)
+    for k in range(30):
+        np.testing.assert_allclose(sk.orthonormal_frame(x[k], y[k]), batched[k], atol=1e-12)

@@ -13,7 +13,7 @@ from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.model import Model
 from swordblock_addon.core.network import mlp_hidden_for
 from swordblock_addon.core.train import (TrainConfig, Trainer, checkpoint_path,
-                                         time_block_split)
+                                         targets_in_root, time_block_split)
 
 
 def small_dataset(minutes=1.5):
@@ -67,22 +67,45 @@ def test_training_beats_predicting_the_mean(ds, tmp_path):
     assert not glob.glob(str(tmp_path / ".*tmp*"))
 
 
-def test_self_rollouts_start_at_recorded_rows_and_target_training_rows(ds, tmp_path):
+def test_self_rollouts_start_at_recorded_rows(ds, tmp_path):
     tr = Trainer(ds, tmp_path / "m.onnx", dataclasses.replace(SMALL, rollouts=5, rollout_steps=6))
     assert tr._self_rollouts() is None               # epoch 1 trains on the recordings only
     tr.step()
     Xn, Yn, seg, coef = tr._self_rollouts()
     assert 5 <= len(Xn) <= 30 and Yn.shape == (len(Xn), ds.Y.shape[1])
     assert seg.shape == (len(Xn),) and coef.shape == (len(Xn), 4)
-    train_y = (ds.Y[tr.train_idx] - tr.net.y_mean) / tr.net.y_std
-    val_y = (ds.Y[tr.val_idx] - tr.net.y_mean) / tr.net.y_std
-    # every target is a recorded training row's target, never a validation row's
-    near = lambda a, b: np.abs(a[:, None] - b[None]).max(axis=2).min(axis=1)
-    assert near(Yn, train_y).max() < 1e-6 and near(Yn, val_y).min() > 1e-3
-    # each rollout's first input is the dataset's own row (the controller starts on the
-    # recorded pose); later inputs are the network's own states
-    first = near(Xn, tr.Xn[tr.train_idx]) < 1e-4
+    # each rollout's first input is a recorded training row (the controller starts on the
+    # recorded pose) and its target that row's own target; later inputs are the network's
+    # own states, never validation rows
+    dist = lambda a, b: np.abs(a[:, None] - b[None]).max(axis=2)
+    d_train = dist(Xn, tr.Xn[tr.train_idx])
+    first = d_train.min(axis=1) < 1e-4
     assert first.sum() >= 5 and not first.all()
+    match = tr.train_idx[d_train[first].argmin(axis=1)]
+    np.testing.assert_allclose(Yn[first], tr.Yn[match], atol=1e-5)
+    assert dist(Xn, tr.Xn[tr.val_idx]).min() > 1e-3
+
+
+def test_targets_in_a_fixed_root():
+    from swordblock_addon.core import features
+    from swordblock_addon.core.session import generate_session
+    take, _ = generate_session(0.2, 0, 30.0)
+    X, Y, _, rows = features.take_features(take)
+    layout = features.Layout.for_take(take)
+    roots = features.root_frames(take)
+    pick = np.array([0, 40, len(rows) - 1])
+    got = np.array([targets_in_root(layout, take, roots[rows[i]], rows[i:i + 1])[0]
+                    for i in pick])
+    np.testing.assert_allclose(got, Y[pick], atol=1e-6)     # root(t): the dataset's targets
+    # a root 0.3 m further along its own x axis: positions shift by -0.3 in x, nothing else
+    moved = roots[rows[40]].copy()
+    moved[:3, 3] += 0.3 * moved[:3, 0]
+    y = targets_in_root(layout, take, moved, rows[40:41])[0]
+    shift = np.zeros(layout.out_dim)
+    for name in ("joint_pos", "sword_tip"):
+        part = layout.group("output", name)
+        shift[part] = np.tile([-0.3, 0.0, 0.0], (part.stop - part.start) // 3)
+    np.testing.assert_allclose(y, Y[40] + shift, atol=1e-5)
 
 
 def test_mlp_trains_through_the_same_trainer(ds, tmp_path):

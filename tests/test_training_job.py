@@ -67,13 +67,69 @@ def test_job_reports_the_trainers_error(tmp_path):
 def test_train_operator_headless(scene, dataset_file, tmp_path):
     import bpy
     s = scene.swordblock_training
-    s.dataset = str(dataset_file)
-    s.model = str(tmp_path / "op.onnx")
+    paths = scene.swordblock
+    paths.dataset_path = str(dataset_file)
+    paths.model_path = str(tmp_path / "op.onnx")
     s.epochs, s.hidden, s.sets = 1, 24, 4
     assert bpy.ops.swordblock.train() == {'FINISHED'}
     status = bpy.context.window_manager.swordblock_training
     assert status.epoch == 1 and not status.running and status.message.startswith("Done")
     assert Model.load(tmp_path / "op.onnx").hidden == 24
-    s.dataset = str(tmp_path / "none.npz")
+    assert paths.model_path == str(tmp_path / "op.onnx")
+    paths.dataset_path = str(tmp_path / "none.npz")
     with pytest.raises(RuntimeError, match="not found"):
         bpy.ops.swordblock.train()
+
+
+def test_model_path_needs_a_saved_blend(scene, dataset_file, tmp_path):
+    import bpy
+
+    from swordblock_addon.core.errors import SwordBlockError
+    paths = scene.swordblock
+    paths.dataset_path = str(dataset_file)
+    assert not bpy.data.filepath
+    for text in ("", "//model.onnx"):          # empty: the default, beside the .blend
+        paths.model_path = text
+        with pytest.raises(SwordBlockError, match="Save the .blend first or choose a model path"):
+            training.job_from_settings(scene)
+        with pytest.raises(RuntimeError, match="Save the .blend first"):
+            bpy.ops.swordblock.train()
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    paths.model_path = ""
+    job = training.job_from_settings(scene)
+    assert job.out == str(tmp_path / "model.onnx") and job.state == "READY"
+    paths.model_path = str(tmp_path / "m.txt")
+    with pytest.raises(SwordBlockError, match="must end in .onnx"):
+        training.job_from_settings(scene)
+
+
+class _Timers:
+    """A stand-in window manager: records removed timers, holds a training status."""
+
+    def __init__(self, status):
+        self.removed, self.swordblock_training = [], status
+
+
+def test_abandon_cancels_and_forgets_the_job(addon, dataset_file, tmp_path):
+    """What the operator's cancel() does when Blender ends it (file load, window close)."""
+    import bpy
+    status = bpy.context.window_manager.swordblock_training
+    status.running = True
+    out = tmp_path / "a.onnx"
+    job = training.TrainingJob(dataset_file, out, epochs=500, hidden=32, sets=4).start()
+    training._running.append(job)
+    assert not bpy.ops.swordblock.train.poll()               # greyed out while it runs
+    wm = _Timers(status)
+    wm.event_timer_remove = wm.removed.append
+    training.abandon(job, wm, timer="the timer")
+    assert job not in training._running and wm.removed == ["the timer"]
+    assert job.state in ("CANCELLING", "CANCELLED") and not status.running
+    end = time.monotonic() + 60                              # a thread sees it out
+    while job.running and time.monotonic() < end:
+        time.sleep(0.05)
+    assert job.state == "CANCELLED" and job._proc.poll() is not None
+    training.abandon(None, wm)                               # nothing to cancel: no error
+
+
+def test_train_operator_has_cancel():
+    assert callable(getattr(training.SWORDBLOCK_OT_train, "cancel", None))

@@ -21,127 +21,37 @@ from bpy.props import BoolProperty, IntProperty
 
 from ..core import console, features
 from ..core.errors import SwordBlockError
-from ..core.files import atomic_path
 from ..core.model import Model
-from ..core.skeleton import continuous_quaternions, matrix_to_quaternion, orthonormal_frame
-from .preview import LiveDrive, load_model, scene_model_path, stop_playback
+from ..core.skeleton import orthonormal_frame, rotation_channels
+from .animation import add_slot, key_columns, new_action
+from .blendfile import save_blend
+from .preview import LiveDrive, load_model, scene_model_path, stop_interactive, stop_playback
 
 PREVIOUS_TRACK = "SwordBlock: previous"
 BAKE_TRACK = "SwordBlock bake"
-
-# Blender's Euler orders: (axis i, j, k) and parity (math_rotation.cc, rotOrders).
-_EULER = {"XYZ": ((0, 1, 2), False), "XZY": ((0, 2, 1), True), "YXZ": ((1, 0, 2), True),
-          "YZX": ((1, 2, 0), False), "ZXY": ((2, 0, 1), False), "ZYX": ((2, 1, 0), True)}
-
-
-def matrix_to_euler(m, order):
-    """Euler angles (..., 3) of rotation matrices (..., 3, 3) in Blender's ``order``
-    ('XYZ' .. 'ZYX'): both of Blender's solutions, ``(first, second)``."""
-    (i, j, k), parity = _EULER[order]
-    m = np.asarray(m, dtype=np.float64)
-
-    def at(col, row):           # Blender's mat[col][row]
-        return m[..., row, col]
-
-    cy = np.hypot(at(i, i), at(i, j))
-    ok = cy > 16 * np.finfo(np.float32).eps
-    e1 = np.empty(m.shape[:-2] + (3,))
-    e2 = np.empty_like(e1)
-    e1[..., i] = np.where(ok, np.arctan2(at(j, k), at(k, k)), np.arctan2(-at(k, j), at(j, j)))
-    e1[..., j] = np.arctan2(-at(i, k), cy)
-    e1[..., k] = np.where(ok, np.arctan2(at(i, j), at(i, i)), 0.0)
-    e2[..., i] = np.where(ok, np.arctan2(-at(j, k), -at(k, k)), e1[..., i])
-    e2[..., j] = np.where(ok, np.arctan2(-at(i, k), -cy), e1[..., j])
-    e2[..., k] = np.where(ok, np.arctan2(-at(i, j), -at(i, i)), e1[..., k])
-    if parity:
-        e1, e2 = -e1, -e2
-    return e1, e2
-
-
-def continuous_euler(m, order):
-    """Euler angles (N, ..., 3) of rotations (N, ..., 3, 3) along time axis 0, each frame
-    the solution (of the two, plus whole turns) nearest the previous frame's."""
-    e1, e2 = matrix_to_euler(m, order)
-    pick = np.where(np.sum(np.abs(e1), -1, keepdims=True) <= np.sum(np.abs(e2), -1,
-                                                                     keepdims=True), e1, e2)
-    two_pi = 2 * np.pi
-    if e1.ndim == 2:        # one rotation over time (a bone, an object): the same loop on floats
-        prev = pick[0].tolist()
-        out = [prev]
-        for a0, b0 in zip(e1[1:].tolist(), e2[1:].tolist()):
-            a = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, a0)]
-            b = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, b0)]
-            da = sum((x - p) * (x - p) for x, p in zip(a, prev))
-            db = sum((x - p) * (x - p) for x, p in zip(b, prev))
-            prev = a if da <= db else b
-            out.append(prev)
-        return np.array(out).reshape(e1.shape)
-    out = np.empty_like(e1)
-    out[0] = pick[0]
-    for t in range(1, len(out)):
-        prev = out[t - 1]
-        a = e1[t] + two_pi * np.round((prev - e1[t]) / two_pi)
-        b = e2[t] + two_pi * np.round((prev - e2[t]) / two_pi)
-        closer = np.sum((a - prev) ** 2, -1, keepdims=True) <= np.sum((b - prev) ** 2, -1,
-                                                                      keepdims=True)
-        out[t] = np.where(closer, a, b)
-    return out
-
-
-def rotation_channels(rot, mode):
-    """``(property, values (N, ..., k))`` keying rotations (N, ..., 3, 3) over time in
-    rotation ``mode`` (QUATERNION, AXIS_ANGLE or an Euler order)."""
-    if mode == 'QUATERNION':
-        return "rotation_quaternion", continuous_quaternions(matrix_to_quaternion(rot))
-    if mode == 'AXIS_ANGLE':
-        q = continuous_quaternions(matrix_to_quaternion(rot))
-        q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
-        s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
-        axis = np.where(s > 1e-12, q[..., 1:] / np.maximum(s, 1e-12), [0.0, 1.0, 0.0])
-        angle = 2 * np.arctan2(s[..., 0], q[..., 0])
-        return "rotation_axis_angle", np.concatenate([angle[..., None], axis], axis=-1)
-    return "rotation_euler", continuous_euler(rot, mode)
-
 
 def _pure_rotation(m):
     m = np.asarray(m, dtype=np.float64)[..., :3, :3]
     return orthonormal_frame(m[..., :, 0], m[..., :, 1])
 
 
-def _key(bag, path, group, frames, values):
-    """One F-curve per column of ``values`` (N, k), keys at ``frames`` (N,)."""
-    n = len(frames)
-    for index in range(values.shape[-1]):
-        fc = bag.fcurves.new(path, index=index, group_name=group)
-        fc.keyframe_points.add(n)
-        co = np.empty((n, 2), dtype=np.float32)
-        co[:, 0], co[:, 1] = frames, values[:, index]
-        fc.keyframe_points.foreach_set("co", co.ravel())
-        fc.update()
-
-
 def _bone_path(name, prop):
     return f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
 
 
-def _channelbag(action, slot):
-    from bpy_extras import anim_utils
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
-
-
 def _key_armature(action, drive, poses, frames):
     arm, writer = drive.arm, drive.writer
-    slot = action.slots.new(id_type='OBJECT', name=arm.name)
-    bag = _channelbag(action, slot)
+    slot, bag = add_slot(action, arm)
     local = np.linalg.inv(drive.arm_world) @ np.array([r.joints for r in poses])
     bases = writer.bases(local)                                       # (N, J, 4, 4)
     pbones = arm.pose.bones
     for j, b in enumerate(writer.feature):
         pb = pbones[int(b)]
         if writer.feature_parents[j] < 0:
-            _key(bag, _bone_path(pb.name, "location"), pb.name, frames, bases[:, j, :3, 3])
+            key_columns(bag, _bone_path(pb.name, "location"), frames, bases[:, j, :3, 3],
+                        group=pb.name)
         prop, values = rotation_channels(_pure_rotation(bases[:, j]), pb.rotation_mode)
-        _key(bag, _bone_path(pb.name, prop), pb.name, frames, values)
+        key_columns(bag, _bone_path(pb.name, prop), frames, values, group=pb.name)
     # the bones between feature bones: their start pose, which the baked rotations assume
     between = set()
     for b in writer.feature:
@@ -152,24 +62,24 @@ def _key_armature(action, drive, poses, frames):
     for b in sorted(between):
         pb = pbones[b]
         basis = writer.basis[b][None]
-        _key(bag, _bone_path(pb.name, "location"), pb.name, frames[:1], basis[:, :3, 3])
+        key_columns(bag, _bone_path(pb.name, "location"), frames[:1], basis[:, :3, 3],
+                    group=pb.name)
         prop, values = rotation_channels(_pure_rotation(basis), pb.rotation_mode)
-        _key(bag, _bone_path(pb.name, prop), pb.name, frames[:1], values)
+        key_columns(bag, _bone_path(pb.name, prop), frames[:1], values, group=pb.name)
     return slot
 
 
 def _key_sword(action, drive, poses, frames):
     obj = drive.sword_obj
-    slot = action.slots.new(id_type='OBJECT', name=obj.name)
-    bag = _channelbag(action, slot)
+    slot, bag = add_slot(action, obj)
     world = drive.sword_matrix(np.array([r.sword for r in poses]),
                                np.array([r.sword_normal for r in poses]))
     if obj.parent is not None:
         parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
         world = np.linalg.inv(parent) @ world
-    _key(bag, "location", "Object Transforms", frames, world[:, :3, 3])
+    key_columns(bag, "location", frames, world[:, :3, 3], group="Object Transforms")
     prop, values = rotation_channels(_pure_rotation(world), obj.rotation_mode)
-    _key(bag, prop, "Object Transforms", frames, values)
+    key_columns(bag, prop, frames, values, group="Object Transforms")
     return slot
 
 
@@ -205,6 +115,7 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
     fit the character."""
     current, sub = scene.frame_current, scene.frame_subframe
     stop_playback(scene)
+    stop_interactive(scene)
     drive = LiveDrive(scene, model, frame_start=frame_start, frame_end=frame_end, blend=blend,
                       report=report)
     try:
@@ -224,7 +135,7 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
         _assign(drive.sword_obj, action, sword_slot, frames[0], nla)
     scene.frame_set(current, subframe=sub)
     held = len(drive.messages)
-    report({'INFO'}, f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
+    report({'WARNING'} if held else {'INFO'}, f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
            f"'{action.name}'" + (f"; {held} unsafe predictions were held, first: "
                                  f"{drive.messages[0]}" if held else ""))
     return action
@@ -254,15 +165,12 @@ class SWORDBLOCK_OT_bake(bpy.types.Operator):
         scene = context.scene
         start, end = (self.frame_start, self.frame_end) if self.frame_end > self.frame_start \
             else (scene.frame_start, scene.frame_end)
-        messages = []
         try:
             model = load_model(scene_model_path(scene))
-            bake(scene, model, start, end, nla=self.nla, report=messages.append)
+            bake(scene, model, start, end, nla=self.nla, report=self.report)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        for m in messages:
-            self.report({'WARNING'} if "held" in m else {'INFO'}, m)
         return {'FINISHED'}
 
 
@@ -278,8 +186,7 @@ def cli_bake(args):
     scene = bpy.context.scene
     start, end = args.frames if args.frames else (scene.frame_start, scene.frame_end)
     bake(scene, model, start, end, nla=args.nla, report=console.report)
-    with atomic_path(args.out) as tmp:
-        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+    save_blend(args.out)
     print(f"SwordBlock: wrote {args.out}")
     return 0
 
@@ -331,15 +238,10 @@ def build_bench_scene(scene, frames=300):
     t = np.arange(frames)
     loc = np.stack([0.5 * np.cos(0.1 * t), -1.0 + 0 * t, 1.3 + 0.3 * np.sin(0.1 * t)], 1)
     attacker.rotation_mode = 'XYZ'
-    attacker.animation_data_create()
-    action = bpy.data.actions.new("AttackerAction")
-    slot = action.slots.new(id_type='OBJECT', name=attacker.name)
-    attacker.animation_data.action = action
-    attacker.animation_data.action_slot = slot
-    bag = _channelbag(action, slot)
-    _key(bag, "location", "Object Transforms", t + 1.0, loc)
+    _, bag = new_action(attacker, "AttackerAction")
+    key_columns(bag, "location", t + 1.0, loc, group="Object Transforms")
     rot = np.stack([1.2 + 0.5 * np.sin(0.07 * t), 0 * t, 0.4 * np.cos(0.05 * t)], 1)
-    _key(bag, "rotation_euler", "Object Transforms", t + 1.0, rot)
+    key_columns(bag, "rotation_euler", t + 1.0, rot, group="Object Transforms")
     s = scene.swordblock
     s.armature = ob
     s.joints.clear()

@@ -9,13 +9,25 @@ from ..core.errors import SwordBlockError
 from .panel import Section
 
 
-class SWORDBLOCK_PG_evaluate(bpy.types.PropertyGroup):
-    """Inputs and the last result of the Evaluate section (``scene.swordblock_evaluate``)."""
+def _alias(name):
+    """get/set of ``scene.swordblock.<name>``, for the old names below."""
+    def get(self):
+        return getattr(self.id_data.swordblock, name)
 
-    model_path: StringProperty(name="Model", subtype='FILE_PATH',
-                               description="Model file (.onnx) to evaluate")
-    dataset_path: StringProperty(name="Dataset", subtype='FILE_PATH',
-                                 description="Dataset (.npz) whose held-out takes are replayed")
+    def set(self, value):
+        setattr(self.id_data.swordblock, name, value)
+    return {"get": get, "set": set}
+
+
+class SWORDBLOCK_PG_evaluate(bpy.types.PropertyGroup):
+    """The last result of the Evaluate section (``scene.swordblock_evaluate``). Its inputs
+    are ``scene.swordblock.model_path`` and ``dataset_path``, shared with Training;
+    ``model_path`` and ``dataset_path`` here are aliases of them, kept for scripts."""
+
+    model_path: StringProperty(name="Model", subtype='FILE_PATH', **_alias("model_path"),
+                               description="Alias of scene.swordblock.model_path")
+    dataset_path: StringProperty(name="Dataset", subtype='FILE_PATH', **_alias("dataset_path"),
+                                 description="Alias of scene.swordblock.dataset_path")
     block_rate: FloatProperty(name="Block rate", default=-1.0, subtype='FACTOR',
                               description="Block rate of the last evaluation (-1: none yet)")
     summary: StringProperty(name="Summary", description="The last evaluation, one line per figure")
@@ -23,8 +35,15 @@ class SWORDBLOCK_PG_evaluate(bpy.types.PropertyGroup):
 
 def _params(scene):
     """Frozen inputs read from the scene: (model path, dataset path), absolute."""
-    props = scene.swordblock_evaluate
+    props = scene.swordblock
     return bpy.path.abspath(props.model_path), bpy.path.abspath(props.dataset_path)
+
+
+def block_rate_text(rate):
+    """The panel's headline for a block rate (0 .. 1; negative: no strike was evaluated)."""
+    if rate < 0:
+        return "No strikes to block in the held-out takes"
+    return f"Blocks {rate:.0%} of strikes"
 
 
 def run_evaluation(model_path, dataset_path, *, report=console.report):
@@ -46,7 +65,7 @@ class SWORDBLOCK_OT_evaluate(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        props = getattr(context.scene, "swordblock_evaluate", None)
+        props = getattr(context.scene, "swordblock", None)
         if props is None or not props.model_path:
             cls.poll_message_set("Choose a model file (.onnx)")
             return False
@@ -79,9 +98,14 @@ class SWORDBLOCK_PT_evaluate(Section, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         props = context.scene.swordblock_evaluate
-        layout.prop(props, "model_path")
-        layout.prop(props, "dataset_path")
+        layout.prop(context.scene.swordblock, "model_path")
+        layout.prop(context.scene.swordblock, "dataset_path")
         layout.operator(SWORDBLOCK_OT_evaluate.bl_idname, icon='CHECKMARK')
+        headline = block_rate_text(props.block_rate) if props.summary else ""
+        if headline:
+            row = layout.row()
+            row.scale_y = 1.5
+            row.label(text=headline, icon='MOD_SIMPLIFY')
         if props.summary:
             col = layout.column(align=True)
             for line in props.summary.split("\n"):

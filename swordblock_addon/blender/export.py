@@ -16,13 +16,13 @@ import time
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
-from bpy_extras import anim_utils
 from bpy_extras.io_utils import ExportHelper
 
 from ..core import dataset
 from ..core.errors import SwordBlockError
 from ..core.take import Take
 from . import mocap_import, roles, strikes, take
+from .animation import key_columns, new_action
 from ..core import console
 
 MOCAP_EXTENSIONS = (".bvh", ".fbx")
@@ -192,15 +192,11 @@ def key_attacker(scene, start, end, *, name="Attacker sword"):
     values = {("location", 0): 0.6 * np.sin(phase), ("location", 1): 0.8 + 0.0 * phase,
               ("location", 2): 1.3 + 0.3 * np.cos(phase), ("rotation_euler", 0): 0.5 * phase,
               ("rotation_euler", 1): 0.2 * np.sin(phase)}
-    action = bpy.data.actions.new(f"{name} action")
-    obj.animation_data_create().action = action
-    obj.animation_data.action_slot = action.slots.new(id_type='OBJECT', name=obj.name)
-    bag = anim_utils.action_ensure_channelbag_for_slot(action, obj.animation_data.action_slot)
-    for (path, index), vals in values.items():
-        fc = bag.fcurves.new(path, index=index)
-        fc.keyframe_points.add(len(frames))
-        fc.keyframe_points.foreach_set("co", np.column_stack([frames, vals]).ravel())
-        fc.update()
+    _, bag = new_action(obj, f"{name} action")
+    key_columns(bag, "location", frames, np.column_stack([values[("location", i)]
+                                                          for i in range(3)]))
+    key_columns(bag, "rotation_euler", frames, np.column_stack([values[("rotation_euler", i)]
+                                                                for i in range(2)]))
     return obj
 
 

@@ -82,7 +82,6 @@ class SWORDBLOCK_PT_roles(Section, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(s, "armature")
         row.operator("swordblock.auto_roles", text="", icon='AUTO')
-        layout.operator("swordblock.auto_roles")
 
         layout.label(text=f"Feature joints ({len(s.joints)})")
         row = layout.row()
@@ -99,7 +98,7 @@ class SWORDBLOCK_PT_roles(Section, bpy.types.Panel):
         _draw_sword(layout, s.attacker, "Attacker sword").operator(
             "swordblock.add_attacker_sword")
 
-        missing = roles.missing_roles(scene)
+        missing = roles.problems(scene)
         if missing:
             col = layout.column(align=True)
             col.alert = True

@@ -139,14 +139,6 @@ class PoseWriter:
         heads[..., self._child_slots, :] = self._child_translation
         return out
 
-    def all_bases(self, matrices):
-        """Every bone's ``matrix_basis`` (..., B, 4, 4): the feature bones' from ``matrices``,
-        the others' kept."""
-        feat = self.bases(matrices)
-        out = np.broadcast_to(self.basis, feat.shape[:-3] + self.basis.shape).copy()
-        out[..., self.feature, :, :] = feat
-        return out
-
     def write(self, matrices):
         """Pose the armature so that the feature bones' armature-space matrices are
         ``matrices`` (J, 4, 4); all bones in one ``foreach_set``."""

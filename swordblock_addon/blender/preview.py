@@ -10,7 +10,12 @@ in ``restore``. Two thin wrappers use it:
   and forth gives the same poses); a change of the attacker's keys (a hash of its F-curve
   keys and transform, checked each frame) re-reads its track and clears the cache.
 - Interactive: a modal operator that steps at the model's fps from the attacker sword's
-  current world matrix while the user moves it; Esc ends it and restores the character.
+  current world matrix while the user moves it (``start_interactive``); Esc or cancel ends
+  it and restores the character.
+
+Every running drive is in one registry (``_LIVE``): the save handlers put each character's
+actions back for the save (a detached action has no user and would be lost), a failing
+drive is restored before it is dropped.
 
 A loaded Model runs in numpy (``live_model``, core/cached.py): the interactive drive with
 the CachedBlend (blended weights cached per direction bin, within 1e-3 of the exact blend),
@@ -19,7 +24,6 @@ every frame). Hand-made predictors (tests) run as they are.
 """
 
 import hashlib
-import math
 import os
 
 import bpy
@@ -35,9 +39,11 @@ from ..core.errors import SwordBlockError
 from ..core.model import Model, bundled_model_path
 from ..core.skeleton import orthonormal_frame
 from ..core.take import MIN_FRAMES
+from .animation import assigned_channelbag
+from .panel import Section
 from .pose import PoseWriter
 from .roles import read_roles
-from .take import read_take, sample_frames
+from .take import read_take, sample_frames, sword_reader
 
 
 def _matrix(m):
@@ -47,11 +53,7 @@ def _matrix(m):
 def _channelbag_keys(id_data, bones=None):
     """Bytes of every key of ``id_data``'s assigned action slot (for change detection);
     with ``bones``, of its pose-bone channels only those of these bones."""
-    anim = getattr(id_data, "animation_data", None)
-    if anim is None or anim.action is None or anim.action_slot is None:
-        return b""
-    from bpy_extras import anim_utils
-    bag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+    bag = assigned_channelbag(id_data)
     if bag is None:
         return b""
     prefixes = None if bones is None else tuple(
@@ -160,20 +162,23 @@ class LiveDrive:
         self._arm_inv = np.linalg.inv(self.arm_world)
         self._take0 = take.slice(0, 1)
         self._root = features.root_frames(self._take0)[0]
-        self.attacker_length = float(np.linalg.norm(take.attacker[0, 1] - take.attacker[0, 0]))
+        self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
         self._sword_setup(scene, roles)
         self._attacker_hash = self._hash_attacker()
 
         self._saved = [_Saved(self.arm)] + ([_Saved(self.sword_obj)] if self.sword_obj else [])
+        self.last = None
         current, sub = scene.frame_current, scene.frame_subframe
         scene.frame_set(start)
-        self.writer = PoseWriter(self.arm, roles.joints)     # other bones keep the start pose
-        if self.sword_obj is not None:      # start blade frame -> the object's rotation
-            t = self._take0
-            f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
-            self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
-        self.detach()
-        scene.frame_set(current, subframe=sub)
+        try:
+            self.writer = PoseWriter(self.arm, roles.joints)  # other bones keep the start pose
+            if self.sword_obj is not None:      # start blade frame -> the object's rotation
+                t = self._take0
+                f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
+                self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
+            self.detach()
+        finally:
+            scene.frame_set(current, subframe=sub)
         self.reset()
 
     def _sword_setup(self, scene, roles):
@@ -262,6 +267,7 @@ class LiveDrive:
 
     def show(self, result):
         """Pose the character (and a free character sword) as ``result``."""
+        self.last = result
         self.writer.write(self._arm_inv @ result.joints)
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = Matrix(
@@ -272,28 +278,9 @@ class LiveDrive:
         perpendicular to the blade (as the controller gives them): the object's start matrix
         turned as the blade turned (its scale kept). Batched: (N, 2, 3), (N, 3) -> (N, 4, 4)."""
         sword, n = np.asarray(sword, dtype=np.float64), np.asarray(normal, dtype=np.float64)
-        if n.ndim == 1:                     # the live step: the same arithmetic on floats
-            (h0, h1, h2), (t0, t1, t2) = sword.tolist()
-            b0, b1, b2 = t0 - h0, t1 - h1, t2 - h2
-            length = max(math.sqrt(b0 * b0 + b1 * b1 + b2 * b2), 1e-12)
-            b0, b1, b2 = b0 / length, b1 / length, b2 / length
-            n0, n1, n2 = n.tolist()
-            frame = np.array(((n0, b0, n1 * b2 - n2 * b1), (n1, b1, n2 * b0 - n0 * b2),
-                              (n2, b2, n0 * b1 - n1 * b0)))
-            out = np.eye(4)
-            out[:3, :3] = frame @ self._sword_turn
-            out[:3, 3] = h0, h1, h2
-            return out
-        blade = sword[..., 1, :] - sword[..., 0, :]
-        b = blade / np.maximum(np.sqrt(np.einsum("...i,...i->...", blade, blade)),
-                               1e-12)[..., None]
-        frame = np.empty(n.shape[:-1] + (3, 3))
-        frame[..., :, 0], frame[..., :, 1] = n, b
-        frame[..., 0, 2] = n[..., 1] * b[..., 2] - n[..., 2] * b[..., 1]
-        frame[..., 1, 2] = n[..., 2] * b[..., 0] - n[..., 0] * b[..., 2]
-        frame[..., 2, 2] = n[..., 0] * b[..., 1] - n[..., 1] * b[..., 0]
         out = np.zeros(n.shape[:-1] + (4, 4))
-        out[..., :3, :3] = frame @ self._sword_turn
+        out[..., :3, :3] = orthonormal_frame(n, sword[..., 1, :] - sword[..., 0, :]) \
+            @ self._sword_turn
         out[..., :3, 3] = sword[..., 0, :]
         out[..., 3, 3] = 1.0
         return out
@@ -307,13 +294,8 @@ class LiveDrive:
 
     def read_attacker(self):
         """The attacker sword's current hilt and tip (world), from its world matrix."""
-        a = self.roles.attacker
-        obj = self.scene.objects[a.object]
-        world = _matrix(obj.matrix_world)
-        if a.kind == 'BONE':
-            world = world @ _matrix(obj.pose.bones[a.bone].matrix)
-        axis = world[:3, 1] / max(np.linalg.norm(world[:3, 1]), 1e-12)
-        return world[:3, 3], world[:3, 3] + self.attacker_length * axis
+        segment, _ = self._attacker_sword.current()
+        return segment[0], segment[1]
 
     def step(self, attacker_hilt=None, attacker_tip=None):
         """Interactive: one model step from the attacker's current position (or the given
@@ -383,64 +365,104 @@ def load_model(path):
     return _MODELS[key]
 
 
-# ---------------------------------------------------------------------- playback
+# ---------------------------------------------------------------------- running drives
 
-_PLAYBACK = {}      # scene name -> LiveDrive
+# Every running drive, playback and interactive: (kind, scene name) -> LiveDrive. A drive
+# detaches the character's actions (they have no user then), so the save handlers walk
+# this one registry to put them back for the save.
+_LIVE = {}
+
+
+def _end(key):
+    """Unregister the drive under ``key`` and restore its character (if still there)."""
+    drive = _LIVE.pop(key, None)
+    if drive is not None:
+        try:
+            drive.restore()
+        except ReferenceError:          # its objects are gone
+            pass
+    return drive
 
 
 def playback_drive(scene):
     """The scene's running playback drive, or None."""
-    return _PLAYBACK.get(scene.name)
+    return _LIVE.get(("playback", scene.name))
 
 
 def start_playback(scene, model, report=console.report):
     """Drive the character from the attacker's animation while the timeline plays."""
     stop_playback(scene)
     drive = LiveDrive(scene, model, blend="exact", report=report)    # re-simulates sweeps
-    _PLAYBACK[scene.name] = drive
+    _LIVE[("playback", scene.name)] = drive
     drive.frame(scene.frame_current)
     return drive
 
 
 def stop_playback(scene):
     """End the playback drive and restore the character."""
-    drive = _PLAYBACK.pop(scene.name, None)
-    if drive is not None:
-        drive.restore()
+    _end(("playback", scene.name))
+
+
+def interactive_drive(scene):
+    """The scene's running interactive drive, or None."""
+    return _LIVE.get(("interactive", scene.name))
+
+
+def start_interactive(scene, model, report=console.report):
+    """A drive at the current frame for the interactive preview (registered, so that saving
+    keeps the character's actions); ``step()`` it, end it with ``stop_interactive``."""
+    stop_playback(scene)
+    stop_interactive(scene)
+    drive = LiveDrive(scene, model, frame_start=scene.frame_current,
+                      frame_end=scene.frame_current, report=report)
+    _LIVE[("interactive", scene.name)] = drive
+    return drive
+
+
+def stop_interactive(scene):
+    """End the interactive drive and restore the character; returns the drive or None."""
+    return _end(("interactive", scene.name))
 
 
 @persistent
 def _on_frame_change(scene, _depsgraph=None):
-    drive = _PLAYBACK.get(scene.name)
+    key = ("playback", scene.name)
+    drive = _LIVE.get(key)
     if drive is None:
         return
     try:
         drive.frame(scene.frame_current + scene.frame_subframe)
     except (SwordBlockError, ReferenceError) as err:
-        _PLAYBACK.pop(scene.name, None)
+        _end(key)
         print(f"SwordBlock preview stopped: {err}")
 
 
 @persistent
 def _on_save_pre(*_args):
     # a detached action has no user and would not be saved: put everything back for the save
-    for drive in _PLAYBACK.values():
-        drive.restore()
+    for key, drive in list(_LIVE.items()):
+        try:
+            drive.restore()
+        except ReferenceError:
+            _LIVE.pop(key, None)
 
 
 @persistent
 def _on_save_post(*_args):
-    for name, drive in list(_PLAYBACK.items()):
+    for key, drive in list(_LIVE.items()):
         try:
             drive.detach()
-            drive.frame(drive.scene.frame_current)
+            if key[0] == "playback":
+                drive.frame(drive.scene.frame_current)
+            elif drive.last is not None:
+                drive.show(drive.last)
         except (SwordBlockError, ReferenceError):
-            _PLAYBACK.pop(name, None)
+            _end(key)
 
 
 @persistent
 def _on_load_pre(*_args):
-    _PLAYBACK.clear()       # the objects are about to go away
+    _LIVE.clear()           # the objects are about to go away
     _MODELS.clear()
     _BLENDS.clear()
 
@@ -474,12 +496,30 @@ class SWORDBLOCK_OT_use_bundled_model(bpy.types.Operator):
         return {'FINISHED'}
 
 
+def _can_preview(cls, context):
+    """poll() of the preview operators: the roles name both characters' swords and a model
+    is set (or bundled)."""
+    s = context.scene.swordblock
+    if s.armature is None or s.attacker.object is None:
+        cls.poll_message_set("Set the character and the attacker sword in Roles")
+        return False
+    if not context.scene.swordblock_preview.model_path and not os.path.isfile(
+            bundled_model_path()):
+        cls.poll_message_set("Choose a model")
+        return False
+    return True
+
+
 class SWORDBLOCK_OT_preview_playback(bpy.types.Operator):
     """Drive the character from the attacker sword's animation while the timeline plays or
     scrubs (click again to stop and restore the character)"""
 
     bl_idname = "swordblock.preview_playback"
     bl_label = "Playback Preview"
+
+    @classmethod
+    def poll(cls, context):
+        return _can_preview(cls, context)
 
     def execute(self, context):
         scene = context.scene
@@ -502,16 +542,17 @@ class SWORDBLOCK_OT_preview_interactive(bpy.types.Operator):
     bl_idname = "swordblock.preview_interactive"
     bl_label = "Interactive Preview"
 
-    _drive = None
     _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        return _can_preview(cls, context)
 
     def invoke(self, context, event):
         scene = context.scene
-        stop_playback(scene)
         try:
             model = load_model(scene_model_path(scene))
-            self._drive = LiveDrive(scene, model, frame_start=scene.frame_current,
-                                    frame_end=scene.frame_current)
+            start_interactive(scene, model, report=self.report)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
@@ -521,33 +562,43 @@ class SWORDBLOCK_OT_preview_interactive(bpy.types.Operator):
         self.report({'INFO'}, "Interactive preview: move the attacker sword; Esc ends")
         return {'RUNNING_MODAL'}
 
-    def modal(self, context, event):
-        if event.type == 'ESC':
+    def _finish(self, context):
+        """Remove the timer, end the drive and restore the character; the drive or None."""
+        if self._timer is not None:
             context.window_manager.event_timer_remove(self._timer)
-            self._drive.restore()
-            held = len(self._drive.messages)
+            self._timer = None
+        return stop_interactive(context.scene)
+
+    def cancel(self, context):
+        self._finish(context)
+
+    def modal(self, context, event):
+        drive = interactive_drive(context.scene)
+        if drive is None:                   # ended elsewhere (a file load, unregister)
+            self._finish(context)
+            return {'CANCELLED'}
+        if event.type == 'ESC':
+            self._finish(context)
+            held = len(drive.messages)
             self.report({'WARNING'} if held else {'INFO'},
                         f"Interactive preview ended; {held} unsafe predictions were held"
                         if held else "Interactive preview ended; the character is restored")
             return {'CANCELLED'}
         if event.type == 'TIMER':
             try:
-                self._drive.step()
+                drive.step()
             except (SwordBlockError, ReferenceError) as err:
-                context.window_manager.event_timer_remove(self._timer)
+                self._finish(context)
                 self.report({'ERROR'}, str(err))
                 return {'CANCELLED'}
         return {'PASS_THROUGH'}
 
 
-class SWORDBLOCK_PT_preview(bpy.types.Panel):
+class SWORDBLOCK_PT_preview(Section, bpy.types.Panel):
+    """Drive the character from the attacker sword, and bake it"""
+
     bl_label = "Preview"
     bl_idname = "SWORDBLOCK_PT_preview"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = 'SwordBlock'
-    bl_parent_id = 'SWORDBLOCK_PT_main'
-    bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
         layout = self.layout
@@ -580,12 +631,8 @@ def register():
 
 
 def unregister():
-    for drive in list(_PLAYBACK.values()):
-        try:
-            drive.restore()
-        except ReferenceError:
-            pass
-    _PLAYBACK.clear()
+    for key in list(_LIVE):
+        _end(key)
     for handlers, func in ((bpy.app.handlers.frame_change_pre, _on_frame_change),
                            (bpy.app.handlers.load_pre, _on_load_pre),
                            (bpy.app.handlers.save_pre, _on_save_pre),

@@ -1,5 +1,6 @@
-"""The scene's SwordBlock roles (``scene.swordblock``): stored in the .blend, so they
-survive save and reload."""
+"""The scene's SwordBlock settings (``scene.swordblock``): the roles, and the one dataset and
+model path that export, training, evaluation and preview share; stored in the .blend, so
+they survive save and reload."""
 
 import bpy
 from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty,
@@ -28,11 +29,14 @@ class SWORDBLOCK_PG_sword(bpy.types.PropertyGroup):
     bone: StringProperty(name="Bone", description="The sword bone (kind Bone)")
     length: FloatProperty(
         name="Length", default=0.0, min=0.0, soft_max=2.0, unit='LENGTH',
-        description="Blade length from hilt to tip; 0 takes the object's Y dimension")
+        description="Blade length from hilt to tip; 0: a bone's length, the stored blade "
+                    "length of a sword SwordBlock added, else the object's Y dimension "
+                    "(its whole extent, grip included)")
 
 
 class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
-    """Roles of the scene: which armature is the character and where the swords are."""
+    """Roles of the scene (which armature is the character and where the swords are) and its
+    dataset and model files."""
 
     armature: PointerProperty(
         name="Character", type=bpy.types.Object, poll=_is_armature,
@@ -49,6 +53,13 @@ class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
     fps: FloatProperty(
         name="Model fps", default=30.0, min=1.0, max=240.0,
         description="Frame rate of the model; clips at other rates are resampled")
+    dataset_path: StringProperty(
+        name="Dataset", subtype='FILE_PATH',
+        description="Dataset file (.npz): Export Dataset writes it, Training and Evaluate read it")
+    model_path: StringProperty(
+        name="Model", subtype='FILE_PATH',
+        description="Model file (.onnx): Training writes it (empty: model.onnx beside the "
+                    ".blend), Evaluate and Preview read it")
 
 
 CLASSES = (SWORDBLOCK_PG_joint, SWORDBLOCK_PG_sword, SWORDBLOCK_PG_settings)

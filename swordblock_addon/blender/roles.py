@@ -17,6 +17,7 @@ from ..core import console
 
 SCALE_TOLERANCE = 1e-4
 MIN_JOINTS = 3
+BLADE_LENGTH_KEY = "swordblock_blade_length"   # custom property of the swords SwordBlock adds
 _ROLE_LABELS = (("left_foot", "Left foot"), ("right_foot", "Right foot"), ("centre", "Centre"),
                 ("hand", "Sword hand"))
 
@@ -126,17 +127,22 @@ def problems(scene):
     return out
 
 
-def missing_roles(scene):
-    """What is missing or wrong in the scene's roles, as short messages for the panel."""
-    return problems(scene)
-
-
 def _sword_params(sword):
+    """The role's SwordParams. A Length of 0 falls back to: a bone's length; for a sword
+    SwordBlock made, its stored blade length (``BLADE_LENGTH_KEY``, hilt to tip, in the
+    mesh's units) times the object's world Y scale; for any other object its Y dimension,
+    which is the whole bounding box along Y: right only when the origin is at the hilt and
+    nothing (grip, pommel) reaches below it; set Length for other swords."""
     obj = sword.object
     if sword.kind == 'BONE':
         length = sword.length if sword.length > 0 else obj.data.bones[sword.bone].length
         return SwordParams('BONE', obj.name, sword.bone, float(length))
-    length = sword.length if sword.length > 0 else obj.dimensions.y
+    if sword.length > 0:
+        length = sword.length
+    elif obj.get(BLADE_LENGTH_KEY, 0) > 0:
+        length = obj[BLADE_LENGTH_KEY] * obj.matrix_world.col[1].xyz.length
+    else:
+        length = obj.dimensions.y
     return SwordParams('OBJECT', obj.name, "", float(length))
 
 
@@ -206,7 +212,8 @@ def _box(verts, faces, x, y, z):
 
 def blade_mesh(name, length):
     """A sword mesh in metres: hilt (crossguard) at the origin, blade along +Y up to
-    ``length``, thin along X (the flat's normal), wide along Z; grip and pommel along -Y."""
+    ``length``, thin along X (the flat's normal), wide along Z; grip and pommel along -Y
+    (so its Y dimension is 19.5 cm more than the blade: see ``_new_sword``)."""
     verts, faces = [], []
     t, w, taper = 0.0035, 0.022, min(0.15, 0.25 * length)
     y0, y1 = 0.02, length - taper
@@ -227,6 +234,14 @@ def blade_mesh(name, length):
     mesh.validate()
     mesh.update()
     return mesh
+
+
+def _new_sword(name, length):
+    """A sword object on a new blade mesh, its blade length (hilt to tip, mesh units) kept
+    in the custom property ``BLADE_LENGTH_KEY``."""
+    obj = bpy.data.objects.new(name, blade_mesh(name, length))
+    obj[BLADE_LENGTH_KEY] = float(length)
+    return obj
 
 
 def _link(scene, obj, near=None):
@@ -331,7 +346,7 @@ def add_sword_to_hand(scene, armature=None, hand_bone=None, length=0.9, report=c
     rest = _sword_basis(blade, axis, hilt, unit)
     tail_frame = bone.matrix_local @ Matrix.Translation((0.0, bone.length, 0.0))
 
-    obj = bpy.data.objects.new("SwordBlock sword", blade_mesh("SwordBlock sword", length))
+    obj = _new_sword("SwordBlock sword", length)
     _link(scene, obj, armature)
     obj.parent = armature
     obj.parent_type = 'BONE'
@@ -366,8 +381,7 @@ def add_attacker_sword(scene, length=0.9, distance=1.3, report=console.report):
     hilt = origin + forward * distance
     hilt.z = height
     blade = (up * 0.8 - forward * 0.6).normalized()
-    obj = bpy.data.objects.new("SwordBlock attacker sword",
-                               blade_mesh("SwordBlock attacker sword", length))
+    obj = _new_sword("SwordBlock attacker sword", length)
     _link(scene, obj, arm)
     obj.matrix_world = _sword_basis(blade, right.cross(blade), hilt, 1.0)
     s.attacker.kind = 'OBJECT'

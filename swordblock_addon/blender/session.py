@@ -8,41 +8,18 @@ import time
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 from mathutils import Matrix
 
 from ..core import session as core_session
 from ..core.errors import SwordBlockError
 from ..core.skeleton import (continuous_quaternions, local_basis, matrix_to_quaternion,
                              orthonormal_frame)
+from .animation import key_columns, new_action
 from .blendfile import save_blend
 from .roles import blade_mesh
 from ..core import console
 
 CLASSES = ()
-
-
-def _key_channels(bag, path, group, frames, values):
-    """One F-curve per column of ``values`` (N, k) at ``frames`` (N,), bulk-written."""
-    n = len(frames)
-    co = np.empty((n, 2), dtype=np.float32)
-    co[:, 0] = frames
-    for index in range(values.shape[1]):
-        fc = bag.fcurves.new(path, index=index, group_name=group)
-        fc.keyframe_points.add(n)
-        co[:, 1] = values[:, index]
-        fc.keyframe_points.foreach_set("co", co.ravel())
-        fc.update()
-
-
-def _new_action(obj, name):
-    """A fresh slotted action on ``obj`` and the channel bag of its slot."""
-    action = bpy.data.actions.new(name)
-    slot = action.slots.new(id_type='OBJECT', name=obj.name)
-    obj.animation_data_create()
-    obj.animation_data.action = action
-    obj.animation_data.action_slot = slot
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
 
 
 def _build_armature(take, scene, name):
@@ -73,12 +50,14 @@ def _key_pose(arm, take):
     """Key the take's joints as the armature's action (root location, bone quaternions)."""
     basis = local_basis(take.rest, take.parents, take.joints)
     quats = continuous_quaternions(matrix_to_quaternion(basis[..., :3, :3]), axis=0)
-    bag = _new_action(arm, f"{take.name} motion")
+    _, bag = new_action(arm, f"{take.name} motion")
     for j, bone_name in enumerate(take.joint_names):
         path = f'pose.bones["{bpy.utils.escape_identifier(bone_name)}"]'
         if take.parents[j] < 0:
-            _key_channels(bag, path + ".location", bone_name, take.frames, basis[:, j, :3, 3])
-        _key_channels(bag, path + ".rotation_quaternion", bone_name, take.frames, quats[:, j])
+            key_columns(bag, path + ".location", take.frames, basis[:, j, :3, 3],
+                        group=bone_name)
+        key_columns(bag, path + ".rotation_quaternion", take.frames, quats[:, j],
+                    group=bone_name)
 
 
 def _attacker_rotation(take, info):
@@ -118,10 +97,11 @@ def build_session(take, scene, name="SwordBlock session", *, info=None, report=c
     scene.collection.objects.link(attacker)
     attacker.rotation_mode = 'QUATERNION'
     rot = _attacker_rotation(take, info)
-    bag = _new_action(attacker, f"{take.name} attacker")
-    _key_channels(bag, "location", "Object Transforms", take.frames, take.attacker[:, 0])
-    _key_channels(bag, "rotation_quaternion", "Object Transforms", take.frames,
-                  continuous_quaternions(matrix_to_quaternion(rot), axis=0))
+    _, bag = new_action(attacker, f"{take.name} attacker")
+    key_columns(bag, "location", take.frames, take.attacker[:, 0], group="Object Transforms")
+    key_columns(bag, "rotation_quaternion", take.frames,
+                continuous_quaternions(matrix_to_quaternion(rot), axis=0),
+                group="Object Transforms")
 
     s = scene.swordblock
     s.armature = arm

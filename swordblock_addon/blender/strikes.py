@@ -10,13 +10,12 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
-from bpy_extras import anim_utils
-from mathutils import Matrix
 
 from ..core import strikes as core_strikes
 from ..core.errors import SwordBlockError
 from ..core.features import root_frame
-from ..core.skeleton import continuous_quaternions, matrix_to_quaternion
+from ..core.skeleton import rotation_channels
+from .animation import assigned_channelbag, ensure_channelbag
 from .blendfile import save_blend
 from .panel import Section
 from .roles import read_roles
@@ -54,13 +53,7 @@ def character_frame(scene, roles, frame):
 
 def _channelbag(obj):
     """The channel bag of ``obj``'s action slot, creating the action and slot if needed."""
-    ad = obj.animation_data or obj.animation_data_create()
-    if ad.action is None:
-        ad.action = bpy.data.actions.new(f"{obj.name} strikes")
-    if ad.action_slot is None:
-        slot = ad.action.slots.new(id_type='OBJECT', name=obj.name)
-        ad.action_slot = slot
-    return anim_utils.action_ensure_channelbag_for_slot(ad.action, ad.action_slot)
+    return ensure_channelbag(obj, f"{obj.name} strikes")
 
 
 _POINT_ATTRS = (("co", 2, np.float32), ("handle_left", 2, np.float32),
@@ -156,13 +149,7 @@ def key_object(obj, frames, world):
     world = np.linalg.inv(_parent_matrix(obj)) @ np.asarray(world, dtype=np.float64)
     loc = world[:, :3, 3]
     rot = world[:, :3, :3] / np.linalg.norm(world[:, :3, :3], axis=1, keepdims=True)
-    if _rotation_mode(obj) == 'QUATERNION':
-        path, values = "rotation_quaternion", continuous_quaternions(matrix_to_quaternion(rot))
-    else:
-        path, values, prev = "rotation_euler", np.empty((len(rot), 3)), None
-        for k, m in enumerate(rot):
-            e = Matrix(m.tolist()).to_euler(obj.rotation_mode, *([prev] if prev else []))
-            values[k], prev = tuple(e), e
+    path, values = rotation_channels(rot, _rotation_mode(obj))
     bag = _channelbag(obj)
     frames = np.asarray(frames, dtype=np.float32)
     for prop, data in (("location", loc), (path, values)):
@@ -211,10 +198,7 @@ def _pose_at(scene, obj, frame):
 
 def _keys_after(obj, path, frame):
     """Whether ``obj`` has keys on its ``path`` F-curves after ``frame``."""
-    ad = obj.animation_data
-    if ad is None or ad.action is None or ad.action_slot is None:
-        return False
-    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    bag = assigned_channelbag(obj)
     for fc in bag.fcurves if bag is not None else ():
         if fc.data_path == path and len(fc.keyframe_points):
             co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)

@@ -18,12 +18,12 @@ from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 
 from ..core.errors import SwordBlockError
-from ..core.skeleton import forward_kinematics, quaternion_to_matrix
+from ..core.skeleton import forward_kinematics, quaternion_multiply, quaternion_to_matrix
 from ..core.take import MIN_FRAMES, Take
 from ..core import console
+from .animation import assigned_channelbag
 
 CLASSES = ()
 
@@ -62,10 +62,7 @@ def sample_frames(scene, fps, frame_start=None, frame_end=None):
 
 def _channelbag(id_data):
     """The F-curves that drive ``id_data`` from its active action (None if it has none)."""
-    anim = id_data.animation_data
-    if anim is None or anim.action is None:
-        return None
-    return anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+    return assigned_channelbag(id_data)
 
 
 def _check_animation(obj):
@@ -241,19 +238,9 @@ def _rotation(mode, quat, euler, axis_angle):
                 half = 0.5 * e[..., k]
                 step = np.zeros(half.shape + (4,))
                 step[..., 0], step[..., 1 + k] = np.cos(half), np.sin(half)
-                out = step if out is None else _quat_mul(step, out)
+                out = step if out is None else quaternion_multiply(step, out)
             q[..., sel, :] = out
     return quaternion_to_matrix(q)
-
-
-def _quat_mul(a, b):
-    """Hamilton products a * b of (..., 4) quaternions (w, x, y, z)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
 
 
 def _basis(channels, modes):
@@ -407,8 +394,23 @@ class _Sword:
         return np.stack([hilt, tip], axis=1), _unit(world[:, :3, 0])
 
 
+    def current(self):
+        """(2, 3) hilt/tip and (3,) flat normal now, from its current world matrix."""
+        world = np.array(self.obj.matrix_world, dtype=np.float64)
+        if self.bone:
+            world = world @ np.array(self.obj.pose.bones[self.bone].matrix, dtype=np.float64)
+        segment, normal = self.segment(world[None])
+        return segment[0], normal[0]
+
+
 def _unit(v):
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def sword_reader(scene, params, what):
+    """The sword of a ``roles.SwordParams`` (``what``: 'character' or 'attacker', for
+    messages), checked against the scene: ``segment(world)`` and ``current()``."""
+    return _sword(scene, params, what)
 
 
 def _sword(scene, params, what):

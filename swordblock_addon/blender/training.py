@@ -184,12 +184,9 @@ def _pump(stream, sink):
 # ---------------------------------------------------------------- properties
 
 class SWORDBLOCK_PG_training(bpy.types.PropertyGroup):
-    """Training settings of the scene (saved with the .blend)."""
+    """Training settings of the scene (saved with the .blend); the dataset and model files
+    are ``scene.swordblock.dataset_path`` and ``model_path``, shared with Evaluate."""
 
-    dataset: StringProperty(name="Dataset", subtype='FILE_PATH',
-                            description="Training dataset (.npz) written by Export Dataset")
-    model: StringProperty(name="Model", subtype='FILE_PATH', default="//model.onnx",
-                          description="Model file (.onnx) to write")
     arch: EnumProperty(name="Network", default='direction', items=(
         ('direction', "Direction", "The direction-functioned network (K weight sets)"),
         ('mlp', "MLP", "The plain network baseline of the same parameter count")))
@@ -238,14 +235,34 @@ def _update_status(status, job):
         status.message = f"Failed: {job.error}"
 
 
-def job_from_settings(settings):
-    """A TrainingJob from the scene's training settings; SwordBlockError if they are unusable."""
-    dataset = bpy.path.abspath(settings.dataset) if settings.dataset else ""
-    if not dataset or not os.path.isfile(dataset):
-        raise SwordBlockError(f"dataset '{settings.dataset}' not found; export a dataset first")
-    model = bpy.path.abspath(settings.model)
+DEFAULT_MODEL = "//model.onnx"   # an empty model path: beside the saved .blend
+
+
+def model_setting(scene):
+    """The model path to train into as the scene names it (empty: ``DEFAULT_MODEL``) and its
+    absolute path; SwordBlockError for a path relative to an unsaved .blend."""
+    text = scene.swordblock.model_path or DEFAULT_MODEL
+    if text.startswith("//") and not bpy.data.filepath:
+        raise SwordBlockError(f"the model path '{text}' is relative to the .blend, which is not "
+                              "saved: Save the .blend first or choose a model path")
+    model = bpy.path.abspath(text)
     if not model.lower().endswith(".onnx"):
-        raise SwordBlockError(f"model file '{settings.model}' must end in .onnx")
+        raise SwordBlockError(f"model file '{text}' must end in .onnx")
+    return text, model
+
+
+def job_from_settings(scene):
+    """A TrainingJob from the scene's training settings and its dataset and model paths
+    (``scene.swordblock``); SwordBlockError if they are unusable."""
+    settings = scene.swordblock_training
+    name = scene.swordblock.dataset_path
+    if name.startswith("//") and not bpy.data.filepath:
+        raise SwordBlockError(f"the dataset path '{name}' is relative to the .blend, which is "
+                              "not saved: Save the .blend first or choose a dataset path")
+    dataset = bpy.path.abspath(name) if name else ""
+    if not dataset or not os.path.isfile(dataset):
+        raise SwordBlockError(f"dataset '{name}' not found; export a dataset first")
+    _text, model = model_setting(scene)
     return TrainingJob(dataset, model, arch=settings.arch, epochs=settings.epochs,
                        hidden=settings.hidden or None,
                        sets=settings.sets if settings.arch == 'direction' else None,
@@ -264,23 +281,27 @@ class SWORDBLOCK_OT_train(bpy.types.Operator):
 
     _timer = None
     _job = None
+    _scene = None
+    _model_text = ""
 
     @classmethod
     def poll(cls, context):
         if _running:
             cls.poll_message_set("A training is running")
             return False
-        if not context.scene.swordblock_training.dataset:
-            cls.poll_message_set("Choose a dataset file first")
+        if not context.scene.swordblock.dataset_path:
+            cls.poll_message_set("Choose a dataset file first (or export one)")
             return False
         return True
 
     def _start(self, context):
         try:
-            self._job = job_from_settings(context.scene.swordblock_training).start()
+            self._job = job_from_settings(context.scene).start()
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return False
+        self._scene = context.scene
+        self._model_text = context.scene.swordblock.model_path or DEFAULT_MODEL
         _running.append(self._job)
         return True
 
@@ -291,6 +312,10 @@ class SWORDBLOCK_OT_train(bpy.types.Operator):
             _running.remove(self._job)
         job = self._job
         if job.state == "DONE":
+            try:                    # Evaluate and Preview now read the new model
+                self._scene.swordblock.model_path = self._model_text
+            except ReferenceError:  # the scene is gone (another file was loaded)
+                pass
             final = job.final or {}
             self.report({'INFO'}, f"Trained {os.path.basename(job.out)}: best validation loss "
                                   f"{final.get('best_val_loss', float('nan')):.4g} at epoch "
@@ -328,8 +353,32 @@ class SWORDBLOCK_OT_train(bpy.types.Operator):
                     area.tag_redraw()
             if not self._job.running:
                 context.window_manager.event_timer_remove(self._timer)
+                self._timer = None
                 return self._end(context)
         return {'PASS_THROUGH'}
+
+    def cancel(self, context):
+        """Blender ends the modal operator (a file is loaded, the window closes): stop the
+        trainer, forget the job and remove the timer, so that Train works again."""
+        abandon(self._job, context.window_manager, self._timer)
+        self._timer = None
+
+
+def abandon(job, window_manager, timer=None):
+    """Clean up a job whose operator Blender ended: cancel it (the trainer keeps the best
+    model so far), remove it from the running jobs, remove ``timer`` and reset the status."""
+    if job is not None:
+        job.cancel()
+        if job in _running:
+            _running.remove(job)
+        if job.running:   # nobody polls it any more: see it out (terminated if it hangs)
+            threading.Thread(target=job.wait, args=(CANCEL_GRACE_S + 10,), daemon=True).start()
+    if timer is not None:
+        window_manager.event_timer_remove(timer)
+    status = getattr(window_manager, "swordblock_training", None)
+    if status is not None:
+        status.running = False
+        status.message = "Cancelled; the best model so far is kept"
 
 
 class SWORDBLOCK_OT_train_cancel(bpy.types.Operator):
@@ -363,8 +412,8 @@ class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
         status = context.window_manager.swordblock_training
         col = layout.column()
         col.enabled = not status.running
-        col.prop(s, "dataset")
-        col.prop(s, "model")
+        col.prop(context.scene.swordblock, "dataset_path")
+        col.prop(context.scene.swordblock, "model_path")
         col.prop(s, "arch")
         row = col.row(align=True)
         row.prop(s, "epochs")

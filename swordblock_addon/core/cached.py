@@ -37,7 +37,7 @@ from collections import OrderedDict
 import numpy as np
 
 from .errors import SwordBlockError
-from .network import LAYERS, catmull_rom, segments
+from .network import LAYERS, _elu, catmull_rom, segments
 
 DEFAULT_BINS = 1024                 # see the module docstring
 DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
@@ -45,22 +45,21 @@ TWO_PI = 2.0 * math.pi
 _TWO_PI32 = np.float32(TWO_PI)
 
 
-def _initializers(path):
-    import onnx
-    from onnx import numpy_helper
-    try:
-        graph = onnx.load(path).graph
-    except Exception as err:  # noqa: BLE001 (protobuf raises its own DecodeError)
-        raise SwordBlockError(f"model {path} cannot be read ({err})") from None
-    return {t.name: numpy_helper.to_array(t) for t in graph.initializer}
+def catmull_rom_scalar(t):
+    """network.catmull_rom for one float32 ``t``: (1, 4) float32, bit for bit the same
+    (tests/test_cached.py checks it), written on numpy scalars because the array call costs
+    about six times as much at batch 1 (14 against 94 us here, a third of a step)."""
+    t2 = t * t
+    t3 = t2 * t
+    h, one = np.float32(0.5), np.float32(1.0)
+    return np.array([[-h * t + t2 - h * t3, one - np.float32(2.5) * t2 + np.float32(1.5) * t3,
+                      h * t + np.float32(2.0) * t2 - np.float32(1.5) * t3, -h * t2 + h * t3]],
+                    np.float32)
 
 
-def _elu(z):
-    """ELU in place on float32 ``z``."""
-    neg = np.minimum(z, 0.0)
-    np.expm1(neg, out=neg)
-    np.copyto(z, neg, where=z <= 0)
-    return z
+def _elu_new(z):
+    """ELU of ``z`` (network._elu, the trainer's) into a new array."""
+    return _elu(z, np.empty_like(z))
 
 
 class NumpyBlend:
@@ -69,6 +68,8 @@ class NumpyBlend:
     core/network.py trains). Same interface as the model; about half of onnxruntime's time
     at batch 1, and the cost does not depend on how the direction moves (the bake's case).
     ``weights_from``: a NumpyBlend (or CachedBlend) of the same model whose arrays to share.
+    ``x_mean`` / ``x_std``: the training input statistics (float32, (in_dim,)), as the
+    model's, for the controller's range check.
     """
 
     def __init__(self, model, *, weights_from=None):
@@ -78,13 +79,13 @@ class NumpyBlend:
         if weights_from is not None:         # another NumpyBlend of the same model: share
             if weights_from.model is not model:
                 raise ValueError("weights_from must be a NumpyBlend of the same model")
-            for name in ("_x_mean", "_x_std", "_y_std", "_y_mean", "mlp", "_plain", "_sets"):
+            for name in ("x_mean", "x_std", "_y_std", "_y_mean", "mlp", "_plain", "_sets"):
                 setattr(self, name, getattr(weights_from, name))
             return
-        init = _initializers(self.path)
+        init = model.initializers()        # the arrays Model.load read: no second parse
         try:
-            self._x_mean = init["x_mean"].astype(np.float32)
-            self._x_std = init["x_std"].astype(np.float32)
+            self.x_mean = init["x_mean"].astype(np.float32)
+            self.x_std = init["x_std"].astype(np.float32)
             self._y_std = init["y_std"].astype(np.float32)
             self._y_mean = init["y_mean"].astype(np.float32)
             W = [init[f"W{l}"] for l in range(LAYERS)]
@@ -117,7 +118,7 @@ class NumpyBlend:
         for l, (W, b) in enumerate(self._plain):
             z = h @ W
             z += b
-            h = _elu(z) if l < LAYERS - 1 else z
+            h = _elu_new(z) if l < LAYERS - 1 else z
         return h
 
     def _forward_exact(self, xn, k, coef):
@@ -128,7 +129,7 @@ class NumpyBlend:
             xs = (coef[:, :, None] * h[:, None, :]).reshape(len(h), 4 * din)
             z = xs @ ws[k:k + 4].reshape(4 * din, dout)
             z += coef @ bb[k:k + 4]
-            h = _elu(z) if l < LAYERS - 1 else z
+            h = _elu_new(z) if l < LAYERS - 1 else z
         return h
 
     def _forward(self, xn, d):
@@ -137,13 +138,7 @@ class NumpyBlend:
             wrapped = theta - _TWO_PI32 * np.floor(theta / _TWO_PI32)
             p = wrapped * np.float32(self.sets / TWO_PI)
             k = np.floor(p)
-            t = p - k
-            t2 = t * t
-            t3 = t2 * t
-            h, one = np.float32(0.5), np.float32(1.0)
-            coef = np.array([[-h * t + t2 - h * t3, one - np.float32(2.5) * t2 + np.float32(1.5) * t3,
-                              h * t + np.float32(2.0) * t2 - np.float32(1.5) * t3,
-                              -h * t2 + h * t3]], np.float32)
+            coef = catmull_rom_scalar(p - k)
             return self._forward_exact(xn, int(k) % self.sets if np.isfinite(k) else 0, coef)
         k, coef = segments(d, self.sets)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)
@@ -159,7 +154,7 @@ class NumpyBlend:
         d = np.asarray(direction, dtype=np.float32).reshape(-1)
         if len(x) != len(d):
             raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
-        xn = (x - self._x_mean) / self._x_std
+        xn = (x - self.x_mean) / self.x_std
         if self.mlp:
             d = d[:, None]
             y = self._forward_plain(np.concatenate([xn, np.cos(d), np.sin(d)], axis=1))
@@ -251,7 +246,7 @@ class CachedBlend(NumpyBlend):
             z1 -= z
             z1 *= s
             z += z1
-            h = _elu(z) if l < LAYERS - 1 else z
+            h = _elu_new(z) if l < LAYERS - 1 else z
         return h
 
     def _forward(self, xn, d):
@@ -275,7 +270,7 @@ def max_relative_deviation(exact, cached, rows=2048, seed=0):
     every set's own direction.
     """
     rng = np.random.default_rng(seed)
-    x = (cached._x_mean + cached._x_std * rng.standard_normal(
+    x = (cached.x_mean + cached.x_std * rng.standard_normal(
         (rows, exact.layout.in_dim))).astype(np.float32)
     K = max(int(cached.sets), 1)
     special = np.r_[0.0, np.nextafter(np.float32(TWO_PI), np.float32(0)), TWO_PI, -1e-6,

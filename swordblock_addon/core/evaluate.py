@@ -178,17 +178,19 @@ def random_strikes(seconds, seed, *, speeds=(1.0, 1.0, 2.0, 3.0), distances=(1.0
         t += spec.total
 
 
-def strike_track(sequence, centre, times):
-    """Attacker hilt and tip (N, 2, 3) in root coordinates of ``random_strikes`` at ``times``:
-    core/strikes' unblocked paths, with each strike's far part (more than 60 cm ahead of the
-    centre) pushed forward by its distance factor."""
-    hilt, rot = strikes.sequence_path([(t, spec) for t, spec, _ in sequence], centre, times)
+def strike_track(sequence, centre, times, *, blade=strikes.BLADE):
+    """Attacker hilt and tip (N, 2, 3) in root coordinates of ``random_strikes`` at ``times``
+    for an attacker blade of ``blade`` metres: core/strikes' unblocked paths, with each
+    strike's far part (more than 60 cm ahead of the centre) pushed forward by its distance
+    factor."""
+    hilt, rot = strikes.sequence_path([(t, spec) for t, spec, _ in sequence], centre, times,
+                                      blade=blade)
     hilt = hilt.copy()
     for t, spec, far in sequence:
         span = (times >= t) & (times <= t + spec.total)
         ahead = np.maximum(hilt[span, 1] - centre[1] - 0.6, 0.0)
         hilt[span, 1] += (far - 1.0) * ahead
-    return np.stack([hilt, hilt + strikes.BLADE * rot[:, :, 1]], axis=1)
+    return np.stack([hilt, hilt + blade * rot[:, :, 1]], axis=1)
 
 
 def demo_strikes(*, rounds=2, stabs=2, gap=0.9, start=0.5):
@@ -256,7 +258,8 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=con
     centre = (take.joints[row, take.roles["centre"], :3, 3] - root[:3, 3]) @ root[:3, :3]
     steps = int(round(seconds * fps))
     times = np.arange(steps) / fps
-    local = strike_track(sequence, centre, times)
+    blade = float(np.linalg.norm(take.attacker[row, 1] - take.attacker[row, 0]))
+    local = strike_track(sequence, centre, times, blade=blade)
     attacker = local @ root[:3, :3].T + root[:3, 3]
     report({'INFO'}, f"robustness: {len(sequence)} strikes over {minutes:g} minutes ({steps} steps)")
     run = rollout(model, take, row, steps, attacker)
@@ -378,7 +381,7 @@ def format_summary(fig):
     return lines
 
 
-def write_report(fig, folder, *, name="evaluation"):
+def write_evaluation_report(fig, folder, *, name="evaluation"):
     """Write ``folder``/name.json and name_directions.png (polar block rates) atomically;
     returns the paths. ``fig`` is an ``evaluate`` or ``compare`` dict."""
     os.makedirs(folder, exist_ok=True)
@@ -406,7 +409,7 @@ def cli_evaluate(args):
 
     fig = evaluate(model, dataset, report=report)
     if args.report:
-        write_report(fig, args.report)
+        write_evaluation_report(fig, args.report)
     if args.json:
         print(json.dumps(fig))
     else:

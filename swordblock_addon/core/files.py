@@ -43,3 +43,9 @@ def write_bytes(path, data):
 def write_text(path, text):
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     write_bytes(path, text.encode("utf-8"))
+
+
+def save_figure(fig, path, *, format="png"):
+    """Save the matplotlib figure ``fig`` to ``path`` atomically (``format``: as savefig's)."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=format)

@@ -24,11 +24,6 @@ def _mean(values):
     return float(values.mean()) if values.size else None
 
 
-def _max(values):
-    values = np.asarray(values, dtype=np.float64)
-    return float(values.max()) if values.size else None
-
-
 def distances(pred, true):
     """(...,) Euclidean distances between points (..., 3)."""
     return np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(true, np.float64), axis=-1)
@@ -191,7 +186,7 @@ def polar_plot(rates, path, *, title="Block rate by strike direction", labels=No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .files import atomic_path
+    from .files import save_figure
 
     if not isinstance(rates, dict):
         rates = {labels or "block rate": rates}
@@ -212,8 +207,7 @@ def polar_plot(rates, path, *, title="Block rate by strike direction", labels=No
         ax.set_title(title)
         if n_sets > 1:
             ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.12), fontsize="small")
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png")
+        save_figure(fig, path)
     finally:
         plt.close(fig)
 
@@ -251,8 +245,7 @@ def one_step_errors(predictor, take):
     pred = predict(predictor, X, direction)
     out = output_errors(predictor.layout, pred, Y)
     hand = take.roles["hand"]
-    frame = orthonormal_frame(take.joints[rows[0], hand, :3, 0], take.joints[rows[0], hand, :3, 1])
-    offset = frame.T @ (take.sword[rows[0], 0] - take.joints[rows[0], hand, :3, 3])
+    offset = grip_offset(take.joints[rows[0]], take.sword[rows[0]], hand, rigid=True)
     length = float(np.linalg.norm(take.sword[rows[0], 1] - take.sword[rows[0], 0]))
     d = decode_output(predictor.layout, pred)
     hilt = d["sword_tip"] - length * d["sword_dir"] / np.maximum(
@@ -291,11 +284,16 @@ def error_figures(errors, prefix):
     return out
 
 
-def grip_offset(joints, sword, hand):
+def grip_offset(joints, sword, hand, *, rigid=False):
     """The sword hilt in the hand joint's local frame (3,), from one frame's world matrices
-    (J, 4, 4) and sword segment (2, 3)."""
+    (J, 4, 4) and sword segment (2, 3). ``rigid``: in the hand's orthonormal frame (from its
+    X and Y axes, scale removed), as a prediction's decoded axes give it; else in the full
+    matrix's (what ``sword_in_hand`` applies)."""
     m = np.asarray(joints, np.float64)[hand]
-    return (np.linalg.inv(m) @ np.append(np.asarray(sword, np.float64)[0], 1.0))[:3]
+    hilt = np.asarray(sword, np.float64)[0]
+    if rigid:
+        return orthonormal_frame(m[:3, 0], m[:3, 1]).T @ (hilt - m[:3, 3])
+    return (np.linalg.inv(m) @ np.append(hilt, 1.0))[:3]
 
 
 def sword_in_hand(joints, sword, hand, offset):

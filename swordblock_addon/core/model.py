@@ -21,9 +21,11 @@ def bundled_model_path():
 
 class Model:
     """A loaded model: ``layout`` (features.Layout), ``meta`` (dict of the metadata, with
-    ``training`` parsed), ``arch``, ``sets``, ``hidden``, ``path``; ``predict``."""
+    ``training`` parsed), ``arch``, ``sets``, ``hidden``, ``path``; ``predict``;
+    ``initializers()`` (the graph's weight arrays by name) and ``x_mean`` / ``x_std`` (the
+    training input statistics, float32 (in_dim,), for the controller's range check)."""
 
-    def __init__(self, path, session, layout, meta):
+    def __init__(self, path, session, layout, meta, initializers=None):
         self.path = path
         self._session = session
         self.layout = layout
@@ -31,6 +33,28 @@ class Model:
         self.arch = meta["arch"]
         self.sets = int(meta.get("sets", 1))
         self.hidden = int(meta.get("hidden", 0))
+        self._initializers = initializers
+
+    def initializers(self):
+        """{name: numpy array} of the graph's initializers (``x_mean``, ``x_std``, ``W0`` ..;
+        see core/onnx_export.py), read once when the file was loaded."""
+        if self._initializers is None:
+            self._initializers = _read_initializers(self.path)
+        return self._initializers
+
+    @property
+    def x_mean(self):
+        """Mean of the training inputs, float32 (in_dim,); None if the file has none."""
+        return self._statistic("x_mean")
+
+    @property
+    def x_std(self):
+        """Standard deviation of the training inputs, float32 (in_dim,); None if none."""
+        return self._statistic("x_std")
+
+    def _statistic(self, name):
+        value = self.initializers().get(name)
+        return None if value is None else np.asarray(value, np.float32).reshape(-1)
 
     @classmethod
     def load(cls, path, threads=1):
@@ -82,7 +106,7 @@ class Model:
             raise SwordBlockError(
                 f"model {name} has inputs {names_in} and outputs {names_out}; a SwordBlock model "
                 f"has inputs ['{INPUT}', '{DIRECTION}'] and output ['{OUTPUT}']")
-        return cls(path, session, layout, meta)
+        return cls(path, session, layout, meta, initializers=_arrays(proto))
 
     def predict(self, x, direction):
         """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,)."""
@@ -102,3 +126,17 @@ class Model:
         problem = self.layout.mismatch(layout, mine="the model", theirs="the character")
         if problem:
             raise SwordBlockError(f"model {os.path.basename(self.path)} does not fit: {problem}")
+
+
+def _arrays(proto):
+    from onnx import numpy_helper
+    return {t.name: numpy_helper.to_array(t) for t in proto.graph.initializer}
+
+
+def _read_initializers(path):
+    """The initializers of the ONNX file ``path`` (for a Model made without them)."""
+    import onnx
+    try:
+        return _arrays(onnx.load(os.fspath(path)))
+    except Exception as err:  # noqa: BLE001 (protobuf raises its own DecodeError)
+        raise SwordBlockError(f"model {path} cannot be read ({err})") from None

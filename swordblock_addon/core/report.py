@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from .files import atomic_path, write_text
+from .files import save_figure, write_text
 
 
 def report_paths(model_path):
@@ -57,8 +57,7 @@ def write_report(model_path, history, figures):
     ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    with atomic_path(paths["report_png"]) as tmp:
-        fig.savefig(tmp, format="png")
+    save_figure(fig, paths["report_png"])
     write_text(paths["report_json"], json.dumps({"figures": figures, "history": history},
                                                 indent=1, default=str))
     return paths

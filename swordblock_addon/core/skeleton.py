@@ -11,6 +11,8 @@ over leading axes (frames); bone axis is -2 of (..., B, 4, 4) arrays. Bones are 
 parents before children.
 """
 
+import math
+
 import numpy as np
 
 
@@ -55,6 +57,8 @@ def orthonormal_frame(x_axis, y_axis):
     """
     y = np.asarray(y_axis, dtype=np.float64)
     x = np.asarray(x_axis, dtype=np.float64)
+    if x.shape == y.shape == (3,):
+        return _orthonormal_frame_one(x.tolist(), y.tolist())
     y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
     x = x - _dot(x, y)[..., None] * y
     norm = np.sqrt(_dot(x, x))
@@ -73,6 +77,25 @@ def orthonormal_frame(x_axis, y_axis):
     out[..., 1, 2] = x2 * y0 - x0 * y2            # on small arrays)
     out[..., 2, 2] = x0 * y1 - x1 * y0
     return out
+
+
+def _orthonormal_frame_one(x, y):
+    """``orthonormal_frame`` of one pair of axes, the same arithmetic on floats (a live step
+    calls it once per frame; numpy's per-call cost dominates at this size)."""
+    y0, y1, y2 = y
+    n = max(math.sqrt(y0 * y0 + y1 * y1 + y2 * y2), 1e-12)
+    y0, y1, y2 = y0 / n, y1 / n, y2 / n
+    d = x[0] * y0 + x[1] * y1 + x[2] * y2
+    x0, x1, x2 = x[0] - d * y0, x[1] - d * y1, x[2] - d * y2
+    n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if n < 1e-8:
+        h = (1.0, 0.0, 0.0) if abs(y0) < 0.9 else (0.0, 0.0, 1.0)
+        d = h[0] * y0 + h[1] * y1 + h[2] * y2
+        x0, x1, x2 = h[0] - d * y0, h[1] - d * y1, h[2] - d * y2
+        n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    x0, x1, x2 = x0 / n, x1 / n, x2 / n
+    return np.array(((x0, y0, x1 * y2 - x2 * y1), (x1, y1, x2 * y0 - x0 * y2),
+                     (x2, y2, x0 * y1 - x1 * y0)))
 
 
 def _dot(u, v):
@@ -120,3 +143,110 @@ def continuous_quaternions(q, axis=0):
     flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
     q[1:] *= flips[..., None]
     return np.moveaxis(q, 0, axis)
+
+
+def quaternion_multiply(a, b):
+    """Hamilton products a * b (..., 4) of quaternions (w, x, y, z) (broadcast)."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+# Blender's Euler orders: (axis i, j, k) and parity (math_rotation.cc, rotOrders).
+EULER_AXES = {"XYZ": ((0, 1, 2), False), "XZY": ((0, 2, 1), True), "YXZ": ((1, 0, 2), True),
+              "YZX": ((1, 2, 0), False), "ZXY": ((2, 0, 1), False), "ZYX": ((2, 1, 0), True)}
+
+
+def euler_pair(m, order):
+    """Both Euler solutions ``(first, second)`` (..., 3) of rotation matrices (..., 3, 3) in
+    Blender's ``order`` ('XYZ' .. 'ZYX'), as Blender's mat3_normalized_to_eulO2."""
+    (i, j, k), parity = EULER_AXES[order]
+    m = np.asarray(m, dtype=np.float64)
+
+    def at(col, row):           # Blender's mat[col][row]
+        return m[..., row, col]
+
+    cy = np.hypot(at(i, i), at(i, j))
+    ok = cy > 16 * np.finfo(np.float32).eps
+    e1 = np.empty(m.shape[:-2] + (3,))
+    e2 = np.empty_like(e1)
+    e1[..., i] = np.where(ok, np.arctan2(at(j, k), at(k, k)), np.arctan2(-at(k, j), at(j, j)))
+    e1[..., j] = np.arctan2(-at(i, k), cy)
+    e1[..., k] = np.where(ok, np.arctan2(at(i, j), at(i, i)), 0.0)
+    e2[..., i] = np.where(ok, np.arctan2(-at(j, k), -at(k, k)), e1[..., i])
+    e2[..., j] = np.where(ok, np.arctan2(-at(i, k), -cy), e1[..., j])
+    e2[..., k] = np.where(ok, np.arctan2(-at(i, j), -at(i, i)), e1[..., k])
+    if parity:
+        e1, e2 = -e1, -e2
+    return e1, e2
+
+
+def matrix_to_euler(rot, order, compat=None):
+    """Euler angles (N, ..., 3) in ``order`` of rotations (N, ..., 3, 3) along time axis 0,
+    continuous as mathutils' ``to_euler(order, previous)``: each frame the solution (of the
+    two, each angle shifted by whole turns) nearest the previous frame's. The first frame is
+    nearest ``compat`` (..., 3) when given, else the solution of smaller angles (as
+    ``to_euler(order)``)."""
+    e1, e2 = euler_pair(rot, order)
+    two_pi = 2 * np.pi
+
+    def near(e, ref):
+        return e + two_pi * np.round((ref - e) / two_pi)
+
+    def pick(a, b, ref):
+        closer = np.sum(np.abs(a - ref), -1, keepdims=True) <= np.sum(np.abs(b - ref), -1,
+                                                                      keepdims=True)
+        return np.where(closer, a, b)
+
+    if compat is None:
+        first = pick(e1[0], e2[0], 0.0)
+    else:
+        ref = np.broadcast_to(np.asarray(compat, dtype=np.float64), e1[0].shape)
+        first = pick(near(e1[0], ref), near(e2[0], ref), ref)
+    if e1.ndim == 2:        # one rotation over time (a bone, an object): the loop on floats
+        prev = first.tolist()
+        out = [prev]
+        for a0, b0 in zip(e1[1:].tolist(), e2[1:].tolist()):
+            a = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, a0)]
+            b = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, b0)]
+            da = sum(abs(x - p) for x, p in zip(a, prev))
+            db = sum(abs(x - p) for x, p in zip(b, prev))
+            prev = a if da <= db else b
+            out.append(prev)
+        return np.array(out).reshape(e1.shape)
+    out = np.empty_like(e1)
+    out[0] = first
+    for t in range(1, len(out)):
+        out[t] = pick(near(e1[t], out[t - 1]), near(e2[t], out[t - 1]), out[t - 1])
+    return out
+
+
+ROTATION_PROPERTY = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle",
+                     **{order: "rotation_euler" for order in EULER_AXES}}
+
+
+def rotation_channels(rot, mode, compat=None):
+    """``(property, values (N, ..., k))``: the F-curve channels keying rotations
+    (N, ..., 3, 3) over time (axis 0) in Blender rotation ``mode``: QUATERNION (w, x, y, z,
+    on one hemisphere), AXIS_ANGLE (angle, x, y, z) or an Euler order (continuous, see
+    ``matrix_to_euler``). ``compat``: channel values the first frame keeps near (the
+    quaternion's hemisphere, the Euler angles' turns)."""
+    if mode not in ROTATION_PROPERTY:
+        raise ValueError(f"unknown rotation mode {mode!r}")
+    if mode == 'QUATERNION' or mode == 'AXIS_ANGLE':
+        q = matrix_to_quaternion(rot)
+        if mode == 'QUATERNION' and compat is not None:
+            flip = np.sum(q[0] * np.asarray(compat, dtype=np.float64), -1, keepdims=True) < 0
+            q[0] = np.where(flip, -q[0], q[0])
+        q = continuous_quaternions(q)
+        if mode == 'QUATERNION':
+            return "rotation_quaternion", q
+        q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
+        s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+        axis = np.where(s > 1e-12, q[..., 1:] / np.maximum(s, 1e-12), [0.0, 1.0, 0.0])
+        angle = 2 * np.arctan2(s[..., 0], q[..., 0])
+        return "rotation_axis_angle", np.concatenate([angle[..., None], axis], axis=-1)
+    return "rotation_euler", matrix_to_euler(rot, mode, compat)

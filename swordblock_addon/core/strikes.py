@@ -19,8 +19,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .errors import SwordBlockError
-from .skeleton import (continuous_quaternions, matrix_to_quaternion, orthonormal_frame,
-                       quaternion_to_matrix)
+from .skeleton import (euler_pair, matrix_to_quaternion, orthonormal_frame,
+                       quaternion_multiply, quaternion_to_matrix)
+from .skeleton import rotation_channels as skeleton_rotation_channels
 
 BLADE = 0.9               # default blade length, metres
 CONTACT_FRACTION = 0.6    # a blocked swing meets the blade at this fraction of its time
@@ -307,11 +308,6 @@ def _quaternion_exp(v):
     return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
 
 
-def _quaternion_mul(a, b):
-    w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
-    return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
-
-
 def unwound(segments, *, full_turn=False):
     """``segments`` of one strike turned so that its rotations add up to no full turn (or to
     one, ``full_turn``): a strike's shortest-way turns (wind-up, swing, recovery) can add up
@@ -321,7 +317,7 @@ def unwound(segments, *, full_turn=False):
     q0 = matrix_to_quaternion(segments[0].r0)
     q = q0
     for seg in segments:
-        q = _quaternion_mul(q, _quaternion_exp(seg.rotation_vector()))
+        q = quaternion_multiply(q, _quaternion_exp(seg.rotation_vector()))
     q_end = matrix_to_quaternion(segments[-1].r1)
     if np.dot(q_end, q0) < 0:          # the end nearest the start, the short way between
         q_end = -q_end
@@ -438,32 +434,9 @@ def pose_problem(hilt, rot, root, centre, *, blade=BLADE):
 
 # ------------------------------------------------------------------ sparse keys
 
-_EULER_AXES = {"XYZ": ((0, 1, 2), False), "XZY": ((0, 2, 1), True),
-               "YXZ": ((1, 0, 2), True), "YZX": ((1, 2, 0), False),
-               "ZXY": ((2, 0, 1), False), "ZYX": ((2, 1, 0), True)}
-
-
 def _check_mode(mode):
     if mode != "QUATERNION" and mode not in EULER_ORDERS:
         raise SwordBlockError(f"rotation mode must be QUATERNION or an Euler order, not {mode}")
-
-
-def _euler_pair(m, order):
-    """Both Euler solutions (N, 3) of rotations m (N, 3, 3) (Blender's mat3_to_eulO2)."""
-    (i, j, k), parity = _EULER_AXES[order]
-    cy = np.hypot(m[:, i, i], m[:, j, i])
-    e1, e2 = np.empty((len(m), 3)), np.empty((len(m), 3))
-    e1[:, i] = np.arctan2(m[:, k, j], m[:, k, k])
-    e1[:, j] = np.arctan2(-m[:, k, i], cy)
-    e1[:, k] = np.arctan2(m[:, j, i], m[:, i, i])
-    e2[:, i] = np.arctan2(-m[:, k, j], -m[:, k, k])
-    e2[:, j] = np.arctan2(-m[:, k, i], -cy)
-    e2[:, k] = np.arctan2(-m[:, j, i], -m[:, i, i])
-    lock = cy < 1e-6
-    e1[lock, i] = np.arctan2(-m[lock, j, k], m[lock, j, j])
-    e1[lock, k] = 0.0
-    e2[lock] = e1[lock]
-    return (-e1, -e2) if parity else (e1, e2)
 
 
 def _wrap_near(e, ref):
@@ -473,7 +446,7 @@ def _wrap_near(e, ref):
 
 def _nearest_euler(m, order, ref):
     """Euler angles of rotations m (N, 3, 3) nearest to ``ref`` (N, 3), turns included."""
-    a, b = (_wrap_near(e, ref) for e in _euler_pair(m, order))
+    a, b = (_wrap_near(e, ref) for e in euler_pair(m, order))
     pick = np.abs(a - ref).sum(-1) <= np.abs(b - ref).sum(-1)
     return np.where(pick[:, None], a, b)
 
@@ -482,38 +455,10 @@ def rotation_channels(rot, mode, compat=None):
     """Continuous F-curve channels of rotations (N, 3, 3) for ``mode``: quaternions (N, 4)
     (w, x, y, z) on one hemisphere for 'QUATERNION', else Euler angles (N, 3) of that order
     ('XYZ', ...), each sample nearest its predecessor (as ``to_euler(order, compat)``). The
-    first sample is nearest ``compat`` (channel values) when given."""
+    first sample is nearest ``compat`` (channel values) when given
+    (``skeleton.rotation_channels``)."""
     _check_mode(mode)
-    rot = np.asarray(rot, dtype=np.float64)
-    if mode == "QUATERNION":
-        q = matrix_to_quaternion(rot)
-        if compat is not None and np.dot(q[0], compat) < 0:
-            q[0] = -q[0]
-        return continuous_quaternions(q)
-    pair = np.stack(_euler_pair(rot, mode), axis=1)                  # (N, 2, 3)
-    turn = 2.0 * math.pi
-
-    def gap(u, v):
-        d = u - v
-        return np.abs(d - turn * np.round(d / turn)).sum(-1)
-
-    ref = pair[0, 0] if compat is None else np.asarray(compat, dtype=np.float64)
-    branch = np.empty(len(rot), dtype=int)
-    branch[0] = int(gap(pair[0, 1], ref) < gap(pair[0, 0], ref))
-    # the solution nearest the one before, for either solution before (ties: the first)
-    nxt = (gap(pair[1:, None, 1], pair[:-1]) < gap(pair[1:, None, 0], pair[:-1])).astype(int)
-    changes = np.nonzero((nxt[:, 0] != 0) | (nxt[:, 1] != 1))[0] + 1
-    now, since = branch[0], 1
-    for n in changes:                                     # follow the branch where it turns
-        branch[since:n] = now
-        now, since = nxt[n - 1, now], n + 1
-        branch[n] = now
-    branch[since:] = now
-    raw = pair[np.arange(len(rot)), branch]
-    step = np.diff(raw, axis=0)
-    step -= turn * np.round(step / turn)                  # each angle nearest the one before
-    first = ref + (raw[0] - ref - turn * np.round((raw[0] - ref) / turn))
-    return first + np.concatenate([np.zeros((1, 3)), np.cumsum(step, axis=0)])
+    return skeleton_rotation_channels(np.asarray(rot, dtype=np.float64), mode, compat)[1]
 
 
 def _euler_apply(angles, mode, m):

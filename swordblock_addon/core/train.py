@@ -307,7 +307,8 @@ class Trainer:
     def _self_rollouts(self):
         """(Xn, Yn, seg, coef) of this epoch's self-rollouts, or None: the runtime controller
         driven by the current weights from random training rows with the recorded attacker,
-        each input it builds paired with the recorded next frame as the target."""
+        each input it builds paired with the recorded next frame as the target, expressed in
+        the controller's root frame (fixed at the rollout's start, see core/controller)."""
         cfg = self.config
         if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
             return None
@@ -322,19 +323,24 @@ class Trainer:
             t, row = int(self.ex_take[i]), int(self.ex_row[i])
             take = self.takes[t]
             ctrl = Controller.from_take(predictor, take, row)
+            taken = 0
             for k in range(steps):
                 predictor.x = None
                 res = ctrl.step(take.attacker[row + k, 0], take.attacker[row + k, 1])
                 if predictor.x is None or res.held:
                     break
                 xs.append(predictor.x)
-                ys.append(i + k)
+                taken += 1
+            if taken:
+                ys.append(targets_in_root(self.layout, take, ctrl.root,
+                                          np.arange(row, row + taken)))
         if not xs:
             return None
         X = np.array([x for x, _ in xs], np.float32)
         d = np.array([d for _, d in xs], np.float32)
+        Y = np.concatenate(ys)
         seg, coef = self.net.blend_of(d)
-        return self.net.normalise(X, d), self.Yn[np.array(ys)], seg, coef
+        return (self.net.normalise(X, d), (Y - self.net.y_mean) / self.net.y_std, seg, coef)
 
     def run(self):
         """Train to the end (or a cancel); return the final record."""
@@ -466,6 +472,31 @@ class Trainer:
         self.rng.bit_generator.state = progress["rng"]
         if self.epoch >= self.config.epochs or self.bad_epochs >= self.config.patience:
             self.done = True
+
+
+def targets_in_root(layout, take, root, rows):
+    """Output vectors (N, Dout) float32 of rows t of ``take`` (frame t+1, as features'
+    outputs) expressed in one fixed root frame ``root`` (4, 4) instead of each row's root(t):
+    the targets of a controller that keeps its root frame. Equals ``take_features``' Y where
+    ``root`` is root(t)."""
+    from .features import to_root, to_root_dirs
+
+    rows = np.asarray(rows)
+    joints = np.asarray(take.joints, np.float64)
+    sword = np.asarray(take.sword, np.float64)
+    pos = to_root(root, joints[rows + 1, :, :3, 3])
+    axes = np.swapaxes(joints[rows + 1, :, :3, :2], -1, -2).reshape(len(rows), -1, 3)
+    dirs = to_root_dirs(root, np.concatenate(
+        [axes, (sword[rows + 1, 1] - sword[rows + 1, 0])[:, None],
+         np.asarray(take.sword_normal, np.float64)[rows + 1][:, None]], axis=1))
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=-1, keepdims=True), 1e-12)
+    parts = {"joint_pos": pos, "joint_vel": pos - to_root(root, joints[rows, :, :3, 3]),
+             "joint_rot": dirs[:, :-2], "sword_tip": to_root(root, sword[rows + 1, 1:])[:, 0],
+             "sword_dir": dirs[:, -2], "sword_normal": dirs[:, -1]}
+    out = np.empty((len(rows), layout.out_dim), np.float32)
+    for name, a, b in layout.outputs:
+        out[:, a:b] = parts[name].reshape(len(rows), b - a)
+    return out
 
 
 class _Recorder:
