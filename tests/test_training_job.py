@@ -3,6 +3,7 @@
 import glob
 import os
 import time
+import warnings
 
 import pytest
 
@@ -89,7 +90,9 @@ def test_model_path_needs_a_saved_blend(scene, dataset_file, tmp_path):
     paths.dataset_path = str(dataset_file)
     assert not bpy.data.filepath
     for text in ("", "//model.onnx"):          # empty: the default, beside the .blend
-        paths.model_path = text
+        with warnings.catch_warnings():         # Blender warns of "//" in an unsaved file
+            warnings.simplefilter("ignore")
+            paths.model_path = text
         with pytest.raises(SwordBlockError, match="Save the .blend first or choose a model path"):
             training.job_from_settings(scene)
         with pytest.raises(RuntimeError, match="Save the .blend first"):

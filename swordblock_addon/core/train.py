@@ -11,16 +11,21 @@ lr 2e-3: 0.049 (batch 512 was faster per epoch but no better per second).
 
 Self-rollouts (against exposure bias): trained on recorded frames only, the network never
 sees its own slightly wrong poses, and its autoregressive rollouts left the data within a
-second or two (one-step joint error 0.2 cm, rollout 30-70 cm, almost no blocks). From the
-second epoch on, each epoch first drives the runtime controller (core/controller, the
-same code the add-on runs) with the current weights from ``rollouts`` random training rows
-for ``rollout_steps`` frames against the recorded attacker sword, and adds every input it
-built, paired with the recorded next frame as the target, to that epoch's examples
-(DAgger-style, the recording as the expert): the network learns to pull its own drift back
-to the data. The targets are training rows only; validation stays on recorded frames. One
-epoch's rollouts cost about 6,000 controller steps (about 5 s here). Chosen by closed-loop
-figures (figures in the STABILITY note of the report to the lead), not one-step loss,
-which self-rollouts raise a little.
+second or two. From epoch ``rollout_from`` on, each epoch first drives the runtime
+controller (core/controller, the code the add-on runs) with the current weights from
+``rollouts`` random training rows for ``rollout_steps`` frames against the recorded attacker
+sword, and adds every input it built, paired with the recorded next frame as the target, to
+that epoch's examples (DAgger-style, the recording as the expert): the network learns to
+pull its own drift back to the data. The targets are expressed in the controller's root
+frame, which stays where the drive started (``targets_in_root``), not in each row's root(t):
+the recorded hips turn the root(t) by up to 6 degrees, and a perfect predictor replayed
+through the controller with root(t) targets misses 16% of the recorded strikes. Targets come
+from training rows only; validation stays one-step on recorded frames. An epoch's rollouts
+cost about 6,000 controller steps (a few seconds). Bundled configuration (15-minute session,
+H 256, K 8, 30 epochs), without -> with self-rollouts: rollout joint error 74 -> 1.1 cm,
+jitter 336 -> 3.9 times the mocap's, demo test cuts blocked 0 -> 100% (the one-step loss
+rises a little, which is why closed-loop figures, not it, chose them). Dropout 0.2 instead
+of 0.05 did not help in closed loop either.
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
