@@ -94,14 +94,14 @@ def test_evaluate_operator_shows_the_summary(demo_dir, scene):
     assert panel.bl_parent_id == "SWORDBLOCK_PT_main" and panel.bl_category == "SwordBlock"
     props = scene.swordblock_evaluate
     assert not bpy.ops.swordblock.evaluate.poll()
-    props.model_path = str(demo_dir / "model.onnx")
-    props.dataset_path = str(demo_dir / "dataset.npz")
+    scene.swordblock.model_path = str(demo_dir / "model.onnx")
+    scene.swordblock.dataset_path = str(demo_dir / "dataset.npz")
     assert bpy.ops.swordblock.evaluate() == {'FINISHED'}
     report = json.loads((demo_dir / "evaluation.json").read_text())
     expected = report["comparison"]["figures"]["direction"]["block_rate"]
     assert props.block_rate == pytest.approx(-1.0 if expected is None else expected, abs=1e-6)
     assert "block rate" in props.summary and "rollout joint position" in props.summary
-    props.model_path = str(demo_dir / "missing.onnx")
+    scene.swordblock.model_path = str(demo_dir / "missing.onnx")
     with pytest.raises(RuntimeError, match="does not exist"):
         bpy.ops.swordblock.evaluate()
     assert "block rate" in props.summary                  # the last good result stays

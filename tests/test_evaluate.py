@@ -241,8 +241,8 @@ def test_compare_side_by_side(tmp_path):
 
 
 def test_evaluate_section_uses_the_shared_paths_and_shows_the_block_rate(scene):
-    """blender/evaluate (real bpy): the paths are scene.swordblock's (the old names are
-    aliases), and the panel shows the block rate as its headline."""
+    """blender/evaluate (real bpy): the paths are scene.swordblock's, and the panel shows
+    the block rate as its headline."""
     from types import SimpleNamespace
 
     import bpy
@@ -253,11 +253,8 @@ def test_evaluate_section_uses_the_shared_paths_and_shows_the_block_rate(scene):
     assert not bpy.ops.swordblock.evaluate.poll()
     scene.swordblock.model_path = "/tmp/m.onnx"
     scene.swordblock.dataset_path = "/tmp/d.npz"
-    assert (props.model_path, props.dataset_path) == ("/tmp/m.onnx", "/tmp/d.npz")
     assert bpy.ops.swordblock.evaluate.poll()
-    props.dataset_path = "/tmp/e.npz"                        # an alias writes through
-    assert scene.swordblock.dataset_path == "/tmp/e.npz"
-    assert bl_evaluate._params(scene) == ("/tmp/m.onnx", "/tmp/e.npz")
+    assert bl_evaluate._params(scene) == ("/tmp/m.onnx", "/tmp/d.npz")
 
     calls = []
 

@@ -30,7 +30,7 @@ from ..core import features, metrics
 from ..core import session as core_session
 from ..core.dataset import Dataset
 from ..core.errors import SwordBlockError
-from ..core.files import atomic_path, write_text
+from ..core.files import save_figure, write_text
 from .blendfile import save_blend
 from ..core.model import Model
 from ..core.train import Trainer, TrainConfig
@@ -170,8 +170,7 @@ def contact_sheet(images, titles, path, *, columns=5):
         fig.suptitle("SwordBlock demo: the moments of contact (blue: the character's sword, "
                      "red: the attacker's)", fontsize=10)
         fig.tight_layout()
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png")
+        save_figure(fig, path)
     finally:
         plt.close(fig)
 
@@ -265,7 +264,8 @@ def run_demo(out, settings, *, seed=0):
     sequence = core_evaluate.demo_strikes()
     guard = take.slice(0, GUARD_ROWS)
     root, _end = build_demo_scene(scene, guard, models["direction"], sequence)
-    scene.swordblock_preview.model_path = os.path.join(out, "model.onnx")
+    scene.swordblock.model_path = os.path.join(out, "model.onnx")
+    scene.swordblock.dataset_path = os.path.join(out, "dataset.npz")
     rates, moments = bake_block_rate(scene, sequence)
     _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
     core_rates = core_evaluate.sequence_block_rate(models["direction"], take, sequence)

@@ -9,25 +9,10 @@ from ..core.errors import SwordBlockError
 from .panel import Section
 
 
-def _alias(name):
-    """get/set of ``scene.swordblock.<name>``, for the old names below."""
-    def get(self):
-        return getattr(self.id_data.swordblock, name)
-
-    def set(self, value):
-        setattr(self.id_data.swordblock, name, value)
-    return {"get": get, "set": set}
-
-
 class SWORDBLOCK_PG_evaluate(bpy.types.PropertyGroup):
     """The last result of the Evaluate section (``scene.swordblock_evaluate``). Its inputs
-    are ``scene.swordblock.model_path`` and ``dataset_path``, shared with Training;
-    ``model_path`` and ``dataset_path`` here are aliases of them, kept for scripts."""
+    are ``scene.swordblock.model_path`` and ``dataset_path``, shared with Training."""
 
-    model_path: StringProperty(name="Model", subtype='FILE_PATH', **_alias("model_path"),
-                               description="Alias of scene.swordblock.model_path")
-    dataset_path: StringProperty(name="Dataset", subtype='FILE_PATH', **_alias("dataset_path"),
-                                 description="Alias of scene.swordblock.dataset_path")
     block_rate: FloatProperty(name="Block rate", default=-1.0, subtype='FACTOR',
                               description="Block rate of the last evaluation (-1: none yet)")
     summary: StringProperty(name="Summary", description="The last evaluation, one line per figure")
