@@ -273,7 +273,7 @@ def test_bake_operator_end_to_end(scene, tmp_path):
     from swordblock_addon.blender.bake import bench_model
     ob, _ = make_scene(scene)
     bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
-    scene.swordblock_preview.model_path = str(tmp_path / "m.onnx")
+    scene.swordblock.model_path = str(tmp_path / "m.onnx")
     assert bpy.ops.swordblock.bake(frame_start=1, frame_end=12) == {'FINISHED'}
     action = ob.animation_data.action
     assert action.name == "Bench_SwordBlock" and action.users >= 1

@@ -259,7 +259,7 @@ def test_preview_operators_say_what_is_missing(scene, tmp_path):
     if not os.path.isfile(bundled_model_path()):
         assert not bpy.ops.swordblock.preview_playback.poll()
     bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
-    scene.swordblock_preview.model_path = str(tmp_path / "m.onnx")
+    scene.swordblock.model_path = str(tmp_path / "m.onnx")
     assert bpy.ops.swordblock.preview_playback.poll()
     assert bpy.ops.swordblock.preview_interactive.poll()
     from swordblock_addon.blender.preview import playback_drive

@@ -6,9 +6,6 @@ import bpy
 import numpy as np
 from bpy_extras import anim_utils
 
-CLASSES = ()
-
-
 def add_slot(action, obj):
     """A new slot of ``action`` for object ``obj`` and its channel bag: ``(slot, bag)``."""
     slot = action.slots.new(id_type='OBJECT', name=obj.name)

@@ -92,6 +92,7 @@ class SWORDBLOCK_OT_export_dataset(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         self.report({'INFO'}, f"Wrote {len(ds)} examples from {len(ds.takes)} take(s) to "
                               f"{bpy.path.basename(self.filepath)}")
+        context.scene.swordblock.dataset_path = self.filepath
         return {'FINISHED'}
 
 

@@ -29,7 +29,6 @@ import os
 import bpy
 import numpy as np
 from bpy.app.handlers import persistent
-from bpy.props import StringProperty
 from mathutils import Matrix
 
 from ..core import console, features
@@ -347,7 +346,7 @@ def live_model(model, blend="cached"):
 
 def scene_model_path(scene):
     """The model file the Preview section names (absolute), or the bundled model."""
-    path = scene.swordblock_preview.model_path
+    path = scene.swordblock.model_path
     if path:
         return bpy.path.abspath(path)
     bundled = bundled_model_path()
@@ -469,14 +468,6 @@ def _on_load_pre(*_args):
 
 # ---------------------------------------------------------------------- UI
 
-class SWORDBLOCK_PG_preview(bpy.types.PropertyGroup):
-    """Preview settings of a scene."""
-
-    model_path: StringProperty(
-        name="Model", subtype='FILE_PATH',
-        description="SwordBlock model file (.onnx); empty uses the bundled model")
-
-
 class SWORDBLOCK_OT_use_bundled_model(bpy.types.Operator):
     """Use the model that ships with SwordBlock"""
 
@@ -492,7 +483,7 @@ class SWORDBLOCK_OT_use_bundled_model(bpy.types.Operator):
         return True
 
     def execute(self, context):
-        context.scene.swordblock_preview.model_path = bundled_model_path()
+        context.scene.swordblock.model_path = bundled_model_path()
         return {'FINISHED'}
 
 
@@ -503,7 +494,7 @@ def _can_preview(cls, context):
     if s.armature is None or s.attacker.object is None:
         cls.poll_message_set("Set the character and the attacker sword in Roles")
         return False
-    if not context.scene.swordblock_preview.model_path and not os.path.isfile(
+    if not context.scene.swordblock.model_path and not os.path.isfile(
             bundled_model_path()):
         cls.poll_message_set("Choose a model")
         return False
@@ -604,7 +595,7 @@ class SWORDBLOCK_PT_preview(Section, bpy.types.Panel):
         layout = self.layout
         scene = context.scene
         row = layout.row(align=True)
-        row.prop(scene.swordblock_preview, "model_path", text="Model")
+        row.prop(scene.swordblock, "model_path", text="Model")
         if os.path.isfile(bundled_model_path()):
             row.operator(SWORDBLOCK_OT_use_bundled_model.bl_idname, text="", icon='PACKAGE')
         drive = playback_drive(scene)
@@ -618,12 +609,11 @@ class SWORDBLOCK_PT_preview(Section, bpy.types.Panel):
         layout.operator("swordblock.bake", icon='ACTION')
 
 
-CLASSES = (SWORDBLOCK_PG_preview, SWORDBLOCK_OT_use_bundled_model, SWORDBLOCK_OT_preview_playback,
+CLASSES = (SWORDBLOCK_OT_use_bundled_model, SWORDBLOCK_OT_preview_playback,
            SWORDBLOCK_OT_preview_interactive, SWORDBLOCK_PT_preview)
 
 
 def register():
-    bpy.types.Scene.swordblock_preview = bpy.props.PointerProperty(type=SWORDBLOCK_PG_preview)
     bpy.app.handlers.frame_change_pre.append(_on_frame_change)
     bpy.app.handlers.load_pre.append(_on_load_pre)
     bpy.app.handlers.save_pre.append(_on_save_pre)
@@ -639,4 +629,3 @@ def unregister():
                            (bpy.app.handlers.save_post, _on_save_post)):
         if func in handlers:
             handlers.remove(func)
-    del bpy.types.Scene.swordblock_preview

@@ -58,8 +58,8 @@ class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
         description="Dataset file (.npz): Export Dataset writes it, Training and Evaluate read it")
     model_path: StringProperty(
         name="Model", subtype='FILE_PATH',
-        description="Model file (.onnx): Training writes it (empty: model.onnx beside the "
-                    ".blend), Evaluate and Preview read it")
+        description="Model file (.onnx). Training writes it (empty: model.onnx beside the "
+                    ".blend); Evaluate reads it; Preview reads it (empty: the bundled model)")
 
 
 CLASSES = (SWORDBLOCK_PG_joint, SWORDBLOCK_PG_sword, SWORDBLOCK_PG_settings)
