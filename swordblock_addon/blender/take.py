@@ -19,10 +19,15 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..core.errors import SwordBlockError
-from ..core.skeleton import forward_kinematics, quaternion_multiply, quaternion_to_matrix
-from ..core.take import MIN_FRAMES, Take
 from ..core import console
+from ..core.errors import SwordBlockError
+from ..core.skeleton import (
+    forward_kinematics,
+    normalized,
+    quaternion_multiply,
+    quaternion_to_matrix,
+)
+from ..core.take import MIN_FRAMES, Take
 from .animation import assigned_channelbag
 
 CLASSES = ()
@@ -390,8 +395,8 @@ class _Sword:
         """(S, 2, 3) hilt/tip and (S, 3) unit flat normal (local X) from its (S, 4, 4) world
         matrices: hilt at the origin (bone head), tip ``length`` along local +Y."""
         hilt = world[:, :3, 3]
-        tip = hilt + self.length * _unit(world[:, :3, 1])
-        return np.stack([hilt, tip], axis=1), _unit(world[:, :3, 0])
+        tip = hilt + self.length * normalized(world[:, :3, 1])
+        return np.stack([hilt, tip], axis=1), normalized(world[:, :3, 0])
 
 
     def current(self):
@@ -401,10 +406,6 @@ class _Sword:
             world = world @ np.array(self.obj.pose.bones[self.bone].matrix, dtype=np.float64)
         segment, normal = self.segment(world[None])
         return segment[0], normal[0]
-
-
-def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 def sword_reader(scene, params, what):

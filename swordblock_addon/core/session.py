@@ -23,9 +23,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import SwordBlockError
-from .skeleton import orthonormal_frame, rest_offsets
-from .strikes import (BLADE, CONTACT_FRACTION, Segment, block_point, cut_axes, evaluate,
-                      idle_pose, random_spec, strike_segments)
+from .skeleton import normalized, orthonormal_frame, rest_offsets
+from .strikes import (
+    BLADE,
+    CONTACT_FRACTION,
+    Segment,
+    block_point,
+    cut_axes,
+    evaluate,
+    idle_pose,
+    random_spec,
+    strike_segments,
+)
 from .take import MIN_FRAMES, Take
 
 # ------------------------------------------------------------------ the rig
@@ -101,10 +110,6 @@ def role_indices():
 
 # ------------------------------------------------------------------ small maths
 
-def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
 def _rot(axis, angle):
     """(N, 3, 3) rotations by ``angle`` (N,) about a coordinate axis 0, 1 or 2."""
     c, s = np.cos(angle), np.sin(angle)
@@ -137,11 +142,11 @@ def _two_bone(root, target, l1, l2, pole, soft=0.92):
     knee = soft * top
     d = np.where(dist > knee, knee + (top - knee) * np.tanh((dist - knee) / (top - knee)), dist)
     d = np.maximum(d, abs(l1 - l2) + 1e-3)
-    b = _unit(pole - np.sum(pole * n, axis=-1, keepdims=True) * n)
+    b = normalized(pole - np.sum(pole * n, axis=-1, keepdims=True) * n)
     cos_a = np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0)
     mid = root + l1 * (cos_a * n + np.sqrt(1 - cos_a * cos_a) * b)
-    end = mid + l2 * _unit(root + d * n - mid)
-    return mid, end, _unit(np.cross(b, n))
+    end = mid + l2 * normalized(root + d * n - mid)
+    return mid, end, normalized(np.cross(b, n))
 
 
 def _to_world(p):
@@ -196,8 +201,8 @@ class _Block:
 
 def _sword_rotation(blade, edge):
     """Sword rotation (columns X = flat normal, Y = blade, Z) with the edge (-Z) along ``edge``."""
-    y = _unit(blade)
-    z = -_unit(edge - np.dot(edge, y) * y)
+    y = normalized(blade)
+    z = -normalized(edge - np.dot(edge, y) * y)
     return np.stack([np.cross(y, z), y, z], axis=-1)
 
 
@@ -211,12 +216,12 @@ def _plan_block(spec, rng):
     side, the hilt as near to the comfortable hand position as the blade allows."""
     point = block_point(spec.theta, spec.height, _CENTRE, spec.kind) + rng.normal(0, 0.02, 3)
     if spec.kind == "stab":
-        blade = _unit(_STAB_BLADE + rng.normal(0, 0.08, 3))
+        blade = normalized(_STAB_BLADE + rng.normal(0, 0.08, 3))
         edge = np.array([0.0, 1.0, 0.0])
         spine = np.array([0.0, -0.03, 0.0, 0.0])
     else:
         u, t = cut_axes(spec.theta)
-        blade = _unit(t + np.array([0.0, 0.25, 0.0]) + rng.normal(0, 0.08, 3))
+        blade = normalized(t + np.array([0.0, 0.25, 0.0]) + rng.normal(0, 0.08, 3))
         edge = u
         up, down = max(math.sin(spec.theta), 0.0), max(-math.sin(spec.theta), 0.0)
         c = math.cos(spec.theta)
@@ -380,7 +385,7 @@ def generate_session(minutes, seed, fps=30.0):
     for p in plan:
         row = p["contact"]
         h, tip = _to_root(sword[row])
-        point = h + p["block"].meet * _unit(tip - h)
+        point = h + p["block"].meet * normalized(tip - h)
         s, _ = strike_segments(p["spec"], p["start"], _CENTRE, point=point)
         att.extend(s)
         spec = p["spec"]

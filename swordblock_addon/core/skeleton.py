@@ -49,6 +49,12 @@ def local_basis(rest, parents, pose):
     return basis
 
 
+def normalized(v):
+    """Unit vectors along the last axis (zero vectors stay zero)."""
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
 def orthonormal_frame(x_axis, y_axis):
     """(..., 3, 3) rotation whose columns are X, Y, Z from two rough axes.
 

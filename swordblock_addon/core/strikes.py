@@ -19,8 +19,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .errors import SwordBlockError
-from .skeleton import (euler_pair, matrix_to_quaternion, orthonormal_frame,
-                       quaternion_multiply, quaternion_to_matrix)
+from .skeleton import (
+    euler_pair,
+    matrix_to_quaternion,
+    normalized,
+    orthonormal_frame,
+    quaternion_multiply,
+    quaternion_to_matrix,
+)
 from .skeleton import rotation_channels as skeleton_rotation_channels
 
 BLADE = 0.9               # default blade length, metres
@@ -37,11 +43,6 @@ def minimum_jerk(s):
     """The minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 of s clipped to [0, 1]."""
     s = np.clip(s, 0.0, 1.0)
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-
-
-def _unit(v):
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 def rotation_log(r):
@@ -193,7 +194,7 @@ def windup_pose(spec, centre):
     centre = np.asarray(centre, dtype=np.float64)
     if spec.kind == "stab":
         hilt = centre + np.array([-0.08, 1.75, spec.height - 0.1])
-        blade = _unit(centre + np.array([0.0, 0.0, spec.height]) - hilt)
+        blade = normalized(centre + np.array([0.0, 0.0, spec.height]) - hilt)
         return hilt, orthonormal_frame(np.array([1.0, 0.0, 0.0]), blade)
     u, _ = cut_axes(spec.theta)
     hilt = centre + np.array([0.0, 1.5, spec.height]) + 0.3 * u
@@ -207,7 +208,7 @@ def contact_pose(spec, point, centre, blade=BLADE, reach=None):
     if spec.kind == "stab":
         w_hilt, _ = windup_pose(spec, centre)
         target = np.asarray(centre, dtype=np.float64) + np.array([0.0, 0.0, spec.height])
-        a = _unit(target - w_hilt)
+        a = normalized(target - w_hilt)
         rot = orthonormal_frame(np.array([1.0, 0.0, 0.0]), a)
     else:
         rot = cut_blade(spec.theta, spec.phi_c)

@@ -15,9 +15,17 @@ import numpy as np
 
 from .errors import SwordBlockError
 from .features import root_frames
-from .skeleton import orthonormal_frame
-from .strikes import (BLADE, CONTACT_FRACTION, Segment, evaluate, idle_pose, minimum_jerk,
-                      rotation_exp, rotation_log)
+from .skeleton import normalized, orthonormal_frame
+from .strikes import (
+    BLADE,
+    CONTACT_FRACTION,
+    Segment,
+    evaluate,
+    idle_pose,
+    minimum_jerk,
+    rotation_exp,
+    rotation_log,
+)
 
 MIN_SPEED = 1.5      # m/s: a blade tip slower than this is not moving into a block
 SETTLE = 0.35        # the move has settled when the tip is this much slower than its peak
@@ -29,10 +37,6 @@ WINDUP = 0.4
 RECOVERY = 0.6
 BOUNCE = 0.18
 MIN_STRIKE_GAP = 0.45  # seconds: the least time between two synthesised contacts
-
-
-def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
 def tip_speed(sword, fps):
@@ -58,7 +62,8 @@ def detect_blocks(sword, fps, *, markers=None):
         lo, hi = max(0, t - window), min(T, t + window + 1)
         if speed[t] < MIN_SPEED or speed[t] < speed[lo:hi].max():
             continue
-        settle = np.flatnonzero(speed[t:min(T, t + int(SETTLE_TIME * fps) + 1)] < SETTLE * speed[t])
+        window = speed[t:min(T, t + int(SETTLE_TIME * fps) + 1)]
+        settle = np.flatnonzero(window < SETTLE * speed[t])
         if not settle.size:
             continue
         row = t + int(settle[0])
@@ -73,20 +78,22 @@ def _strike(hilt, tip, root, centre, rest, start_pose, windup, blade):
     character's blade hilt-tip (world) at contact."""
     rot, origin = root[:3, :3], root[:3, 3]
     h, p, c = ((x - origin) @ rot for x in (hilt, tip, centre))
-    d = _unit(p - h)
+    d = normalized(p - h)
     meet = h + 0.6 * (p - h)
     out = meet - c
     out[1] = 0.0
     out = out - np.dot(out, d) * d
-    out = _unit(out) if np.linalg.norm(out) > 1e-6 else _unit(np.cross(d, [1.0, 0.0, 0.0]))
+    if np.linalg.norm(out) <= 1e-6:
+        out = np.cross(d, [1.0, 0.0, 0.0])
+    out = normalized(out)
     towards = np.array([0.0, -1.0, 0.0])
     towards = towards - np.dot(towards, d) * d - np.dot(towards, out) * out
-    towards = _unit(towards) if np.linalg.norm(towards) > 1e-6 else np.cross(d, out)
+    towards = normalized(towards) if np.linalg.norm(towards) > 1e-6 else np.cross(d, out)
     # at contact the blade points at the character and a little to the open side
-    a = _unit(towards + math.tan(math.radians(25.0)) * out)
+    a = normalized(towards + math.tan(math.radians(25.0)) * out)
     c_rot = orthonormal_frame(d, a)
     c_hilt = meet - REACH * blade * a
-    axis = _unit(np.cross(a, out))
+    axis = normalized(np.cross(a, out))
 
     def turned(angle):
         """c_rot turned about the character's blade, the blade swung to the open side."""

@@ -84,6 +84,7 @@ class TrainConfig:
     rollouts: int = 200
     rollout_steps: int = 30
     rollout_from: int = 2
+    rollout_strike_share: float = 0.5
 
 
 def checkpoint_path(model_path):
@@ -207,6 +208,7 @@ class Trainer:
         self.ex_take = np.asarray(dataset.take)
         self.ex_row = np.asarray(dataset.row)
         self.rollout_starts = self._rollout_starts(cfg.rollout_steps)
+        self.rollout_near = self._strike_starts(self.rollout_starts, cfg.rollout_steps)
         mean = self.Yn[self.train_idx].mean(axis=0)
         self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
         self.adam = _Adam(self.net.parameters(), cfg.lr)
@@ -237,6 +239,26 @@ class Trainer:
                         & (self.ex_row[k:] == self.ex_row[:-k] + k))
             ok &= nxt
         return np.flatnonzero(ok)
+
+    def _strike_starts(self, starts, steps, near=0.9):
+        """The ``starts`` whose rollout sees the attacker tip come within ``near`` metres of
+        the centre joint (a strike reaching the body, core/metrics' detection distance)."""
+        if self.takes is None or not len(starts):
+            return starts[:0]
+        close = []
+        for t, take in enumerate(self.takes):
+            gap = np.linalg.norm(take.attacker[:, 1] - take.joints[:, take.roles["centre"], :3, 3],
+                                 axis=-1) < near
+            # any close row in [row, row + steps): a running count over the take
+            count = np.concatenate([[0], np.cumsum(gap)])
+            close.append((count, take.num_frames))
+        rows = self.ex_row[starts]
+        out = np.zeros(len(starts), bool)
+        for t, (count, T) in enumerate(close):
+            sel = self.ex_take[starts] == t
+            r = rows[sel]
+            out[sel] = count[np.minimum(r + steps, T)] - count[r] > 0
+        return starts[out]
 
     # ---- control ----
     def cancel(self):
@@ -324,7 +346,11 @@ class Trainer:
             return None
         predictor = _Recorder(self.net, self.layout)
         xs, ys = [], []
-        for i in self.rng.choice(starts, size=cfg.rollouts):
+        near = self.rollout_near
+        n_near = int(round(cfg.rollout_strike_share * cfg.rollouts)) if len(near) else 0
+        picks = np.concatenate([self.rng.choice(near, size=n_near) if n_near else [],
+                                self.rng.choice(starts, size=cfg.rollouts - n_near)])
+        for i in picks.astype(np.int64):
             t, row = int(self.ex_take[i]), int(self.ex_row[i])
             take = self.takes[t]
             ctrl = Controller.from_take(predictor, take, row)
