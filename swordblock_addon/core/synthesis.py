@@ -62,8 +62,8 @@ def detect_blocks(sword, fps, *, markers=None):
         lo, hi = max(0, t - window), min(T, t + window + 1)
         if speed[t] < MIN_SPEED or speed[t] < speed[lo:hi].max():
             continue
-        window = speed[t:min(T, t + int(SETTLE_TIME * fps) + 1)]
-        settle = np.flatnonzero(window < SETTLE * speed[t])
+        after = speed[t:min(T, t + int(SETTLE_TIME * fps) + 1)]
+        settle = np.flatnonzero(after < SETTLE * speed[t])
         if not settle.size:
             continue
         row = t + int(settle[0])
