@@ -192,22 +192,31 @@ def test_sequence_block_rate_of_stabs_against_a_blade_in_front_or_aside():
     assert got_front["block_rate"] == 1.0 and got_aside["block_rate"] == 0.0
 
 
-@pytest.mark.xfail(reason="open: the direction network's autoregressive rollout diverges "
-                   "(one-step errors are fine); the bundled model blocks about 10% of these "
-                   "strikes (issue 6's bar: 95% overall, 85% per direction)", strict=False)
-def test_bundled_model_blocks_the_demo_strikes():
-    """The issue's bar for the bundled model (skipped until assets/model.onnx exists)."""
+@pytest.fixture(scope="module")
+def bundled_rates():
+    """The bundled model on the demo's test strikes (8 directions twice, 4 stabs)."""
     import os
 
     from swordblock_addon.core.model import Model, bundled_model_path
     from swordblock_addon.core.session import generate_session
     if not os.path.isfile(bundled_model_path()):
-        pytest.skip("no bundled model yet (swordblock_addon/assets/model.onnx)")
+        pytest.skip("no bundled model (swordblock_addon/assets/model.onnx)")
     guard, _ = generate_session(0.2, 0)
     rates = ev.sequence_block_rate(Model.load(bundled_model_path()), guard, ev.demo_strikes())
     assert rates["strikes"] == 20
-    assert rates["block_rate"] >= 0.95, rates
-    assert min(rates["block_rate_by_direction"]) >= 0.85, rates
+    return rates
+
+
+def test_bundled_model_blocks_cuts_from_every_direction(bundled_rates):
+    """Issue 6's bar per direction: at least 85% in every direction bin."""
+    assert min(bundled_rates["block_rate_by_direction"]) >= 0.85, bundled_rates
+
+
+@pytest.mark.xfail(reason="open: cuts are blocked in every direction bin, but 2-3 of the 4 "
+                   "stabs are missed by about 1.5 cm, 85-90% overall (issue 6's bar: 95%)",
+                   strict=False)
+def test_bundled_model_blocks_95_percent_of_the_demo_strikes(bundled_rates):
+    assert bundled_rates["block_rate"] >= 0.95, bundled_rates
 
 
 def test_fast_strike_met_between_frames_counts_as_blocked():

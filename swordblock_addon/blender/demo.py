@@ -33,6 +33,7 @@ from ..core.errors import SwordBlockError
 from ..core.files import save_figure, write_text
 from .blendfile import save_blend
 from ..core.model import Model
+from ..core.network import DEFAULT_HIDDEN, mlp_hidden_for
 from ..core.train import Trainer, TrainConfig
 
 CLASSES = ()
@@ -49,7 +50,7 @@ class DemoSettings:
 
 
 QUICK = DemoSettings(minutes=2.0, epochs=3, hidden=64, robust_minutes=0.5)
-FULL = DemoSettings(minutes=15.0)
+FULL = DemoSettings(minutes=15.0, hidden=256)    # the bundled model's settings
 GUARD_ROWS = 10           # the session's first rows (guard, before any strike) start the scene
 SHEET_SIZE = (320, 240)   # contact sheet frame size (Workbench)
 COLOURS = {"body": (0.75, 0.72, 0.66, 1.0), "sword": (0.15, 0.35, 0.95, 1.0),
@@ -245,9 +246,12 @@ def run_demo(out, settings, *, seed=0):
     _progress(f"exported {len(dataset)} training examples to dataset.npz")
 
     models = {}
+    hidden = settings.hidden or DEFAULT_HIDDEN
+    widths = {"direction": hidden,   # the MLP gets the direction network's parameter count
+              "mlp": mlp_hidden_for(dataset.layout.in_dim, dataset.layout.out_dim, hidden)}
     for arch, name in (("direction", "model.onnx"), ("mlp", "model_mlp.onnx")):
-        config = TrainConfig(arch=arch, seed=seed, **{k: v for k, v in (
-            ("epochs", settings.epochs), ("hidden", settings.hidden)) if v is not None})
+        config = TrainConfig(arch=arch, seed=seed, hidden=widths[arch],
+                             epochs=settings.epochs or TrainConfig.epochs)
         _progress(f"training the {arch} network into {name}")
         models[arch] = train_model(dataset, os.path.join(out, name), config,
                                    label=f"train {arch}")

@@ -29,8 +29,12 @@ comparison the paper makes: the same capacity, with the direction either selecti
 or fed as an input. Compute is not matched: per sample the MLP does about twice the direction
 network's training work and eight times its inference work (once the direction network's
 weights are blended). Measured on a 5-minute generated session (12 epochs, the trainer's
-defaults), the matched MLP reached the lower one-step validation loss, 0.034 against 0.049;
-whether the direction network blocks better in closed loop is for the evaluation to show.
+defaults), the matched MLP reached the lower one-step validation loss, 0.034 against 0.049.
+In closed loop (core/evaluate; the bundled configuration, 15-minute session, H 256, K 8
+against the matched MLP of width 1,063, both with core/train's self-rollouts) the direction
+network is the better one: held-out block rate 91% against 74%, rollout joint error 1.00
+against 1.08 cm, sword tip 8.0 against 8.5 cm, angles 2.2 against 2.6 degrees, though its
+one-step joint error is higher (0.28 against 0.18 cm); both block 18 of the 20 demo strikes.
 """
 
 import math

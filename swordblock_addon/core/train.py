@@ -21,11 +21,14 @@ frame, which stays where the drive started (``targets_in_root``), not in each ro
 the recorded hips turn the root(t) by up to 6 degrees, and a perfect predictor replayed
 through the controller with root(t) targets misses 16% of the recorded strikes. Targets come
 from training rows only; validation stays one-step on recorded frames. An epoch's rollouts
-cost about 6,000 controller steps (a few seconds). Bundled configuration (15-minute session,
-H 256, K 8, 30 epochs), without -> with self-rollouts: rollout joint error 74 -> 1.1 cm,
-jitter 336 -> 3.9 times the mocap's, demo test cuts blocked 0 -> 100% (the one-step loss
-rises a little, which is why closed-loop figures, not it, chose them). Dropout 0.2 instead
-of 0.05 did not help in closed loop either.
+cost about 6,000 controller steps (about 10 s here). Bundled configuration (15-minute
+session, seed 0, H 256, K 8, 30 epochs), without -> with self-rollouts: rollout joint
+error 28.8 -> 1.0 cm, sword tip 92 -> 8 cm, jitter 49 -> 5.2 times the mocap's, held-out
+block rate 10% -> 91%, demo test strikes 5% -> 90% (every cut blocked). Chosen by those
+closed-loop figures, not the one-step loss (which rises a little); rejected on them: Gaussian
+noise on the pose inputs (std 0.3: rollouts still diverged), dropout 0.2, the targets in
+each row's own root(t) (held-out block rate 67%), half the rollouts started near strikes
+(81%).
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
@@ -84,7 +87,6 @@ class TrainConfig:
     rollouts: int = 200
     rollout_steps: int = 30
     rollout_from: int = 2
-    rollout_strike_share: float = 0.5
 
 
 def checkpoint_path(model_path):
@@ -208,7 +210,6 @@ class Trainer:
         self.ex_take = np.asarray(dataset.take)
         self.ex_row = np.asarray(dataset.row)
         self.rollout_starts = self._rollout_starts(cfg.rollout_steps)
-        self.rollout_near = self._strike_starts(self.rollout_starts, cfg.rollout_steps)
         mean = self.Yn[self.train_idx].mean(axis=0)
         self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
         self.adam = _Adam(self.net.parameters(), cfg.lr)
@@ -239,26 +240,6 @@ class Trainer:
                         & (self.ex_row[k:] == self.ex_row[:-k] + k))
             ok &= nxt
         return np.flatnonzero(ok)
-
-    def _strike_starts(self, starts, steps, near=0.9):
-        """The ``starts`` whose rollout sees the attacker tip come within ``near`` metres of
-        the centre joint (a strike reaching the body, core/metrics' detection distance)."""
-        if self.takes is None or not len(starts):
-            return starts[:0]
-        close = []
-        for t, take in enumerate(self.takes):
-            gap = np.linalg.norm(take.attacker[:, 1] - take.joints[:, take.roles["centre"], :3, 3],
-                                 axis=-1) < near
-            # any close row in [row, row + steps): a running count over the take
-            count = np.concatenate([[0], np.cumsum(gap)])
-            close.append((count, take.num_frames))
-        rows = self.ex_row[starts]
-        out = np.zeros(len(starts), bool)
-        for t, (count, T) in enumerate(close):
-            sel = self.ex_take[starts] == t
-            r = rows[sel]
-            out[sel] = count[np.minimum(r + steps, T)] - count[r] > 0
-        return starts[out]
 
     # ---- control ----
     def cancel(self):
@@ -340,17 +321,14 @@ class Trainer:
         if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
             return None
         from .controller import Controller
+        from .features import root_frames
         steps = cfg.rollout_steps
         starts = self.rollout_starts
         if not len(starts):
             return None
         predictor = _Recorder(self.net, self.layout)
         xs, ys = [], []
-        near = self.rollout_near
-        n_near = int(round(cfg.rollout_strike_share * cfg.rollouts)) if len(near) else 0
-        picks = np.concatenate([self.rng.choice(near, size=n_near) if n_near else [],
-                                self.rng.choice(starts, size=cfg.rollouts - n_near)])
-        for i in picks.astype(np.int64):
+        for i in self.rng.choice(starts, size=cfg.rollouts):
             t, row = int(self.ex_take[i]), int(self.ex_row[i])
             take = self.takes[t]
             ctrl = Controller.from_take(predictor, take, row)
@@ -363,8 +341,8 @@ class Trainer:
                 xs.append(predictor.x)
                 taken += 1
             if taken:
-                ys.append(targets_in_root(self.layout, take, ctrl.root,
-                                          np.arange(row, row + taken)))
+                root = root_frames(take.slice(row, row + 1))[0]   # the controller's root
+                ys.append(targets_in_root(self.layout, take, root, np.arange(row, row + taken)))
         if not xs:
             return None
         X = np.array([x for x, _ in xs], np.float32)
