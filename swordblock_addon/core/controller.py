@@ -29,9 +29,9 @@ import numpy as np
 
 from . import features
 from .errors import SwordBlockError
-from .skeleton import orthonormal_frame
+from .skeleton import normalized, orthonormal_frame
 
-HISTORY = 7               # frames of sword tips kept: t .. t-6
+TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
 MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is an explosion
 MAX_FEATURE_Z = 60.0      # input values this many training stds from the mean are refused
 
@@ -53,16 +53,12 @@ class PoseResult:
     frame: int
 
 
-def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
 def _history(tips, fallback, what):
     if tips is None:
-        return np.repeat(np.asarray(fallback, dtype=np.float64)[None], HISTORY, axis=0)
+        return np.repeat(np.asarray(fallback, dtype=np.float64)[None], TIP_FRAMES, axis=0)
     tips = np.array(tips, dtype=np.float64)
-    if tips.shape != (HISTORY, 3):
-        raise ValueError(f"{what} history must be ({HISTORY}, 3) tips t-6..t, not {tips.shape}")
+    if tips.shape != (TIP_FRAMES, 3):
+        raise ValueError(f"{what} history must be ({TIP_FRAMES}, 3) tips t-6..t, not {tips.shape}")
     return tips
 
 
@@ -130,7 +126,7 @@ class Controller:
         self.prev_heads = (heads if prev_joints is None
                            else np.array(prev_joints, dtype=np.float64)[:, :3, 3])
         self.sword = sword
-        self.sword_normal = _unit(np.array(sword_normal, dtype=np.float64))
+        self.sword_normal = normalized(np.array(sword_normal, dtype=np.float64))
         self.sword_tips = _history(sword_history, sword[1], "sword")
         att_tip = sword[1] if attacker is None else np.asarray(attacker, dtype=np.float64)[1]
         self.attacker_tips = _history(attacker_history, att_tip, "attacker")
@@ -159,7 +155,7 @@ class Controller:
         if not features.HISTORY[-1] <= row < take.num_frames:
             raise SwordBlockError(f"take '{take.name}' has no row {row} with 6 rows of history")
         root = features.root_frames(take.slice(row, row + 1))[0]
-        hist = slice(row - HISTORY + 1, row + 1)
+        hist = slice(row - TIP_FRAMES + 1, row + 1)
         return cls(model, take.joints[row], root, take.sword[row], take.sword_normal[row],
                    prev_joints=take.joints[row - 1], sword_history=take.sword[hist, 1],
                    attacker_history=take.attacker[hist, 1], **kwargs)
@@ -233,8 +229,8 @@ class Controller:
         hand = joints[self.hand]
         hilt = hand[:3, :3] @ self.grip[:3] + hand[:3, 3] * self.grip[3]
         if self.rigid_sword:
-            blade = _unit(hand[:3, :3] @ self.grip_dir)
-            normal = _unit(hand[:3, :3] @ self.grip_normal)
+            blade = normalized(hand[:3, :3] @ self.grip_dir)
+            normal = normalized(hand[:3, :3] @ self.grip_normal)
         else:
             blade, normal = frames[-1][:, 1], frames[-1][:, 0]
         sword = np.empty((2, 3))

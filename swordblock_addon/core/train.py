@@ -53,6 +53,7 @@ import time
 
 import numpy as np
 
+from . import console
 from .errors import SwordBlockError
 from .files import atomic_path
 from .network import Network
@@ -572,7 +573,7 @@ def bench(args):
 
     frames = 26000
     take, _ = generate_session(frames / (30.0 * 60.0), 0, 30.0)
-    data = Dataset.from_takes([take], report=lambda *a: None)
+    data = Dataset.from_takes([take], report=console.quiet)
     repeat = max(1, getattr(args, "repeat", 1))
     speeds = []
     with tempfile.TemporaryDirectory() as folder:
@@ -590,9 +591,5 @@ def bench(args):
     figures = {"train_samples_per_s": float(np.median(speeds)),
                "infer_ms_p50": float(np.median(times[20:]) * 1e3),
                "train_frames": int(take.num_frames), "train_examples": int(len(data))}
-    if getattr(args, "json", False):
-        print(json.dumps(figures))
-    else:
-        for k, v in figures.items():
-            print(f"{k}: {v}")
+    console.figures(figures, args.json)
     return 0
