@@ -6,12 +6,13 @@ import math
 import numpy as np
 import pytest
 from test_controller import rig_take
+from test_onnx import random_net
 
 from swordblock_addon.core import features
 from swordblock_addon.core.cached import CachedBlend, NumpyBlend, max_relative_deviation
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.model import Model
-from swordblock_addon.core.network import Network, blend_sets
+from swordblock_addon.core.network import blend_sets
 from swordblock_addon.core.onnx_export import export_onnx
 
 TWO_PI = 2 * math.pi
@@ -22,24 +23,9 @@ def layout():
     return features.Layout.for_take(rig_take())
 
 
-def _net(arch, layout, seed=0, hidden=48):
-    """Independent random sets (the cache's worst case: trained sets start equal)."""
-    rng = np.random.default_rng(seed)
-    din, dout = layout.in_dim, layout.out_dim
-    net = Network(arch, din, dout, hidden=hidden, sets=8, x_mean=rng.normal(size=din),
-                  x_std=rng.uniform(0.2, 3, din), y_mean=rng.normal(size=dout),
-                  y_std=rng.uniform(0.2, 3, dout))
-    for l in range(3):
-        W, b = net.sets(l)
-        W[...] = rng.normal(scale=1.5 / math.sqrt(W.shape[1]), size=W.shape)
-        b[...] = rng.normal(scale=0.3, size=b.shape)
-    net.sync()
-    return net
-
-
 @pytest.fixture(scope="module")
 def direction_model(layout, tmp_path_factory):
-    net = _net("direction", layout)
+    net = random_net("direction", layout, hidden=48)
     path = tmp_path_factory.mktemp("cached") / "direction.onnx"
     export_onnx(net, layout, path)
     return net, Model.load(path)
@@ -142,7 +128,7 @@ def test_the_cache_is_bounded_and_does_not_change_results(direction_model):
 
 
 def test_mlp_runs_the_plain_network(layout, tmp_path):
-    net = _net("mlp", layout, hidden=60)
+    net = random_net("mlp", layout, hidden=60)
     export_onnx(net, layout, tmp_path / "mlp.onnx")
     model = Model.load(tmp_path / "mlp.onnx")
     rng = np.random.default_rng(7)

@@ -23,10 +23,12 @@ def layout():
     return features.Layout.for_take(generate_session(0.1, 0, 30.0)[0])
 
 
-def _random_net(arch, layout, seed=0):
+def random_net(arch, layout, seed=0, hidden=None):
+    """A network with independent random sets (trained sets start equal) of ``layout``."""
     rng = np.random.default_rng(seed)
     din, dout = layout.in_dim, layout.out_dim
-    net = Network(arch, din, dout, hidden=40 if arch == "direction" else 90, sets=8,
+    hidden = hidden or (40 if arch == "direction" else 90)
+    net = Network(arch, din, dout, hidden=hidden, sets=8,
                   x_mean=rng.normal(size=din), x_std=rng.uniform(0.2, 3, din),
                   y_mean=rng.normal(size=dout), y_std=rng.uniform(0.2, 3, dout))
     for l in range(3):
@@ -47,7 +49,7 @@ def _directions(rng, n):
 
 @pytest.mark.parametrize("arch", ["direction", "mlp"])
 def test_onnxruntime_equals_numpy(arch, layout, tmp_path):
-    net = _random_net(arch, layout)
+    net = random_net(arch, layout)
     path = tmp_path / "m.onnx"
     export_onnx(net, layout, path, {"val_loss": 0.5})
     onnx.checker.check_model(onnx.load(str(path)))
@@ -67,7 +69,7 @@ def test_onnxruntime_equals_numpy(arch, layout, tmp_path):
 
 
 def test_metadata_describes_the_model(layout, tmp_path):
-    net = _random_net("direction", layout)
+    net = random_net("direction", layout)
     export_onnx(net, layout, tmp_path / "m.onnx", {"val_loss": 0.25, "epoch": 3})
     model = Model.load(tmp_path / "m.onnx")
     assert model.layout == layout
@@ -87,7 +89,7 @@ def test_missing_and_corrupt_files(layout, tmp_path):
     text.write_text("hello, not a model")
     with pytest.raises(SwordBlockError, match="not an ONNX file or is damaged"):
         Model.load(text)
-    export_onnx(_random_net("direction", layout), layout, tmp_path / "good.onnx")
+    export_onnx(random_net("direction", layout), layout, tmp_path / "good.onnx")
     data = (tmp_path / "good.onnx").read_bytes()
     cut = tmp_path / "cut.onnx"
     cut.write_bytes(data[: len(data) // 2])
@@ -107,7 +109,7 @@ def test_foreign_onnx_is_refused(tmp_path):
 
 
 def test_newer_format_is_refused(layout, tmp_path):
-    proto = build_model(_random_net("mlp", layout), layout.to_json())
+    proto = build_model(random_net("mlp", layout), layout.to_json())
     for p in proto.metadata_props:
         if p.key == "format_version":
             p.value = str(FORMAT_VERSION + 1)
@@ -118,7 +120,7 @@ def test_newer_format_is_refused(layout, tmp_path):
 
 
 def test_fits_names_what_differs(layout, tmp_path):
-    export_onnx(_random_net("direction", layout), layout, tmp_path / "m.onnx")
+    export_onnx(random_net("direction", layout), layout, tmp_path / "m.onnx")
     model = Model.load(tmp_path / "m.onnx")
     assert model.fits(layout) is None
     last = layout.joint_names[-1]
