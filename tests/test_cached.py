@@ -209,4 +209,4 @@ def test_input_statistics_are_exposed_and_the_file_is_read_once(direction_model,
     take = rig_take()
     for m in (loaded, *blends):
         c = Controller.from_take(m, take, 6)
-        assert c._x_mean is not None and c._x_std is not None      # the check is active
+        assert c._x_mean is not None and c._x_std is not None      # for max_feature_z

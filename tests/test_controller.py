@@ -173,7 +173,7 @@ def test_features_far_outside_training_are_refused():
     oracle = Oracle(take)
     oracle.x_mean = oracle.X.mean(axis=0)
     oracle.x_std = oracle.X.std(axis=0) + 1e-3
-    ctl = Controller.from_take(oracle, take, 6)
+    ctl = Controller.from_take(oracle, take, 6, max_feature_z=60.0)
     far = take.attacker[6] + np.array([500.0, 0.0, 0.0])
     res = ctl.step(*far)
     assert res.held and "standard deviations" in res.message and not oracle.errors

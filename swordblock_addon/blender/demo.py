@@ -241,8 +241,8 @@ def run_demo(out, settings, *, seed=0):
     take, info = core_session.generate_session(settings.minutes, seed)
     _progress(f"generated a {settings.minutes:g}-minute sparring session (seed {seed}): "
               f"{take.num_frames} frames, {len(info.strikes)} strikes")
-    dataset = Dataset.from_takes([take], report=console.quiet)
-    dataset.save(os.path.join(out, "dataset.npz"))
+    Dataset.from_takes([take], report=console.quiet).save(os.path.join(out, "dataset.npz"))
+    dataset = Dataset.load(os.path.join(out, "dataset.npz"))   # train on what the file holds
     _progress(f"exported {len(dataset)} training examples to dataset.npz")
 
     models = {}

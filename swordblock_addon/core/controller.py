@@ -33,7 +33,9 @@ from .skeleton import normalized, orthonormal_frame
 
 TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
 MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is an explosion
-MAX_FEATURE_Z = 60.0      # input values this many training stds from the mean are refused
+# Off by default: the stds are averaged inside each feature group, so one joint's fast but
+# legitimate move lies tens of them out, and refusing it froze the character (demo: 15% blocked).
+MAX_FEATURE_Z = None
 
 
 @dataclass
@@ -79,8 +81,9 @@ class Controller:
         rigid_sword: the sword is parented to the hand and turns with it (its direction is
             not taken from the prediction).
         max_heights_per_s: joint speed limit in body heights per second.
-        max_feature_z: input limit in training standard deviations (used when the model
-            has ``x_mean``/``x_std``).
+        max_feature_z: refuse inputs this many training standard deviations from the mean
+            (when the model has ``x_mean``/``x_std``); None (the default) checks only that
+            they are finite.
     """
 
     def __init__(self, model, joints, root_frame, sword, sword_normal, *, prev_joints=None,
@@ -98,7 +101,7 @@ class Controller:
         self.hand = layout.roles["hand"]
         self.centre = layout.roles["centre"]
         self.rigid_sword = bool(rigid_sword)
-        self.max_feature_z = float(max_feature_z)
+        self.max_feature_z = max_feature_z
         self._x_mean = getattr(model, "x_mean", None)
         self._x_std = getattr(model, "x_std", None)
 
@@ -198,7 +201,7 @@ class Controller:
     def _check_input(self, x):
         if not np.all(np.isfinite(x)):
             return "the input features are not finite"
-        if self._x_mean is not None and self._x_std is not None:
+        if self.max_feature_z is not None and self._x_mean is not None:
             z = np.abs(x - self._x_mean) / np.maximum(self._x_std, 1e-12)
             worst = int(np.argmax(z))
             if z[worst] > self.max_feature_z:

@@ -50,8 +50,9 @@ def local_basis(rest, parents, pose):
 
 
 def normalized(v):
-    """Unit vectors along the last axis (zero vectors stay zero)."""
-    v = np.asarray(v, dtype=np.float64)
+    """Unit vectors along the last axis (zero vectors stay zero), in ``v``'s float type."""
+    v = np.asarray(v)
+    v = v.astype(np.result_type(v.dtype, np.float32), copy=False)
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 

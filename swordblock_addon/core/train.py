@@ -332,7 +332,7 @@ class Trainer:
         for i in self.rng.choice(starts, size=cfg.rollouts):
             t, row = int(self.ex_take[i]), int(self.ex_row[i])
             take = self.takes[t]
-            ctrl = Controller.from_take(predictor, take, row)
+            ctrl = Controller.from_take(predictor, take, row, max_feature_z=ROLLOUT_FEATURE_Z)
             taken = 0
             for k in range(steps):
                 predictor.x = None
@@ -507,6 +507,11 @@ def targets_in_root(layout, take, root, rows):
     for name, a, b in layout.outputs:
         out[:, a:b] = parts[name].reshape(len(rows), b - a)
     return out
+
+
+# A self-rollout ends where its inputs lie this many (group-averaged) stds from the data:
+# what follows would teach nothing the data can correct.
+ROLLOUT_FEATURE_Z = 60.0
 
 
 class _Recorder:
