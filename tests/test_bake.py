@@ -247,17 +247,17 @@ def test_scene_at_twice_the_model_rate(scene):
                                    atol=1e-4)
 
 
-def test_bake_of_a_model_file_runs_the_exact_numpy_blend(scene, tmp_path):
+def test_bake_of_a_model_file_runs_the_exact_exact_blend(scene, tmp_path):
     from swordblock_addon.blender.bake import bake, bench_model
     from swordblock_addon.blender.preview import LiveDrive
-    from swordblock_addon.core.cached import NumpyBlend
+    from swordblock_addon.core.cached import ExactBlend
     ob, layout = make_scene(scene, user_action=False)
     model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
     runs = {}
     for blend in ("exact", "onnx"):
         drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES, blend=blend)
         runs[blend] = np.array([r.joints for r in drive.simulate()])
-        assert isinstance(drive.model, NumpyBlend) == (blend == "exact")
+        assert isinstance(drive.model, ExactBlend) == (blend == "exact")
         drive.restore()
     # numpy and onnxruntime compute the same blend
     np.testing.assert_allclose(runs["exact"], runs["onnx"], atol=1e-5)

@@ -9,7 +9,7 @@ from test_controller import rig_take
 from test_onnx import random_net
 
 from swordblock_addon.core import features
-from swordblock_addon.core.cached import CachedBlend, NumpyBlend, max_relative_deviation
+from swordblock_addon.core.cached import CachedBlend, ExactBlend, max_relative_deviation
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.model import Model
 from swordblock_addon.core.network import blend_sets
@@ -98,14 +98,14 @@ def test_at_the_sets_own_directions_it_is_exact(direction_model):
     np.testing.assert_allclose(got, exact, rtol=1e-5, atol=1e-5 * np.abs(exact).max())
 
 
-def test_numpy_blend_equals_onnxruntime(direction_model):
+def test_exact_blend_equals_onnxruntime(direction_model):
     net, model = direction_model
     rng = np.random.default_rng(5)
     x, d = _inputs(net, rng, 300)
     exact = model.predict(x, d)
-    np.testing.assert_allclose(NumpyBlend(model).predict(x, d), exact, rtol=1e-5,
+    np.testing.assert_allclose(ExactBlend(model).predict(x, d), exact, rtol=1e-5,
                                atol=1e-5 * np.abs(exact).max())
-    np.testing.assert_allclose(NumpyBlend(model).predict(x[:1], d[:1]), exact[:1], rtol=1e-5,
+    np.testing.assert_allclose(ExactBlend(model).predict(x[:1], d[:1]), exact[:1], rtol=1e-5,
                                atol=1e-5 * np.abs(exact).max())
 
 
@@ -114,17 +114,60 @@ def test_the_cache_is_bounded_and_does_not_change_results(direction_model):
     rng = np.random.default_rng(6)
     x, d = _inputs(net, rng, 200)
     big = CachedBlend(model, bins=256)
-    small = CachedBlend(model, bins=256, capacity=1)        # two edges at most
-    assert small.max_entries == 2
-    want = np.array([big.predict(x[i:i + 1], d[i:i + 1])[0] for i in range(len(x))])
-    rows = [small.predict(x[i:i + 1], d[i:i + 1])[0] for i in range(len(x))]
-    assert len(small._cache) <= 2
-    np.testing.assert_array_equal(np.array(rows), want)
-    # the same steps again, from a cache in another state, give the same bits
-    again = [small.predict(x[i:i + 1], d[i:i + 1])[0] for i in range(len(x))]
-    np.testing.assert_array_equal(np.array(again), want)
+    small = CachedBlend(model, bins=256, capacity=1)        # one interval, two edges
+    assert small.max_entries == 1
+    want = big.predict(x, d)
+    got = small.predict(x, d)
+    assert len(small._cache) <= 1
+    np.testing.assert_array_equal(got, want)
+    # the same rows again, from a cache in another state, give the same bits
+    np.testing.assert_array_equal(small.predict(x, d), want)
     entry = sum(W.nbytes // 8 + b.nbytes // 8 for W, b in (net.sets(l) for l in range(3)))
-    assert CachedBlend(model, bins=256, capacity=10 * entry).max_entries == 10
+    assert CachedBlend(model, bins=256, capacity=10 * entry).max_entries == 5
+
+
+def test_a_sweeping_direction_computes_each_edge_once(direction_model):
+    """Neighbouring intervals share an edge: rows in intervals 0 .. 11 blend each of the
+    edges 0 .. 12 once (an interval copies its neighbour's), with the same bits as rows
+    blended one interval at a time in fresh caches."""
+    from swordblock_addon.core.cached import SETTLE
+    net, model = direction_model
+    x, _ = _inputs(net, np.random.default_rng(9), 12)
+    bins = 256
+    d = ((np.arange(12) + 0.5) * TWO_PI / bins).astype(np.float32)
+    cached = CachedBlend(model, bins=bins)
+    rows = cached.predict(x, d)
+    assert cached.fills == 13
+    for i in range(12):
+        fresh = CachedBlend(model, bins=bins)
+        for _ in range(SETTLE):                 # one row at a time, from the cache at last
+            row = fresh.predict(x[i:i + 1], d[i:i + 1])
+        assert fresh.fills == 2
+        np.testing.assert_array_equal(rows[i:i + 1], row)
+
+
+def test_single_steps_fill_an_interval_once_the_direction_settles(direction_model):
+    """One row at a time (the interactive drive): a direction that moves to a new interval
+    every step runs the exact blend and fills nothing; one that stays SETTLE steps is filled
+    and then runs from the cache; every row is within the cache's deviation of the exact."""
+    from swordblock_addon.core.cached import SETTLE
+    net, model = direction_model
+    x, _ = _inputs(net, np.random.default_rng(10), 30)
+    bins = 1024
+    exact = ExactBlend(model)
+    cached = CachedBlend(model, bins=bins)
+    moving = ((np.arange(10) * 3 + 0.5) * TWO_PI / bins).astype(np.float32)
+    for i, di in enumerate(moving):
+        np.testing.assert_array_equal(cached.predict(x[i:i + 1], [di]),
+                                      exact.predict(x[i:i + 1], [di]))
+    assert cached.fills == 0 and cached.exact_steps == 10
+    still = np.float32(100.25 * TWO_PI / bins)
+    for i in range(10, 30):
+        got = cached.predict(x[i:i + 1], [still])
+        want = exact.predict(x[i:i + 1], [still])
+        assert np.abs(got - want).max() <= 1e-3 * np.abs(want).max()
+    assert cached.exact_steps == 10 + SETTLE - 1 and len(cached._cache) == 1
+    assert cached.fills == 2                          # the interval's two edges
 
 
 def test_mlp_runs_the_plain_network(layout, tmp_path):
@@ -157,15 +200,14 @@ def test_single_rows_and_shared_weights(direction_model):
     rng = np.random.default_rng(8)
     x, d = _inputs(net, rng, 24)                     # the seam directions come first
     exact = model.predict(x, d)
-    numpy_blend = NumpyBlend(model)
-    cached = CachedBlend(model, weights_from=numpy_blend)
-    assert cached._sets is numpy_blend._sets
+    exact_blend = ExactBlend(model)
+    cached = CachedBlend(model, weights_from=exact_blend)
+    assert cached._sets is exact_blend._sets
     tol = 1e-5 * np.abs(exact).max()
     for i in range(len(x)):
-        np.testing.assert_allclose(numpy_blend.predict(x[i:i + 1], d[i:i + 1])[0], exact[i],
+        np.testing.assert_allclose(exact_blend.predict(x[i:i + 1], d[i:i + 1])[0], exact[i],
                                    rtol=1e-5, atol=tol)
-        np.testing.assert_array_equal(cached.predict(x[i:i + 1], d[i:i + 1])[0],
-                                      CachedBlend(model).predict(x[i:i + 1], d[i:i + 1])[0])
+    np.testing.assert_array_equal(cached.predict(x, d), CachedBlend(model).predict(x, d))
 
 
 def test_a_nan_direction_gives_nan_as_the_model_does(direction_model):
@@ -173,7 +215,7 @@ def test_a_nan_direction_gives_nan_as_the_model_does(direction_model):
     x = (net.x_mean[None] + 0 * net.x_std).astype(np.float32)
     d = np.array([np.nan], np.float32)
     assert np.isnan(model.predict(x, d)).all()
-    for predictor in (NumpyBlend(model), CachedBlend(model)):
+    for predictor in (ExactBlend(model), CachedBlend(model)):
         assert np.isnan(predictor.predict(x, d)).all()
 
 
@@ -188,7 +230,7 @@ def test_scalar_catmull_rom_is_the_networks_bit_for_bit():
 
 
 def test_input_statistics_are_exposed_and_the_file_is_read_once(direction_model, tmp_path):
-    """Model, NumpyBlend and CachedBlend give x_mean / x_std (the controller's input range
+    """Model, ExactBlend and CachedBlend give x_mean / x_std (the controller's input range
     check reads them); the blends take the arrays Model.load kept, not the file again."""
     import shutil
 
@@ -198,14 +240,14 @@ def test_input_statistics_are_exposed_and_the_file_is_read_once(direction_model,
     shutil.copy(model.path, path)
     loaded = Model.load(path)
     path.unlink()                                    # a second parse would fail now
-    blends = (NumpyBlend(loaded), CachedBlend(loaded))
+    blends = (ExactBlend(loaded), CachedBlend(loaded))
     for m in (loaded, *blends):
         assert m.x_mean.dtype == m.x_std.dtype == np.float32
         np.testing.assert_array_equal(m.x_mean, net.x_mean.astype(np.float32))
         np.testing.assert_array_equal(m.x_std, net.x_std.astype(np.float32))
     assert set(loaded.initializers()) >= {"x_mean", "x_std", "y_mean", "y_std", "W0", "b2"}
     x, d = _inputs(net, np.random.default_rng(4), 32)
-    np.testing.assert_array_equal(blends[0].predict(x, d), NumpyBlend(model).predict(x, d))
+    np.testing.assert_array_equal(blends[0].predict(x, d), ExactBlend(model).predict(x, d))
     take = rig_take()
     for m in (loaded, *blends):
         c = Controller.from_take(m, take, 6)

@@ -291,44 +291,64 @@ def _median_ms(fn, n):
 
 def bench(args):
     """``bench live``: one full live step (read the attacker from Blender, features,
-    inference, pose write) with the cached blend and, as the baseline in the same run, with
-    the exact ONNX model; cached inference alone and its deviation from the exact blend;
-    bake speed (exact numpy blend, and the ONNX model as baseline); 24 joints, hidden 512,
-    K = 8; medians of ``args.repeat``."""
+    inference, pose write) of the interactive drive (the cached blend) with the attacker
+    held (``live_step_ms_p50``) and moved along its keyed sweep between steps (as a user
+    drags it), and with the exact blend as the baseline in the same run; inference alone
+    and the cache's deviation from the exact blend; bake speed (exact blend, and the ONNX
+    model file as baseline); 24 joints, hidden 512, K = 8, one onnxruntime thread; medians
+    of ``args.repeat``."""
     from ..core.cached import max_relative_deviation
     from .preview import live_model
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
-    arm = build_bench_scene(scene, frames=300)
+    frames = 300
+    arm = build_bench_scene(scene, frames=frames)
+    attacker = scene.swordblock.attacker.object
+    path = []
+    for f in range(1, frames + 1):
+        scene.frame_set(f)
+        path.append(attacker.matrix_world.copy())
+    scene.frame_set(1)
     repeat = max(args.repeat, 1)
     figures = {}
+
+    def steps(drive, moving):
+        times = []
+        for k in range(frames):
+            if moving:
+                attacker.matrix_world = path[k]
+            t0 = time.perf_counter()
+            drive.step()
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times[20:]) * 1e3
+
     with tempfile.TemporaryDirectory() as folder:
         model = bench_model(scene, os.path.join(folder, "bench.onnx"))
-        for blend, key in (("cached", "live_step_ms_p50"), ("onnx", "live_step_exact_ms_p50")):
+        for blend, moving, key in (("cached", False, "live_step_ms_p50"),
+                                   ("cached", True, "live_step_moving_ms_p50"),
+                                   ("exact", False, "live_step_exact_ms_p50"),
+                                   ("exact", True, "live_step_exact_moving_ms_p50")):
             drive = LiveDrive(scene, model, frame_start=1, frame_end=8, blend=blend,
                               report=console.quiet)
-            for _ in range(20):
-                drive.step()
-            figures[key] = statistics.median(
-                _median_ms(drive.step, 100) for _ in range(repeat))
+            figures[key] = statistics.median(steps(drive, moving) for _ in range(repeat))
             drive.restore()
+            attacker.matrix_world = path[0]
         cached = live_model(model, "cached")
         x = np.zeros((1, model.layout.in_dim), np.float32)
         d = np.full(1, 1.0, np.float32)
         for name, predictor in (("infer_cached_ms_p50", cached), ("infer_onnx_ms_p50", model),
-                                ("infer_numpy_ms_p50", live_model(model, "exact"))):
+                                ("infer_exact_ms_p50", live_model(model, "exact"))):
             predictor.predict(x, d)
             figures[name] = statistics.median(
                 _median_ms(lambda p=predictor: p.predict(x, d), 100) for _ in range(repeat))
         figures["cached_max_rel_dev"] = max_relative_deviation(model, cached)
         figures["cached_bins"] = cached.bins
-        for blend, key in (("exact", "bake_frames_per_s"), ("cached", "bake_cached_frames_per_s"),
-                           ("onnx", "bake_onnx_frames_per_s")):
+        for blend, key in (("exact", "bake_frames_per_s"), ("onnx", "bake_onnx_frames_per_s")):
             rates = []
             for _ in range(repeat):
                 t0 = time.perf_counter()
-                action = bake(scene, model, 1, 300, blend=blend, report=console.quiet)
-                rates.append(300 / (time.perf_counter() - t0))
+                action = bake(scene, model, 1, frames, blend=blend, report=console.quiet)
+                rates.append(frames / (time.perf_counter() - t0))
                 arm.animation_data.action = None
                 bpy.data.actions.remove(action)
             figures[key] = statistics.median(rates)

@@ -17,10 +17,11 @@ Every running drive is in one registry (``_LIVE``): the save handlers put each c
 actions back for the save (a detached action has no user and would be lost), a failing
 drive is restored before it is dropped.
 
-A loaded Model runs in numpy (``live_model``, core/cached.py): the interactive drive with
-the CachedBlend (blended weights cached per direction bin, within 1e-3 of the exact blend),
-playback and bake with the exact NumpyBlend (their direction sweeps, so a cache would refill
-every frame). Hand-made predictors (tests) run as they are.
+A loaded Model runs on one onnxruntime thread (``live_model``, core/cached.py): the
+interactive drive with the CachedBlend (blended weights cached per direction interval once
+the direction settles there, within 1e-3 of the exact blend; the exact blend while it
+moves), playback and bake with the ExactBlend (deterministic whatever the direction does).
+Hand-made predictors (tests) run as they are.
 """
 
 import hashlib
@@ -32,7 +33,7 @@ from bpy.app.handlers import persistent
 from mathutils import Matrix
 
 from ..core import console, features
-from ..core.cached import CachedBlend, NumpyBlend
+from ..core.cached import CachedBlend, ExactBlend
 from ..core.controller import Controller, PoseResult
 from ..core.errors import SwordBlockError
 from ..core.model import Model, bundled_model_path
@@ -326,10 +327,10 @@ _BLENDS = {}        # blend kind -> numpy predictor of one Model (the last used)
 
 def live_model(model, blend="cached"):
     """The predictor a drive steps with: for a loaded Model, ``blend`` 'cached' gives its
-    CachedBlend (blended weights cached per direction bin, for a direction that moves
-    little from step to step: the interactive drive), 'exact' its NumpyBlend (the exact
-    blend in numpy, whatever the direction does: playback and bake), 'onnx' the model
-    itself; kept across drives of the same model. Any other predictor is used as it is."""
+    CachedBlend (blended weights cached per direction interval, fast while the direction
+    stays: the interactive drive), 'exact' its ExactBlend (the exact blend, deterministic
+    whatever the direction does: playback and bake), 'onnx' the model file's own graph;
+    kept across drives of the same model. Any other predictor is used as it is."""
     if blend not in ("cached", "exact", "onnx"):
         raise ValueError(f"blend must be 'cached', 'exact' or 'onnx', not {blend!r}")
     if not isinstance(model, Model) or blend == "onnx":
@@ -339,7 +340,7 @@ def live_model(model, blend="cached"):
     held = _BLENDS.get(blend)
     if held is None:
         share = next(iter(_BLENDS.values()), None)          # one copy of the weights
-        held = _BLENDS[blend] = (CachedBlend if blend == "cached" else NumpyBlend)(
+        held = _BLENDS[blend] = (CachedBlend if blend == "cached" else ExactBlend)(
             model, weights_from=share)
     return held
 

@@ -1,28 +1,42 @@
-"""Fast predictors for live use and the bake: the model file's network in numpy, read from
-the ONNX file's initializers (the graph of core/onnx_export.py: ``x_mean``, ``x_std``,
-``W{l}`` (K din, dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std``, ``y_mean``).
+"""Fast predictors for live use and the bake: the model file's network run from its
+initializers (the graph of core/onnx_export.py: ``x_mean``, ``x_std``, ``W{l}`` (K din,
+dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std``, ``y_mean``) by small onnxruntime
+sessions on one thread whose weights are inputs (``_session``), bound without a copy.
 
-The exact model blends four weight sets per layer at every step (core/model.py:
-onnxruntime, about 1.3 ms at batch 1, bound by reading 9.2 MB of weights):
+One thread, because numpy's OpenBLAS spreads a batch-1 product over threads that wait for
+a free core: while two other processes kept this 2-core machine busy, an exact step took
+24 ms and a cache fill 48 ms in numpy, against about 1 ms on one onnxruntime thread (the
+work is bound by reading the weights, which one core does nearly as fast).
 
-- ``NumpyBlend``: the same exact blend in numpy (one matrix-vector product per layer with
-  the segment's four sets side by side), about half onnxruntime's time; its cost does not
-  depend on how the direction moves (playback and bake, whose direction sweeps).
+- ``ExactBlend``: the exact blend (each row's four sets side by side, one product per
+  layer, as core/network.py trains), about 0.85 ms at batch 1 for hidden 512 (reading 9.2
+  MB of weights, more than this CPU's 8 MB cache), 0.2 ms for the bundled hidden 256; its
+  cost does not depend on how the direction moves (playback and bake, whose direction
+  sweeps).
 - ``CachedBlend``: PFNN's "constant" mode, filled lazily. The direction is quantised into
   ``bins`` evenly spaced edges theta_i = 2 pi i / bins; each edge's Catmull-Rom blend of the
-  sets is computed when first needed and kept in an LRU cache bounded by ``capacity``
-  bytes. A row between edges i and i + 1 (fraction s) runs each layer as
+  sets is computed when first needed; the interval between edges i and i + 1 keeps both
+  (an LRU cache bounded by ``capacity`` bytes; a neighbouring interval lends its edge). A
+  row between edges i and i + 1 (fraction s) runs each layer as
 
       z = (1 - s) (x W_i + b_i) + s (x W_{i+1} + b_{i+1})
 
-  (two matrix-vector products per layer; the two edges, 4.6 MB for hidden 512, stay in the
-  CPU cache while the direction stays near): the network with its weights interpolated
-  linearly between the two edges' blends. The error is second order in the edge spacing: measured with
-  ``max_relative_deviation`` (max abs error / std of the exact output, per output
-  column), trained K = 8 models give about 1e-2 at 128 bins, 3.5e-3 at 256 and 2e-4 to
-  3.5e-4 at 1024; independent random sets (the bench model, the worst case) 5.7e-4 at 1024.
-  Hence 1024 bins by default (64 MB hold 27 edges of a hidden-512 network). The results
-  do not depend on what the cache holds (scrubbing stays deterministic).
+  (one product with the two edges stacked; 4.6 MB for hidden 512, which stay in the CPU
+  cache while the direction stays in the interval): the network with its weights
+  interpolated linearly between the two edges' blends. The error is second order in the
+  edge spacing: measured with ``max_relative_deviation`` (max abs error / std of the exact
+  output, per output column), trained K = 8 models give about 1e-2 at 128 bins, 3.5e-3 at
+  256 and 2e-4 to 3.5e-4 at 1024; independent random sets (the bench model, the worst case)
+  5.7e-4 at 1024. Nearest-edge lookup without the interpolation is first order: 4.5e-2 at
+  1024 bins for the bundled model, 5e-3 even at 8192. Hence 1024 interpolated bins (64 MB
+  hold 13 intervals of a hidden-512 network). The results do not depend on what the cache
+  holds. A fill reads the four sets as an exact step does and more, so single-row steps
+  (the interactive drive) fill an interval only once the direction has stayed in it for
+  ``SETTLE`` steps, and run the exact blend until then: an attacker sword held or moved
+  slowly runs from the cache, one swung fast costs an exact step, never a fill per frame
+  (in recorded strikes the direction leaves its 1024th of the circle in 60% of the
+  frames). Single rows therefore depend on the steps before (within the deviation above);
+  several rows at once always interpolate, whatever the cache holds.
 
 The MLP architecture has one weight set: both run the plain network. The interface is the
 model's (``layout``, ``meta``, ``arch``, ``sets``, ``hidden``, ``path``, ``fits``,
@@ -37,10 +51,11 @@ from collections import OrderedDict
 import numpy as np
 
 from .errors import SwordBlockError
-from .network import LAYERS, _elu, catmull_rom, segments
+from .network import LAYERS, catmull_rom, segments
 
 DEFAULT_BINS = 1024                 # see the module docstring
 DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
+SETTLE = 3      # single-row steps in one uncached interval before it is filled
 TWO_PI = 2.0 * math.pi
 _TWO_PI32 = np.float32(TWO_PI)
 
@@ -57,17 +72,71 @@ def catmull_rom_scalar(t):
                     np.float32)
 
 
-def _elu_new(z):
-    """ELU of ``z`` (network._elu, the trainer's) into a new array."""
-    return _elu(z, np.empty_like(z))
+def _options():
+    import onnxruntime as ort
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    return options
 
 
-class NumpyBlend:
-    """The network of ``model`` (a core.model.Model) run in numpy, exactly: each row blends
-    its four sets (one matrix-vector product per layer with the four sets side by side, as
-    core/network.py trains). Same interface as the model; about half of onnxruntime's time
-    at batch 1, and the cost does not depend on how the direction moves (the bake's case).
-    ``weights_from``: a NumpyBlend (or CachedBlend) of the same model whose arrays to share.
+def _run_graph(nodes, inputs, outputs, consts=()):
+    import onnx
+    import onnxruntime as ort
+    from onnx import helper
+    graph = helper.make_graph(nodes, "swordblock_live", inputs, outputs, list(consts))
+    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    onnx.checker.check_model(proto)
+    return ort.InferenceSession(proto.SerializeToString(), _options(),
+                                providers=["CPUExecutionProvider"])
+
+
+def _value(name, shape):
+    from onnx import TensorProto, helper
+    return helper.make_tensor_value_info(name, TensorProto.FLOAT, shape)
+
+
+def _session(sets, dims):
+    """A one-thread onnxruntime session of the plain network whose weights are inputs:
+    layer l turns rows h (N, din) into z = sum_j c_j (h W_lj + b_lj) for ``sets`` weight
+    sets given stacked, ``W{l}`` (sets din, dout) and ``B{l}`` (sets, dout), with the
+    coefficients ``c`` (N, sets): one product, (c (x) h) flattened times W; ELU between
+    layers. Input ``x`` (N, din) normalised, output (N, dout) normalised."""
+    from onnx import helper, numpy_helper
+    inputs = [_value("x", ["N", dims[0][0]]), _value("c", ["N", sets])]
+    consts = [numpy_helper.from_array(np.array([1], np.int64), "axis1"),
+              numpy_helper.from_array(np.array([2], np.int64), "axis2"),
+              numpy_helper.from_array(np.array([0, -1], np.int64), "flat")]
+    nodes = [helper.make_node("Unsqueeze", ["c", "axis2"], ["cu"])]
+    h = "x"
+    for l, (din, dout) in enumerate(dims):
+        inputs += [_value(f"W{l}", [sets * din, dout]), _value(f"B{l}", [sets, dout])]
+        nodes += [helper.make_node("Unsqueeze", [h, "axis1"], [f"hu{l}"]),
+                  helper.make_node("Mul", ["cu", f"hu{l}"], [f"xs{l}"]),
+                  helper.make_node("Reshape", [f"xs{l}", "flat"], [f"xf{l}"]),
+                  helper.make_node("MatMul", [f"xf{l}", f"W{l}"], [f"zw{l}"]),
+                  helper.make_node("MatMul", ["c", f"B{l}"], [f"zb{l}"]),
+                  helper.make_node("Add", [f"zw{l}", f"zb{l}"], [f"z{l}"])]
+        h = f"z{l}"
+        if l < len(dims) - 1:
+            nodes.append(helper.make_node("Elu", [h], [f"h{l}"]))
+            h = f"h{l}"
+    return _run_graph(nodes, inputs, [_value(h, ["N", dims[-1][1]])], consts)
+
+
+def _blend_session():
+    """A one-thread session of ``c`` (1, 4) times ``S`` (4, M): four sets blended."""
+    from onnx import helper
+    return _run_graph([helper.make_node("MatMul", ["c", "S"], ["w"])],
+                      [_value("c", [1, 4]), _value("S", [4, "M"])], [_value("w", [1, "M"])])
+
+
+class ExactBlend:
+    """The network of ``model`` (a core.model.Model), exactly: each row blends its four
+    sets (one product per layer with the four sets side by side, as core/network.py
+    trains), on one onnxruntime thread. Same interface as the model; the cost does not
+    depend on how the direction moves (the bake's case).
+    ``weights_from``: an ExactBlend (or CachedBlend) of the same model whose arrays to share.
     ``x_mean`` / ``x_std``: the training input statistics (float32, (in_dim,)), as the
     model's, for the controller's range check.
     """
@@ -76,10 +145,11 @@ class NumpyBlend:
         self.model = model
         self.layout, self.meta, self.path = model.layout, model.meta, model.path
         self.arch, self.sets, self.hidden = model.arch, model.sets, model.hidden
-        if weights_from is not None:         # another NumpyBlend of the same model: share
+        if weights_from is not None:         # another blend of the same model: share
             if weights_from.model is not model:
-                raise ValueError("weights_from must be a NumpyBlend of the same model")
-            for name in ("x_mean", "x_std", "_y_std", "_y_mean", "mlp", "_plain", "_sets"):
+                raise ValueError("weights_from must be a blend of the same model")
+            for name in ("x_mean", "x_std", "_y_std", "_y_mean", "mlp", "_sets", "_dims",
+                         "_exact", "_segment_feeds"):
                 setattr(self, name, getattr(weights_from, name))
             return
         init = model.initializers()        # the arrays Model.load read: no second parse
@@ -88,63 +158,68 @@ class NumpyBlend:
             self.x_std = init["x_std"].astype(np.float32)
             self._y_std = init["y_std"].astype(np.float32)
             self._y_mean = init["y_mean"].astype(np.float32)
-            W = [init[f"W{l}"] for l in range(LAYERS)]
-            b = [init[f"b{l}"] for l in range(LAYERS)]
+            W = [np.asarray(init[f"W{l}"], np.float32) for l in range(LAYERS)]
+            b = [np.asarray(init[f"b{l}"], np.float32) for l in range(LAYERS)]
         except KeyError as err:
             raise SwordBlockError(f"model {self.path} lacks weight {err} of a SwordBlock "
                                   "network") from None
         self.mlp = self.arch == "mlp" or self.sets <= 1
         if self.mlp:
-            self._plain = [(np.ascontiguousarray(w, np.float32).reshape(-1, bb.shape[-1]),
-                            np.ascontiguousarray(bb, np.float32).reshape(-1)) for w, bb in zip(W, b)]
             self._sets = None
-        else:
-            K = self.sets
-            self._plain = None
-            # K + 3 stored sets (K-1, 0 .. K-1, 0, 1): every segment's four sets are one block
-            wrap = np.r_[K - 1, np.arange(K), 0, 1]
-            self._sets = []
-            for w, bb in zip(W, b):
-                din, dout = w.shape[0] // K, w.shape[1]
-                ws = np.ascontiguousarray(w.reshape(K, din * dout)[wrap])
-                self._sets.append((ws, np.asarray(bb, np.float32)[wrap], din, dout))
+            self._dims = [(w.shape[0], w.shape[1]) for w in W]
+            self._segment_feeds = [{}]
+            for l, (w, bb) in enumerate(zip(W, b)):
+                self._segment_feeds[0][f"W{l}"] = np.ascontiguousarray(w)
+                self._segment_feeds[0][f"B{l}"] = np.ascontiguousarray(bb.reshape(1, -1))
+            self._exact = _session(1, self._dims)
+            return
+        K = self.sets
+        # K + 3 stored sets (K-1, 0 .. K-1, 0, 1): every segment's four sets are one block
+        wrap = np.r_[K - 1, np.arange(K), 0, 1]
+        self._sets, self._dims = [], []
+        for w, bb in zip(W, b):
+            din, dout = w.shape[0] // K, w.shape[1]
+            self._sets.append((np.ascontiguousarray(w.reshape(K, din * dout)[wrap]),
+                               np.ascontiguousarray(bb[wrap]), din, dout))
+            self._dims.append((din, dout))
+        self._segment_feeds = []             # views of the four sets of each segment
+        for k in range(K):
+            feeds = {}
+            for l, (ws, bb, din, dout) in enumerate(self._sets):
+                feeds[f"W{l}"] = ws[k:k + 4].reshape(4 * din, dout)
+                feeds[f"B{l}"] = bb[k:k + 4]
+            self._segment_feeds.append(feeds)
+        self._exact = _session(4, self._dims)
 
     def fits(self, layout):
         """As Model.fits: None, or SwordBlockError naming what differs."""
         return self.model.fits(layout)
 
-    def _forward_plain(self, xn):
-        h = xn
-        for l, (W, b) in enumerate(self._plain):
-            z = h @ W
-            z += b
-            h = _elu_new(z) if l < LAYERS - 1 else z
-        return h
-
-    def _forward_exact(self, xn, k, coef):
-        """Normalised output rows for rows ``xn`` (n, din) of segment ``k``, coefficients
-        ``coef`` (n, 4)."""
-        h = xn
-        for l, (ws, bb, din, dout) in enumerate(self._sets):
-            xs = (coef[:, :, None] * h[:, None, :]).reshape(len(h), 4 * din)
-            z = xs @ ws[k:k + 4].reshape(4 * din, dout)
-            z += coef @ bb[k:k + 4]
-            h = _elu_new(z) if l < LAYERS - 1 else z
-        return h
+    @staticmethod
+    def _run(session, feeds, xn, c):
+        return session.run(None, dict(feeds, x=np.ascontiguousarray(xn, np.float32),
+                                      c=np.ascontiguousarray(c, np.float32)))[0]
 
     def _forward(self, xn, d):
+        """Normalised output rows for normalised rows ``xn`` and directions ``d``."""
+        if self.mlp:
+            d = d[:, None]
+            xn = np.concatenate([xn, np.cos(d), np.sin(d)], axis=1)
+            return self._run(self._exact, self._segment_feeds[0], xn,
+                             np.ones((len(xn), 1), np.float32))
         if len(xn) == 1:                 # network.segments' float32 arithmetic, on scalars
             theta = d[0]
             wrapped = theta - _TWO_PI32 * np.floor(theta / _TWO_PI32)
             p = wrapped * np.float32(self.sets / TWO_PI)
             k = np.floor(p)
             coef = catmull_rom_scalar(p - k)
-            return self._forward_exact(xn, int(k) % self.sets if np.isfinite(k) else 0, coef)
+            k = int(k) % self.sets if np.isfinite(k) else 0
+            return self._run(self._exact, self._segment_feeds[k], xn, coef)
         k, coef = segments(d, self.sets)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)
         for seg in np.unique(k):
             rows = np.flatnonzero(k == seg)
-            y[rows] = self._forward_exact(xn[rows], int(seg), coef[rows])
+            y[rows] = self._run(self._exact, self._segment_feeds[int(seg)], xn[rows], coef[rows])
         return y
 
     def predict(self, x, direction):
@@ -154,27 +229,23 @@ class NumpyBlend:
         d = np.asarray(direction, dtype=np.float32).reshape(-1)
         if len(x) != len(d):
             raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
-        xn = (x - self.x_mean) / self.x_std
-        if self.mlp:
-            d = d[:, None]
-            y = self._forward_plain(np.concatenate([xn, np.cos(d), np.sin(d)], axis=1))
-        else:
-            y = self._forward(xn, d)
+        y = self._forward((x - self.x_mean) / self.x_std, d)
         y *= self._y_std
         y += self._y_mean
         return y
 
 
-class CachedBlend(NumpyBlend):
+class CachedBlend(ExactBlend):
     """The network of ``model`` (a core.model.Model) with blended weights cached per
-    direction bin (see the module docstring; for the MLP, the plain network).
+    direction interval (see the module docstring; for the MLP, the plain network), on one
+    onnxruntime thread.
 
     Args:
         model: the exact model; its file's initializers give the weights.
         bins: direction edges around the circle (a multiple of the model's K is best).
-        capacity: bytes of blended weights kept (least recently used edges go first; at
-            least two edges are always kept).
-        weights_from: a NumpyBlend of the same model whose arrays to share.
+        capacity: bytes of blended weights kept (least recently used intervals go first;
+            at least one interval, two edges, is always kept).
+        weights_from: an ExactBlend of the same model whose arrays to share.
     """
 
     def __init__(self, model, bins=DEFAULT_BINS, capacity=DEFAULT_CAPACITY, *,
@@ -184,39 +255,55 @@ class CachedBlend(NumpyBlend):
         if bins < 2:
             raise ValueError(f"CachedBlend needs at least 2 direction bins, not {bins}")
         self.bins = bins
-        entry = sum(ws.shape[1] * 4 + bb.shape[1] * 4 for ws, bb, _, _ in self._sets or [])
         self.capacity = int(capacity)
-        self.max_entries = max(2, self.capacity // max(entry, 1))
+        interval = sum(2 * 4 * (din + 1) * dout for din, dout in self._dims)
+        self.max_entries = max(1, self.capacity // interval)
         self._cache = OrderedDict()
-        self.fills = 0
+        self.fills = self.exact_steps = 0
+        self._last, self._streak = None, 0
+        if not self.mlp:
+            self._pair = _session(2, self._dims)
+            self._blend = _blend_session()
 
     # ------------------------------------------------------------------ the cache
 
     def _edge(self, i):
-        """The blended layers [(W (din, dout), b (dout,)), ...] at edge ``i`` (cached)."""
-        cache = self._cache
-        layers = cache.get(i)
-        if layers is not None:
-            cache.move_to_end(i)
-            return layers
+        """The blended layers [(W (din, dout), b (dout,)), ...] at edge ``i``: taken from a
+        cached neighbouring interval that holds it, else computed."""
+        for k, half in (((i - 1) % self.bins, 1), (i, 0)):
+            feeds = self._cache.get(k)
+            if feeds is not None:
+                return [(feeds[f"W{l}"][half * din:(half + 1) * din], feeds[f"B{l}"][half])
+                        for l, (din, _) in enumerate(self._dims)]
         K = self.sets
         p = i * K / self.bins                    # spline position of the edge
         k = math.floor(p)
         t = p - k
         k %= K
-        layers = []
-        if t == 0.0:                             # the set's own direction: the set itself
-            for ws, bb, din, dout in self._sets:
-                layers.append((ws[k + 1].reshape(din, dout), bb[k + 1]))
-        else:
-            c = catmull_rom(np.float64(t)).astype(np.float32)
-            for ws, bb, din, dout in self._sets:
-                layers.append(((c @ ws[k:k + 4]).reshape(din, dout), c @ bb[k:k + 4]))
         self.fills += 1
-        cache[i] = layers
+        if t == 0.0:                             # the set's own direction: the set itself
+            return [(ws[k + 1].reshape(din, dout), bb[k + 1]) for ws, bb, din, dout in self._sets]
+        c = catmull_rom(np.float64(t)).astype(np.float32)[None]
+        return [(self._blend.run(None, {"c": c, "S": ws[k:k + 4]})[0].reshape(din, dout),
+                 (c @ bb[k:k + 4])[0]) for ws, bb, din, dout in self._sets]
+
+    def _interval(self, i):
+        """The pair session's weight inputs between edges i and i + 1 (cached): per layer
+        ``W{l}`` (2 din, dout), the two edges' blends stacked, and ``B{l}`` (2, dout)."""
+        cache = self._cache
+        feeds = cache.get(i)
+        if feeds is not None:
+            cache.move_to_end(i)
+            return feeds
+        feeds = {}
+        lo, hi = self._edge(i), self._edge((i + 1) % self.bins)
+        for l, ((W0, b0), (W1, b1)) in enumerate(zip(lo, hi)):
+            feeds[f"W{l}"] = np.concatenate([W0, W1])
+            feeds[f"B{l}"] = np.stack([b0, b1])
+        cache[i] = feeds
         while len(cache) > self.max_entries:
             cache.popitem(last=False)
-        return layers
+        return feeds
 
     def _bin(self, direction):
         """(edge index (N,), fraction s (N,)) of directions in radians (any real value)."""
@@ -233,30 +320,26 @@ class CachedBlend(NumpyBlend):
 
     # ------------------------------------------------------------------ prediction
 
-    def _forward_pair(self, xn, i, s):
-        """Normalised output rows for normalised rows ``xn`` (n, din) between edges i, i+1."""
-        lo, hi = self._edge(i), self._edge((i + 1) % self.bins)
-        h = xn
-        for l in range(LAYERS):
-            (W0, b0), (W1, b1) = lo[l], hi[l]
-            z = h @ W0
-            z += b0
-            z1 = h @ W1
-            z1 += b1
-            z1 -= z
-            z1 *= s
-            z += z1
-            h = _elu_new(z) if l < LAYERS - 1 else z
-        return h
-
     def _forward(self, xn, d):
+        if self.mlp:
+            return super()._forward(xn, d)
         i, s = self._bin(d)
+        c = np.empty((len(xn), 2), np.float32)
+        c[:, 0] = 1.0 - s
+        c[:, 1] = s
         if len(xn) == 1:
-            return self._forward_pair(xn, int(i[0]), s[:, None])
+            i = int(i[0])
+            if i not in self._cache:
+                self._streak = self._streak + 1 if i == self._last else 1
+                self._last = i
+                if self._streak < SETTLE:            # moving: the exact blend, no fill
+                    self.exact_steps += 1
+                    return super()._forward(xn, d)
+            return self._run(self._pair, self._interval(i), xn, c)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)
         for edge in np.unique(i):
             rows = np.flatnonzero(i == edge)
-            y[rows] = self._forward_pair(xn[rows], int(edge), s[rows, None])
+            y[rows] = self._run(self._pair, self._interval(int(edge)), xn[rows], c[rows])
         return y
 
 

@@ -569,9 +569,13 @@ def cli_train(args):
 
 def bench(args):
     """``bench train``: training samples/s (default network, one epoch on a generated
-    session of 26,000 frames) and batch-1 inference ms (onnxruntime, one thread); medians."""
+    session of 26,000 frames) and batch-1 inference ms on one onnxruntime thread: the live
+    predictor (core/cached.CachedBlend) with the direction held in one interval
+    (``infer_ms_p50``) and on consecutive recorded rows, whose direction moves
+    (``infer_moving_ms_p50``), the exact blend and the model file's own graph; medians."""
     import tempfile
 
+    from .cached import CachedBlend, ExactBlend, max_relative_deviation
     from .dataset import Dataset
     from .model import Model
     from .session import generate_session
@@ -586,15 +590,24 @@ def bench(args):
         for _ in range(min(repeat, 3)):
             speeds.append(Trainer(data, out, TrainConfig(epochs=1)).step()["samples_per_s"])
         model = Model.load(out)
-        times = []
-        for i in range(200 * repeat):
-            j = (i * 37) % len(data)
-            x, d = data.X[j:j + 1], data.direction[j:j + 1]
-            t0 = time.perf_counter()
-            model.predict(x, d)
-            times.append(time.perf_counter() - t0)
-    figures = {"train_samples_per_s": float(np.median(speeds)),
-               "infer_ms_p50": float(np.median(times[20:]) * 1e3),
-               "train_frames": int(take.num_frames), "train_examples": int(len(data))}
+        exact = ExactBlend(model)
+        rows = np.arange(1000, 1000 + 200 * repeat) % len(data)
+        held = np.full(1, data.direction[rows[0]], np.float32)
+        figures = {"train_samples_per_s": float(np.median(speeds))}
+        for key, predictor, direction in (
+                ("infer_ms_p50", CachedBlend(model, weights_from=exact), lambda j: held),
+                ("infer_moving_ms_p50", CachedBlend(model, weights_from=exact),
+                 lambda j: data.direction[j:j + 1]),
+                ("infer_exact_ms_p50", exact, lambda j: data.direction[j:j + 1]),
+                ("infer_onnx_ms_p50", model, lambda j: data.direction[j:j + 1])):
+            times = []
+            for j in rows:
+                x, d = data.X[j:j + 1], direction(j)
+                t0 = time.perf_counter()
+                predictor.predict(x, d)
+                times.append(time.perf_counter() - t0)
+            figures[key] = float(np.median(times[20:]) * 1e3)
+        figures["cached_max_rel_dev"] = max_relative_deviation(model, CachedBlend(model))
+    figures.update(train_frames=int(take.num_frames), train_examples=int(len(data)))
     console.figures(figures, args.json)
     return 0
