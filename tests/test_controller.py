@@ -185,3 +185,41 @@ def test_wrong_joint_count_is_refused():
     with pytest.raises(SwordBlockError, match="8 joints"):
         Controller(Constant(layout, np.zeros(layout.out_dim)), take.joints[6, :5],
                    np.eye(4), take.sword[6], take.sword_normal[6])
+
+
+class RowWise:
+    """The Oracle answering each row of a batch on its own; counts the batches."""
+
+    def __init__(self, take):
+        self.oracle = Oracle(take)
+        self.layout = self.oracle.layout
+        self.x_mean = self.oracle.X.mean(0)
+        self.x_std = self.oracle.X.std(0) + 1e-6
+        self.batches = []
+
+    def predict(self, x, direction):
+        self.batches.append(len(x))
+        return np.concatenate([self.oracle.predict(x[i:i + 1], direction[i:i + 1])
+                               for i in range(len(x))])
+
+
+def test_controllers_stepped_together_equal_each_stepped_alone():
+    from swordblock_addon.core.controller import step_together
+    take = rig_take()
+    rows = (6, 9, 14)
+    model = RowWise(take)
+    together = [Controller.from_take(model, take, r) for r in rows]
+    # a controller whose every input is refused (outside 1e-9 stds) holds, and gives no input
+    refused = Controller.from_take(model, take, 6, max_feature_z=1e-9)
+    alone = [Controller.from_take(Oracle(take), take, r) for r in rows]
+    for k in range(10):
+        out = step_together(model, together + [refused],
+                            [take.attacker[r + k] for r in rows] + [take.attacker[6 + k]])
+        for (res, x, theta), ctl, r in zip(out, alone, rows):
+            want = ctl.step(*take.attacker[r + k])
+            np.testing.assert_array_equal(res.joints, want.joints)
+            np.testing.assert_array_equal(res.sword, want.sword)
+            assert not res.held and x.shape == (model.layout.in_dim,) and 0 <= theta < 2 * np.pi
+        res, x, _ = out[-1]
+        assert res.held and x is None and "standard deviations" in res.message
+    assert model.batches == [3] * 10                       # one batch a frame, refused left out

@@ -244,13 +244,27 @@ class Controller:
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
         attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
+        seg, x, theta, message = self.prepare(attacker_hilt, attacker_tip)
+        y = None
+        if not message:
+            y = self.model.predict(x[None], np.array([theta], dtype=np.float32))[0]
+        return self.finish(seg, y, message)
+
+    def prepare(self, attacker_hilt, attacker_tip):
+        """The first half of ``step``: ``(attacker segment, input x, direction, message)``,
+        the message non-empty when the input is refused (then ``finish`` without a
+        prediction). ``step_together`` predicts many controllers' inputs in one batch."""
         attacker_seg = np.empty((2, 3))
         attacker_seg[0], attacker_seg[1] = attacker_hilt, attacker_tip
         self.attacker_tips[-1] = attacker_seg[1]
         x, theta = self._input(attacker_seg)
-        message = self._check_input(x)
+        return attacker_seg, x, theta, self._check_input(x)
+
+    def finish(self, attacker_seg, y, message=""):
+        """The second half of ``step``: the new pose from the raw prediction ``y``
+        (out_dim,), checked, or the last good pose held when ``message`` says why."""
         if not message:
-            y = np.asarray(self.model.predict(x[None], np.array([theta], dtype=np.float32)))[0]
+            y = np.asarray(y)
             if not np.isfinite(y).all():
                 message = "the model predicted NaN or infinite values"
         if not message:
@@ -290,3 +304,19 @@ class Controller:
                 "sword_normal": np.array([r.sword_normal for r in out]),
                 "held": np.array([r.held for r in out], dtype=bool),
                 "messages": [r.message for r in out if r.message]}
+
+
+def step_together(model, controllers, attackers):
+    """One ``step`` of each controller with one batched ``model.predict`` of all their
+    inputs (the trainer's self-rollouts): ``attackers`` [(hilt, tip)] per controller.
+    Returns [(PoseResult, input x or None when refused, direction)]."""
+    prepared = [c.prepare(h, t) for c, (h, t) in zip(controllers, attackers)]
+    ok = [i for i, (_, _, _, message) in enumerate(prepared) if not message]
+    y = {}
+    if ok:
+        X = np.array([prepared[i][1] for i in ok], np.float32)
+        d = np.array([prepared[i][2] for i in ok], np.float32)
+        y = dict(zip(ok, model.predict(X, d)))
+    return [(c.finish(seg, y.get(i), message), None if message else x, theta)
+            for i, (c, (seg, x, theta, message)) in enumerate(zip(controllers, prepared))]
+

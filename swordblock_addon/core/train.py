@@ -321,29 +321,37 @@ class Trainer:
         cfg = self.config
         if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
             return None
-        from .controller import Controller
+        from .controller import Controller, step_together
         from .features import root_frames
         steps = cfg.rollout_steps
         starts = self.rollout_starts
         if not len(starts):
             return None
-        predictor = _Recorder(self.net, self.layout)
-        xs, ys = [], []
+        predictor = _Predictor(self.net, self.layout)
+        runs = []                                   # (take, row, controller, inputs)
         for i in self.rng.choice(starts, size=cfg.rollouts):
-            t, row = int(self.ex_take[i]), int(self.ex_row[i])
-            take = self.takes[t]
-            ctrl = Controller.from_take(predictor, take, row, max_feature_z=ROLLOUT_FEATURE_Z)
-            taken = 0
-            for k in range(steps):
-                predictor.x = None
-                res = ctrl.step(take.attacker[row + k, 0], take.attacker[row + k, 1])
-                if predictor.x is None or res.held:
-                    break
-                xs.append(predictor.x)
-                taken += 1
-            if taken:
+            take, row = self.takes[int(self.ex_take[i])], int(self.ex_row[i])
+            runs.append((take, row, Controller.from_take(
+                predictor, take, row, max_feature_z=ROLLOUT_FEATURE_Z), []))
+        active = runs
+        for k in range(steps):              # all rollouts step together: one batch a frame
+            if not active:
+                break
+            out = step_together(predictor, [r[2] for r in active],
+                                [r[0].attacker[r[1] + k] for r in active])
+            still = []
+            for run, (res, x, theta) in zip(active, out):
+                if x is not None and not res.held:   # a refused or held step ends it
+                    run[3].append((x, theta))
+                    still.append(run)
+            active = still
+        xs, ys = [], []
+        for take, row, _, inputs in runs:
+            if inputs:
                 root = root_frames(take.slice(row, row + 1))[0]   # the controller's root
-                ys.append(targets_in_root(self.layout, take, root, np.arange(row, row + taken)))
+                xs += inputs
+                ys.append(targets_in_root(self.layout, take, root,
+                                          np.arange(row, row + len(inputs))))
         if not xs:
             return None
         X = np.array([x for x, _ in xs], np.float32)
@@ -514,16 +522,14 @@ def targets_in_root(layout, take, root, rows):
 ROLLOUT_FEATURE_Z = 60.0
 
 
-class _Recorder:
-    """A predictor over a Network for the controller that keeps the last input it saw."""
+class _Predictor:
+    """A Network as the controller's predictor (``layout``, input statistics, ``predict``)."""
 
     def __init__(self, net, layout):
         self.net, self.layout = net, layout
         self.x_mean, self.x_std = net.x_mean, net.x_std
-        self.x = None
 
     def predict(self, x, direction):
-        self.x = (np.array(x[0], np.float32), float(direction[0]))
         return self.net.predict(x, direction)
 
 
