@@ -212,10 +212,8 @@ def test_bundled_model_blocks_cuts_from_every_direction(bundled_rates):
     assert min(bundled_rates["block_rate_by_direction"]) >= 0.85, bundled_rates
 
 
-@pytest.mark.xfail(reason="open: cuts are blocked in every direction bin, but 2-4 of the 4 "
-                   "stabs are missed by about 1.5 cm, 80-90% overall (issue 6's bar: 95%)",
-                   strict=False)
 def test_bundled_model_blocks_95_percent_of_the_demo_strikes(bundled_rates):
+    """Issue 6's bar overall (the 4 stabs included: the session parries them upright)."""
     assert bundled_rates["block_rate"] >= 0.95, bundled_rates
 
 

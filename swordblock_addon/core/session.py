@@ -87,7 +87,11 @@ _HIPS = np.array([0.0, 0.0, 0.91])
 _CENTRE = np.array([0.0, 0.0, 1.20])        # chest, root coordinates, in the stance
 _COMFORT = np.array([0.15, 0.33, 1.0])      # where the sword hand likes to be (root)
 _GUARD_BLADE = np.array([-0.2, 0.6, 0.75])
-_STAB_BLADE = np.array([-0.6, 0.2, 0.75])
+# A stab is parried with the blade nearly upright in front of the chest: it crosses the
+# thrust's line whatever the thrust's height (a diagonal blade must be placed to the
+# centimetre, and the height shows only in the thrust's last frames).
+_STAB_BLADE = np.array([-0.15, 0.2, 0.95])
+STAB_SHARE = 0.25          # of the strikes (they need the most precision)
 
 
 def rig():
@@ -234,7 +238,7 @@ def _schedule(T, fps, rng):
     """Strikes, their blocks and timings until the take ends."""
     plan, t, end = [], 1.0 + rng.uniform(0, 0.5), (T - 1) / fps - 0.3
     while True:
-        spec = random_spec(rng)
+        spec = random_spec(rng, stab_share=STAB_SHARE)
         react = t + rng.uniform(0.15, 0.25)
         contact_row = int(math.ceil((t + spec.windup + CONTACT_FRACTION * spec.duration) * fps))
         t_contact = contact_row / fps
