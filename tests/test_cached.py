@@ -179,6 +179,9 @@ def test_mlp_runs_the_plain_network(layout, tmp_path):
     exact = model.predict(x, d)
     np.testing.assert_allclose(CachedBlend(model).predict(x, d), exact, rtol=1e-5,
                                atol=1e-5 * np.abs(exact).max())
+    for predictor in (CachedBlend(model), ExactBlend(model)):       # one row at a time
+        rows = np.concatenate([predictor.predict(x[i:i + 1], d[i:i + 1]) for i in range(10)])
+        np.testing.assert_allclose(rows, exact[:10], rtol=1e-5, atol=1e-5 * np.abs(exact).max())
 
 
 def test_the_interface_is_the_models(direction_model, layout):

@@ -131,6 +131,42 @@ def _blend_session():
                       [_value("c", [1, 4]), _value("S", [4, "M"])], [_value("w", [1, "M"])])
 
 
+class _RowRunner:
+    """Single-row runs of a ``_session`` through an IOBinding over fixed buffers (``x``,
+    ``c`` and the output, numpy arrays the session reads and writes in place): a live step
+    pays no input conversion. Weights are bound only when they change; the bound ones are
+    kept alive here (the binding holds no reference to numpy memory)."""
+
+    def __init__(self, session, din, sets):
+        import onnxruntime as ort
+        self.session = session
+        self.x = np.zeros((1, din), np.float32)
+        self.c = np.ones((1, sets), np.float32)
+        out = session.get_outputs()[0]
+        self.y = np.zeros((1, out.shape[1]), np.float32)
+        self.io = session.io_binding()
+        self.io.bind_ortvalue_input("x", ort.OrtValue.ortvalue_from_numpy(self.x))
+        self.io.bind_ortvalue_input("c", ort.OrtValue.ortvalue_from_numpy(self.c))
+        self.io.bind_ortvalue_output(out.name, ort.OrtValue.ortvalue_from_numpy(self.y))
+        self._bound = None
+
+    def run(self, weights):
+        """Run with ``weights`` (a ``_weights`` pair); returns the output buffer (1, dout)."""
+        if weights is not self._bound:
+            for name, value in weights[1].items():
+                self.io.bind_ortvalue_input(name, value)
+            self._bound = weights
+        self.session.run_with_iobinding(self.io)
+        return self.y
+
+
+def _weights(feeds):
+    """(feeds, OrtValues over the same memory): a session's weight inputs for both ways of
+    running it (``run`` with the arrays, a _RowRunner with the values)."""
+    import onnxruntime as ort
+    return feeds, {name: ort.OrtValue.ortvalue_from_numpy(a) for name, a in feeds.items()}
+
+
 class ExactBlend:
     """The network of ``model`` (a core.model.Model), exactly: each row blends its four
     sets (one product per layer with the four sets side by side, as core/network.py
@@ -151,6 +187,7 @@ class ExactBlend:
             for name in ("x_mean", "x_std", "_y_std", "_y_mean", "mlp", "_sets", "_dims",
                          "_exact", "_segment_feeds"):
                 setattr(self, name, getattr(weights_from, name))
+            self._row = _RowRunner(self._exact, self._dims[0][0], 1 if self.mlp else 4)
             return
         init = model.initializers()        # the arrays Model.load read: no second parse
         try:
@@ -167,11 +204,13 @@ class ExactBlend:
         if self.mlp:
             self._sets = None
             self._dims = [(w.shape[0], w.shape[1]) for w in W]
-            self._segment_feeds = [{}]
+            feeds = {}
             for l, (w, bb) in enumerate(zip(W, b)):
-                self._segment_feeds[0][f"W{l}"] = np.ascontiguousarray(w)
-                self._segment_feeds[0][f"B{l}"] = np.ascontiguousarray(bb.reshape(1, -1))
+                feeds[f"W{l}"] = np.ascontiguousarray(w)
+                feeds[f"B{l}"] = np.ascontiguousarray(bb.reshape(1, -1))
+            self._segment_feeds = [_weights(feeds)]
             self._exact = _session(1, self._dims)
+            self._row = _RowRunner(self._exact, self._dims[0][0], 1)
             return
         K = self.sets
         # K + 3 stored sets (K-1, 0 .. K-1, 0, 1): every segment's four sets are one block
@@ -188,17 +227,41 @@ class ExactBlend:
             for l, (ws, bb, din, dout) in enumerate(self._sets):
                 feeds[f"W{l}"] = ws[k:k + 4].reshape(4 * din, dout)
                 feeds[f"B{l}"] = bb[k:k + 4]
-            self._segment_feeds.append(feeds)
+            self._segment_feeds.append(_weights(feeds))
         self._exact = _session(4, self._dims)
+        self._row = _RowRunner(self._exact, self._dims[0][0], 4)
 
     def fits(self, layout):
         """As Model.fits: None, or SwordBlockError naming what differs."""
         return self.model.fits(layout)
 
     @staticmethod
-    def _run(session, feeds, xn, c):
-        return session.run(None, dict(feeds, x=np.ascontiguousarray(xn, np.float32),
+    def _run(session, weights, xn, c):
+        return session.run(None, dict(weights[0], x=np.ascontiguousarray(xn, np.float32),
                                       c=np.ascontiguousarray(c, np.float32)))[0]
+
+    def _normalise_into(self, runner, x, d):
+        """The row's normalised input in ``runner.x`` (with cos/sin of ``d`` for the MLP)."""
+        din = len(self.x_mean)
+        out = runner.x[:, :din]
+        np.subtract(x, self.x_mean, out=out)
+        np.divide(out, self.x_std, out=out)
+        if self.mlp:
+            runner.x[0, din], runner.x[0, din + 1] = np.cos(d[0]), np.sin(d[0])
+
+    def _forward_row(self, x, d):
+        """Normalised output (1, out_dim) of one raw row ``x`` (1, in_dim) (a buffer: copy
+        before the next call)."""
+        runner = self._row
+        self._normalise_into(runner, x, d)
+        if self.mlp:
+            return runner.run(self._segment_feeds[0])
+        theta = d[0]                     # network.segments' float32 arithmetic, on scalars
+        wrapped = theta - _TWO_PI32 * np.floor(theta / _TWO_PI32)
+        p = wrapped * np.float32(self.sets / TWO_PI)
+        k = np.floor(p)
+        runner.c[:] = catmull_rom_scalar(p - k)
+        return runner.run(self._segment_feeds[int(k) % self.sets if np.isfinite(k) else 0])
 
     def _forward(self, xn, d):
         """Normalised output rows for normalised rows ``xn`` and directions ``d``."""
@@ -207,14 +270,6 @@ class ExactBlend:
             xn = np.concatenate([xn, np.cos(d), np.sin(d)], axis=1)
             return self._run(self._exact, self._segment_feeds[0], xn,
                              np.ones((len(xn), 1), np.float32))
-        if len(xn) == 1:                 # network.segments' float32 arithmetic, on scalars
-            theta = d[0]
-            wrapped = theta - _TWO_PI32 * np.floor(theta / _TWO_PI32)
-            p = wrapped * np.float32(self.sets / TWO_PI)
-            k = np.floor(p)
-            coef = catmull_rom_scalar(p - k)
-            k = int(k) % self.sets if np.isfinite(k) else 0
-            return self._run(self._exact, self._segment_feeds[k], xn, coef)
         k, coef = segments(d, self.sets)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)
         for seg in np.unique(k):
@@ -229,8 +284,11 @@ class ExactBlend:
         d = np.asarray(direction, dtype=np.float32).reshape(-1)
         if len(x) != len(d):
             raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
-        y = self._forward((x - self.x_mean) / self.x_std, d)
-        y *= self._y_std
+        if len(x) == 1:
+            y = self._forward_row(x, d) * self._y_std
+        else:
+            y = self._forward((x - self.x_mean) / self.x_std, d)
+            y *= self._y_std
         y += self._y_mean
         return y
 
@@ -263,6 +321,7 @@ class CachedBlend(ExactBlend):
         self._last, self._streak = None, 0
         if not self.mlp:
             self._pair = _session(2, self._dims)
+            self._pair_row = _RowRunner(self._pair, self._dims[0][0], 2)
             self._blend = _blend_session()
 
     # ------------------------------------------------------------------ the cache
@@ -273,6 +332,7 @@ class CachedBlend(ExactBlend):
         for k, half in (((i - 1) % self.bins, 1), (i, 0)):
             feeds = self._cache.get(k)
             if feeds is not None:
+                feeds = feeds[0]
                 return [(feeds[f"W{l}"][half * din:(half + 1) * din], feeds[f"B{l}"][half])
                         for l, (din, _) in enumerate(self._dims)]
         K = self.sets
@@ -288,8 +348,9 @@ class CachedBlend(ExactBlend):
                  (c @ bb[k:k + 4])[0]) for ws, bb, din, dout in self._sets]
 
     def _interval(self, i):
-        """The pair session's weight inputs between edges i and i + 1 (cached): per layer
-        ``W{l}`` (2 din, dout), the two edges' blends stacked, and ``B{l}`` (2, dout)."""
+        """The pair session's weight inputs between edges i and i + 1 (cached, a
+        ``_weights`` pair): per layer ``W{l}`` (2 din, dout), the two edges' blends stacked,
+        and ``B{l}`` (2, dout)."""
         cache = self._cache
         feeds = cache.get(i)
         if feeds is not None:
@@ -300,10 +361,10 @@ class CachedBlend(ExactBlend):
         for l, ((W0, b0), (W1, b1)) in enumerate(zip(lo, hi)):
             feeds[f"W{l}"] = np.concatenate([W0, W1])
             feeds[f"B{l}"] = np.stack([b0, b1])
-        cache[i] = feeds
+        cache[i] = weights = _weights(feeds)
         while len(cache) > self.max_entries:
             cache.popitem(last=False)
-        return feeds
+        return weights
 
     def _bin(self, direction):
         """(edge index (N,), fraction s (N,)) of directions in radians (any real value)."""
@@ -320,6 +381,21 @@ class CachedBlend(ExactBlend):
 
     # ------------------------------------------------------------------ prediction
 
+    def _forward_row(self, x, d):
+        if self.mlp:
+            return super()._forward_row(x, d)
+        (i,), s = self._bin(d)
+        if i not in self._cache:
+            self._streak = self._streak + 1 if i == self._last else 1
+            self._last = i
+            if self._streak < SETTLE:                # moving: the exact blend, no fill
+                self.exact_steps += 1
+                return super()._forward_row(x, d)
+        runner = self._pair_row
+        self._normalise_into(runner, x, d)
+        runner.c[0, 0], runner.c[0, 1] = 1.0 - s[0], s[0]
+        return runner.run(self._interval(i))
+
     def _forward(self, xn, d):
         if self.mlp:
             return super()._forward(xn, d)
@@ -327,15 +403,6 @@ class CachedBlend(ExactBlend):
         c = np.empty((len(xn), 2), np.float32)
         c[:, 0] = 1.0 - s
         c[:, 1] = s
-        if len(xn) == 1:
-            i = int(i[0])
-            if i not in self._cache:
-                self._streak = self._streak + 1 if i == self._last else 1
-                self._last = i
-                if self._streak < SETTLE:            # moving: the exact blend, no fill
-                    self.exact_steps += 1
-                    return super()._forward(xn, d)
-            return self._run(self._pair, self._interval(i), xn, c)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)
         for edge in np.unique(i):
             rows = np.flatnonzero(i == edge)
