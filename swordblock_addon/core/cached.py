@@ -9,8 +9,8 @@ a free core: while two other processes kept this 2-core machine busy, an exact s
 work is bound by reading the weights, which one core does nearly as fast).
 
 - ``ExactBlend``: the exact blend (each row's four sets side by side, one product per
-  layer, as core/network.py trains), about 0.85 ms at batch 1 for hidden 512 (reading 9.2
-  MB of weights, more than this CPU's 8 MB cache), 0.2 ms for the bundled hidden 256; its
+  layer, as core/network.py trains), about 0.9 ms at batch 1 for hidden 512 (reading 9.2
+  MB of weights, more than this CPU's 8 MB cache), 0.33 ms for the bundled hidden 256; its
   cost does not depend on how the direction moves (playback and bake, whose direction
   sweeps).
 - ``CachedBlend``: PFNN's "constant" mode, filled lazily. The direction is quantised into
@@ -29,14 +29,16 @@ work is bound by reading the weights, which one core does nearly as fast).
   256 and 2e-4 to 3.5e-4 at 1024; independent random sets (the bench model, the worst case)
   5.7e-4 at 1024. Nearest-edge lookup without the interpolation is first order: 4.5e-2 at
   1024 bins for the bundled model, 5e-3 even at 8192. Hence 1024 interpolated bins (64 MB
-  hold 13 intervals of a hidden-512 network). The results do not depend on what the cache
-  holds. A fill reads the four sets as an exact step does and more, so single-row steps
-  (the interactive drive) fill an interval only once the direction has stayed in it for
-  ``SETTLE`` steps, and run the exact blend until then: an attacker sword held or moved
+  hold 13 intervals of a hidden-512 network). Several rows at once always interpolate,
+  whatever the cache holds. A fill reads the four sets as an exact step does and more, so
+  single-row steps (the interactive drive) fill an interval only once the direction has
+  stayed in it for ``SETTLE`` steps, and run the exact blend until then: a sword held or moved
   slowly runs from the cache, one swung fast costs an exact step, never a fill per frame
   (in recorded strikes the direction leaves its 1024th of the circle in 60% of the
-  frames). Single rows therefore depend on the steps before (within the deviation above);
-  several rows at once always interpolate, whatever the cache holds.
+  frames). Single rows therefore depend on the steps before (within the deviation above),
+  which suits the interactive drive, not playback.
+
+Single rows (a live step) run through an IOBinding over fixed buffers (``_RowRunner``).
 
 The MLP architecture has one weight set: both run the plain network. The interface is the
 model's (``layout``, ``meta``, ``arch``, ``sets``, ``hidden``, ``path``, ``fits``,
