@@ -130,7 +130,6 @@ def test_a_sweeping_direction_computes_each_edge_once(direction_model):
     """Neighbouring intervals share an edge: rows in intervals 0 .. 11 blend each of the
     edges 0 .. 12 once (an interval copies its neighbour's), with the same bits as rows
     blended one interval at a time in fresh caches."""
-    from swordblock_addon.core.cached import SETTLE
     net, model = direction_model
     x, _ = _inputs(net, np.random.default_rng(9), 12)
     bins = 256
@@ -140,34 +139,51 @@ def test_a_sweeping_direction_computes_each_edge_once(direction_model):
     assert cached.fills == 13
     for i in range(12):
         fresh = CachedBlend(model, bins=bins)
-        for _ in range(SETTLE):                 # one row at a time, from the cache at last
-            row = fresh.predict(x[i:i + 1], d[i:i + 1])
-        assert fresh.fills == 2
+        fresh.predict(np.repeat(x[i:i + 1], 2, 0), np.repeat(d[i:i + 1], 2))    # fills it
+        row = fresh.predict(x[i:i + 1], d[i:i + 1])           # one row, from the cache
+        assert fresh.fills == 2 and fresh.exact_steps == fresh.point_steps == 0
         np.testing.assert_array_equal(rows[i:i + 1], row)
 
 
 def test_single_steps_fill_an_interval_once_the_direction_settles(direction_model):
     """One row at a time (the interactive drive): a direction that moves to a new interval
-    every step runs the exact blend and fills nothing; one that stays SETTLE steps is filled
-    and then runs from the cache; every row is within the cache's deviation of the exact."""
-    from swordblock_addon.core.cached import SETTLE
+    every step runs the exact blend and fills nothing; one that drifts inside an interval
+    for SETTLE steps fills it and runs the pair; one held still runs one set blended at it.
+    Every row is within the cache's deviation of the exact blend."""
+    from swordblock_addon.core.cached import POINT_TOL, SETTLE
     net, model = direction_model
-    x, _ = _inputs(net, np.random.default_rng(10), 30)
+    x, _ = _inputs(net, np.random.default_rng(10), 60)
     bins = 1024
     exact = ExactBlend(model)
     cached = CachedBlend(model, bins=bins)
+
+    def check(i, d):
+        got, want = cached.predict(x[i:i + 1], [d]), exact.predict(x[i:i + 1], [d])
+        assert np.abs(got - want).max() <= 1e-3 * np.abs(want).max()
+        return got, want
+
     moving = ((np.arange(10) * 3 + 0.5) * TWO_PI / bins).astype(np.float32)
     for i, di in enumerate(moving):
-        np.testing.assert_array_equal(cached.predict(x[i:i + 1], [di]),
-                                      exact.predict(x[i:i + 1], [di]))
+        np.testing.assert_array_equal(*check(i, di))
     assert cached.fills == 0 and cached.exact_steps == 10
-    still = np.float32(100.25 * TWO_PI / bins)
-    for i in range(10, 30):
-        got = cached.predict(x[i:i + 1], [still])
-        want = exact.predict(x[i:i + 1], [still])
-        assert np.abs(got - want).max() <= 1e-3 * np.abs(want).max()
-    assert cached.exact_steps == 10 + SETTLE - 1 and len(cached._cache) == 1
-    assert cached.fills == 2                          # the interval's two edges
+    # drifting 12 POINT_TOL a step, inside interval 100
+    drift = ((100.2 + np.arange(20) * 0.02) * TWO_PI / bins).astype(np.float32)
+    assert np.diff(drift).min() > 2 * POINT_TOL
+    for i, di in enumerate(drift):
+        check(10 + i, di)
+    assert cached.exact_steps == 10 + SETTLE - 1 and list(cached._cache) == [100]
+    assert cached.fills == 2 and cached.point_steps == 0          # the interval's two edges
+    # held: the exact blend at that direction, one set
+    held = np.float32(300.7 * TWO_PI / bins)
+    for i in range(30, 60):
+        got, want = check(i, held)
+        if cached.point_steps:
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
+    assert cached.point_steps == 30 - (SETTLE - 1) and cached.fills == 3
+    assert list(cached._cache) == [100]                             # nothing more filled
+    # within the tolerance the held set stays; beyond it the drive moves on
+    check(0, np.float32(held + POINT_TOL / 2))
+    assert cached.point_steps == 30 - (SETTLE - 1) + 1 and cached.fills == 3
 
 
 def test_mlp_runs_the_plain_network(layout, tmp_path):

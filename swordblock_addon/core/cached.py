@@ -35,8 +35,12 @@ work is bound by reading the weights, which one core does nearly as fast).
   stayed in it for ``SETTLE`` steps, and run the exact blend until then: a sword held or moved
   slowly runs from the cache, one swung fast costs an exact step, never a fill per frame
   (in recorded strikes the direction leaves its 1024th of the circle in 60% of the
-  frames). Single rows therefore depend on the steps before (within the deviation above),
-  which suits the interactive drive, not playback.
+  frames). A direction held still (within ``POINT_TOL`` for ``SETTLE`` steps: the sword
+  let go, the character at rest) runs one set blended exactly at it, half the pair's
+  weights; at the tolerance's edge its deviation measured 2.3e-4 (the bundled model) and
+  2.7e-4 (random sets). Single rows therefore
+  depend on the steps before (within these deviations), which suits the interactive
+  drive, not playback.
 
 Single rows (a live step) run through an IOBinding over fixed buffers (``_RowRunner``).
 
@@ -58,6 +62,7 @@ from .network import LAYERS, catmull_rom, segments
 DEFAULT_BINS = 1024                 # see the module docstring
 DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
 SETTLE = 3      # single-row steps in one uncached interval before it is filled
+POINT_TOL = 1e-5  # rad: a direction held this still runs one set blended at it (see above)
 TWO_PI = 2.0 * math.pi
 _TWO_PI32 = np.float32(TWO_PI)
 
@@ -321,9 +326,11 @@ class CachedBlend(ExactBlend):
         self._cache = OrderedDict()
         self.fills = self.exact_steps = 0
         self._last, self._streak = None, 0
+        self._theta, self._still, self._point, self.point_steps = None, 1, None, 0
         if not self.mlp:
             self._pair = _session(2, self._dims)
             self._pair_row = _RowRunner(self._pair, self._dims[0][0], 2)
+            self._single_row = _RowRunner(_session(1, self._dims), self._dims[0][0], 1)
             self._blend = _blend_session()
 
     # ------------------------------------------------------------------ the cache
@@ -337,17 +344,28 @@ class CachedBlend(ExactBlend):
                 feeds = feeds[0]
                 return [(feeds[f"W{l}"][half * din:(half + 1) * din], feeds[f"B{l}"][half])
                         for l, (din, _) in enumerate(self._dims)]
-        K = self.sets
-        p = i * K / self.bins                    # spline position of the edge
+        return self._blend_at(i * self.sets / self.bins)      # the edge's spline position
+
+    def _blend_at(self, p):
+        """The blended layers [(W (din, dout), b (dout,)), ...] at spline position ``p``
+        (direction * K / 2 pi)."""
         k = math.floor(p)
         t = p - k
-        k %= K
+        k %= self.sets
         self.fills += 1
         if t == 0.0:                             # the set's own direction: the set itself
             return [(ws[k + 1].reshape(din, dout), bb[k + 1]) for ws, bb, din, dout in self._sets]
         c = catmull_rom(np.float64(t)).astype(np.float32)[None]
         return [(self._blend.run(None, {"c": c, "S": ws[k:k + 4]})[0].reshape(din, dout),
                  (c @ bb[k:k + 4])[0]) for ws, bb, din, dout in self._sets]
+
+    def _point_weights(self, theta):
+        """The single session's weight inputs blended exactly at ``theta`` (a ``_weights``
+        pair)."""
+        feeds = {}
+        for l, (W, b) in enumerate(self._blend_at((theta % TWO_PI) * self.sets / TWO_PI)):
+            feeds[f"W{l}"], feeds[f"B{l}"] = W, b[None]
+        return _weights(feeds)
 
     def _interval(self, i):
         """The pair session's weight inputs between edges i and i + 1 (cached, a
@@ -386,6 +404,18 @@ class CachedBlend(ExactBlend):
     def _forward_row(self, x, d):
         if self.mlp:
             return super()._forward_row(x, d)
+        theta = float(d[0])
+        near = self._theta is not None and abs(theta - self._theta) <= POINT_TOL
+        self._still = self._still + 1 if near else 1     # steps at this direction
+        if not near:
+            self._theta = theta
+        if self._still >= SETTLE:                    # held: one set, blended at theta
+            if self._point is None or abs(theta - self._point[0]) > POINT_TOL:
+                self._point = (theta, self._point_weights(theta))
+            self.point_steps += 1
+            runner = self._single_row
+            self._normalise_into(runner, x, d)
+            return runner.run(self._point[1])
         (i,), s = self._bin(d)
         if i not in self._cache:
             self._streak = self._streak + 1 if i == self._last else 1

@@ -576,7 +576,7 @@ def cli_train(args):
 def bench(args):
     """``bench train``: training samples/s (default network, one epoch on a generated
     session of 26,000 frames) and batch-1 inference ms on one onnxruntime thread: the live
-    predictor (core/cached.CachedBlend) with the direction held in one interval
+    predictor (core/cached.CachedBlend) with the direction held still
     (``infer_ms_p50``) and on consecutive recorded rows, whose direction moves
     (``infer_moving_ms_p50``), the exact blend and the model file's own graph; medians."""
     import tempfile
