@@ -317,3 +317,23 @@ def test_animation_keys_in_bulk_and_reads_the_assigned_bag(scene):
     other = bpy.data.objects.new("Other", None)
     bag2 = ensure_channelbag(other, "OtherAction")
     assert other.animation_data.action.name == "OtherAction" and bag2 is not None
+
+
+def test_bench_live_prints_its_figures(scene, capsys):
+    """``bench live --json``: every figure the README quotes, for the bench network and the
+    bundled model on the generated character (one repetition: a smoke test, not a timing)."""
+    import json
+    import os
+
+    from swordblock_addon import cli
+    from swordblock_addon.core.model import bundled_model_path
+    capsys.readouterr()
+    assert cli.main(["bench", "live", "--json", "--repeat", "1"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    keys = ["live_step_ms_p50", "live_step_moving_ms_p50", "live_step_exact_ms_p50",
+            "bake_frames_per_s", "infer_cached_ms_p50", "infer_exact_ms_p50"]
+    if os.path.isfile(bundled_model_path()):
+        keys += ["bundled_live_step_ms_p50", "bundled_bake_frames_per_s"]
+    assert all(figures[k] > 0 for k in keys), figures
+    assert figures["cached_max_rel_dev"] < 1e-3
+    assert (figures["joints"], figures["hidden"], figures["sets"]) == (24, 512, 8)

@@ -289,28 +289,17 @@ def _median_ms(fn, n):
     return statistics.median(times) * 1e3
 
 
-def bench(args):
-    """``bench live``: one full live step (read the attacker from Blender, features,
-    inference, pose write) of the interactive drive (the cached blend) with the attacker
-    held (``live_step_ms_p50``) and moved along its keyed sweep between steps (as a user
-    drags it), and with the exact blend as the baseline in the same run; inference alone
-    and the cache's deviation from the exact blend; bake speed (exact blend, and the ONNX
-    model file as baseline); 24 joints, hidden 512, K = 8, one onnxruntime thread; medians
-    of ``args.repeat``."""
-    from ..core.cached import max_relative_deviation
-    from .preview import live_model
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    frames = 300
-    arm = build_bench_scene(scene, frames=frames)
+def _live_figures(scene, model, frames, repeat, prefix=""):
+    """Figures of ``model`` driving the scene's character: one live step of the interactive
+    drive (cached blend) and of the exact blend, the attacker held at frame 1 and moved
+    along its keyed track between steps (as a user drags it); bake speed of frames
+    1..``frames``. Keys start with ``prefix``."""
     attacker = scene.swordblock.attacker.object
     path = []
     for f in range(1, frames + 1):
         scene.frame_set(f)
         path.append(attacker.matrix_world.copy())
     scene.frame_set(1)
-    repeat = max(args.repeat, 1)
-    figures = {}
 
     def steps(drive, moving):
         times = []
@@ -322,17 +311,50 @@ def bench(args):
             times.append(time.perf_counter() - t0)
         return statistics.median(times[20:]) * 1e3
 
+    figures = {}
+    for blend, moving, key in (("cached", False, "live_step_ms_p50"),
+                               ("cached", True, "live_step_moving_ms_p50"),
+                               ("exact", False, "live_step_exact_ms_p50"),
+                               ("exact", True, "live_step_exact_moving_ms_p50")):
+        drive = LiveDrive(scene, model, frame_start=1, frame_end=8, blend=blend,
+                          report=console.quiet)
+        figures[prefix + key] = statistics.median(steps(drive, moving) for _ in range(repeat))
+        drive.restore()
+        attacker.matrix_world = path[0]
+    arm = scene.swordblock.armature
+    for blend, key in (("exact", "bake_frames_per_s"), ("onnx", "bake_onnx_frames_per_s")):
+        rates = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            action = bake(scene, model, 1, frames, blend=blend, report=console.quiet)
+            rates.append(frames / (time.perf_counter() - t0))
+            arm.animation_data.action = None
+            bpy.data.actions.remove(action)
+        figures[prefix + key] = statistics.median(rates)
+    return figures
+
+
+def bench(args):
+    """``bench live``: one full live step (read the attacker from Blender, features,
+    inference, pose write) of the interactive drive (the cached blend) with the attacker
+    held (``live_step_ms_p50``) and moved along its keyed sweep between steps (as a user
+    drags it), and with the exact blend as the baseline in the same run; inference alone
+    and the cache's deviation from the exact blend; bake speed (exact blend, and the ONNX
+    model file as baseline); 24 joints, hidden 512, K = 8, one onnxruntime thread. The same
+    figures, prefixed ``bundled_``, for the bundled model (hidden 256) on the generated
+    session's character and strikes. Medians of ``args.repeat``."""
+    from ..core.cached import max_relative_deviation
+    from ..core.model import bundled_model_path
+    from ..core.session import generate_session
+    from .preview import live_model
+    from .session import build_session
+    frames, repeat = 300, max(args.repeat, 1)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    build_bench_scene(scene, frames=frames)
     with tempfile.TemporaryDirectory() as folder:
         model = bench_model(scene, os.path.join(folder, "bench.onnx"))
-        for blend, moving, key in (("cached", False, "live_step_ms_p50"),
-                                   ("cached", True, "live_step_moving_ms_p50"),
-                                   ("exact", False, "live_step_exact_ms_p50"),
-                                   ("exact", True, "live_step_exact_moving_ms_p50")):
-            drive = LiveDrive(scene, model, frame_start=1, frame_end=8, blend=blend,
-                              report=console.quiet)
-            figures[key] = statistics.median(steps(drive, moving) for _ in range(repeat))
-            drive.restore()
-            attacker.matrix_world = path[0]
+        figures = _live_figures(scene, model, frames, repeat)
         cached = live_model(model, "cached")
         x = np.zeros((1, model.layout.in_dim), np.float32)
         d = np.full(1, 1.0, np.float32)
@@ -343,15 +365,13 @@ def bench(args):
                 _median_ms(lambda p=predictor: p.predict(x, d), 100) for _ in range(repeat))
         figures["cached_max_rel_dev"] = max_relative_deviation(model, cached)
         figures["cached_bins"] = cached.bins
-        for blend, key in (("exact", "bake_frames_per_s"), ("onnx", "bake_onnx_frames_per_s")):
-            rates = []
-            for _ in range(repeat):
-                t0 = time.perf_counter()
-                action = bake(scene, model, 1, frames, blend=blend, report=console.quiet)
-                rates.append(frames / (time.perf_counter() - t0))
-                arm.animation_data.action = None
-                bpy.data.actions.remove(action)
-            figures[key] = statistics.median(rates)
     figures.update(joints=model.layout.num_joints, hidden=model.hidden, sets=model.sets)
+    if os.path.isfile(bundled_model_path()):
+        bpy.ops.wm.read_homefile(use_empty=True)
+        scene = bpy.context.scene
+        take, info = generate_session(frames / (30.0 * 60.0), 0, 30.0)
+        build_session(take, scene, info=info, report=console.quiet)
+        figures.update(_live_figures(scene, load_model(bundled_model_path()), frames, repeat,
+                                     prefix="bundled_"))
     console.figures(figures, args.json)
     return 0

@@ -55,6 +55,11 @@ class PoseResult:
     frame: int
 
 
+def _unit(v):
+    """``skeleton.normalized`` of one 3-vector, without its per-call cost (a live step)."""
+    return v / max(math.sqrt(float(v @ v)), 1e-12)
+
+
 def _history(tips, fallback, what):
     if tips is None:
         return np.repeat(np.asarray(fallback, dtype=np.float64)[None], TIP_FRAMES, axis=0)
@@ -232,8 +237,8 @@ class Controller:
         hand = joints[self.hand]
         hilt = hand[:3, :3] @ self.grip[:3] + hand[:3, 3] * self.grip[3]
         if self.rigid_sword:
-            blade = normalized(hand[:3, :3] @ self.grip_dir)
-            normal = normalized(hand[:3, :3] @ self.grip_normal)
+            blade = _unit(hand[:3, :3] @ self.grip_dir)
+            normal = _unit(hand[:3, :3] @ self.grip_normal)
         else:
             blade, normal = frames[-1][:, 1], frames[-1][:, 0]
         sword = np.empty((2, 3))
