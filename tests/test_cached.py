@@ -271,3 +271,33 @@ def test_input_statistics_are_exposed_and_the_file_is_read_once(direction_model,
     for m in (loaded, *blends):
         c = Controller.from_take(m, take, 6)
         assert c._x_mean is not None and c._x_std is not None      # for max_feature_z
+
+
+def test_single_rows_from_a_one_interval_cache_match_a_large_one(direction_model):
+    """Single rows settling in one interval after another with room for one interval: the
+    evicted, still bound weights stay valid and every row equals the large cache's; back in
+    an evicted interval the small cache runs the exact blend until it settles again."""
+    from swordblock_addon.core.cached import SETTLE
+    net, model = direction_model
+    x, _ = _inputs(net, np.random.default_rng(11), 40)
+    bins = 1024
+    small = CachedBlend(model, bins=bins, capacity=1)
+    big = CachedBlend(model, bins=bins)
+    exact = ExactBlend(model)
+
+    def drift(i):               # SETTLE + 2 steps drifting inside interval i
+        return ((i + 0.1 + np.arange(SETTLE + 2) * 0.05) * TWO_PI / bins).astype(np.float32)
+
+    k = 0
+    for i in (7, 9, 11, 13):
+        for dk in drift(i):
+            row, k = x[k:k + 1], k + 1
+            np.testing.assert_array_equal(small.predict(row, [dk]), big.predict(row, [dk]))
+    assert len(small._cache) == 1 and len(big._cache) == 4
+    before = small.exact_steps, big.exact_steps
+    for dk in drift(7):
+        row, k = x[k:k + 1], k + 1
+        want = exact.predict(row, [dk])
+        for got in (small.predict(row, [dk]), big.predict(row, [dk])):
+            assert np.abs(got - want).max() <= 1e-3 * np.abs(want).max()
+    assert small.exact_steps - before[0] == SETTLE - 1 and big.exact_steps == before[1]
