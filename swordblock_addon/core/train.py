@@ -21,7 +21,8 @@ frame, which stays where the drive started (``targets_in_root``), not in each ro
 the recorded hips turn the root(t) by up to 6 degrees, and a perfect predictor replayed
 through the controller with root(t) targets misses 16% of the recorded strikes. Targets come
 from training rows only; validation stays one-step on recorded frames. An epoch's rollouts
-cost about 6,000 controller steps (about 10 s here). Bundled configuration (15-minute
+cost about 6,000 controller steps, all rollouts stepping together with one batched
+prediction a frame (``controller.step_together``). Bundled configuration (15-minute
 session, seed 0, H 256, K 8, 30 epochs), without -> with self-rollouts: rollout joint
 error 28.8 -> 1.0 cm, sword tip 92 -> 8 cm, jitter 49 -> 5.2 times the mocap's, held-out
 block rate 10% -> 91%, demo test strikes 5% -> 90% (every cut blocked). Chosen by those
