@@ -210,15 +210,22 @@ def test_euler_and_axis_angle_match_mathutils():
         np.testing.assert_allclose(np.array(Matrix.Rotation(angle, 3, axis)), r, atol=1e-5)
 
 
-def test_cli_bake(scene, tmp_path):
-    from swordblock_addon import cli
+def saved_scene(scene, tmp_path):
+    """The bench scene saved as ``scene.blend`` beside a small model ``m.onnx``: (blend,
+    model) paths for the ``bake`` command."""
     from swordblock_addon.blender.bake import bench_model
     make_scene(scene)
     bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
     blend = tmp_path / "scene.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    return blend, tmp_path / "m.onnx"
+
+
+def test_cli_bake(scene, tmp_path):
+    from swordblock_addon import cli
+    blend, model = saved_scene(scene, tmp_path)
     out = tmp_path / "out.blend"
-    assert cli.main(["bake", str(blend), "--model", str(tmp_path / "m.onnx"), "--frames", "1-12",
+    assert cli.main(["bake", str(blend), "--model", str(model), "--frames", "1-12",
                      "--out", str(out)]) == 0
     with bpy.data.libraries.load(str(out)) as (src, _):
         names = list(src.actions)
@@ -285,14 +292,10 @@ def test_bake_operator_end_to_end(scene, tmp_path):
 
 def test_cli_bake_leaves_no_stray_files(scene, tmp_path):
     from swordblock_addon import cli
-    from swordblock_addon.blender.bake import bench_model
-    make_scene(scene)
-    bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
-    blend = tmp_path / "scene.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    blend, model = saved_scene(scene, tmp_path)
     out = tmp_path / "out"
     out.mkdir()
-    assert cli.main(["bake", str(blend), "--model", str(tmp_path / "m.onnx"), "--frames", "1-8",
+    assert cli.main(["bake", str(blend), "--model", str(model), "--frames", "1-8",
                      "--out", str(out / "baked.blend")]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["baked.blend"]
 

@@ -614,7 +614,8 @@ def bench(args):
                 predictor.predict(x, d)
                 times.append(time.perf_counter() - t0)
             figures[key] = float(np.median(times[20:]) * 1e3)
-        figures["cached_max_rel_dev"] = max_relative_deviation(model, CachedBlend(model))
+        figures["cached_max_rel_dev"] = max_relative_deviation(
+            model, CachedBlend(model, weights_from=exact))
     figures.update(train_frames=int(take.num_frames), train_examples=int(len(data)))
     console.figures(figures, args.json)
     return 0
