@@ -8,11 +8,11 @@ a free core: while two other processes kept this 2-core machine busy, an exact s
 24 ms and a cache fill 48 ms in numpy, against about 1 ms on one onnxruntime thread (the
 work is bound by reading the weights, which one core does nearly as fast).
 
-- ``ExactBlend``: the exact blend (each row's four sets side by side, one product per
-  layer, as core/network.py trains), about 0.9 ms at batch 1 for hidden 512 (reading 9.2
-  MB of weights, more than this CPU's 8 MB cache), 0.33 ms for the bundled hidden 256; its
-  cost does not depend on how the direction moves (playback and bake, whose direction
-  sweeps).
+- ``ExactBlend``: the exact blend (one product per layer with the row's four sets side by
+  side, then the four layer outputs blended), about 0.55 ms at batch 1 for hidden 512
+  (reading 9.2 MB of weights, more than this CPU's 8 MB cache), 0.2 ms for the bundled
+  hidden 256; its cost does not depend on how the direction moves (playback and bake,
+  whose direction sweeps).
 - ``CachedBlend``: PFNN's "constant" mode, filled lazily. The direction is quantised into
   ``bins`` evenly spaced edges theta_i = 2 pi i / bins; each edge's Catmull-Rom blend of the
   sets is computed when first needed; the interval between edges i and i + 1 keeps both
@@ -21,9 +21,9 @@ work is bound by reading the weights, which one core does nearly as fast).
 
       z = (1 - s) (x W_i + b_i) + s (x W_{i+1} + b_{i+1})
 
-  (one product with the two edges stacked; 4.6 MB for hidden 512, which stay in the CPU
-  cache while the direction stays in the interval): the network with its weights
-  interpolated linearly between the two edges' blends. The error is second order in the
+  (one product with the two edges side by side; 4.6 MB for hidden 512, which stay in the
+  CPU cache while the direction stays in the interval: about 0.2 ms): the network with its
+  weights interpolated linearly between the two edges' blends. The error is second order in the
   edge spacing: measured with ``max_relative_deviation`` (max abs error / std of the exact
   output, per output column), trained K = 8 models give about 1e-2 at 128 bins, 3.5e-3 at
   256 and 2e-4 to 3.5e-4 at 1024; independent random sets (the bench model, the worst case)
@@ -106,24 +106,36 @@ def _value(name, shape):
 def _session(sets, dims):
     """A one-thread onnxruntime session of the plain network whose weights are inputs:
     layer l turns rows h (N, din) into z = sum_j c_j (h W_lj + b_lj) for ``sets`` weight
-    sets given stacked, ``W{l}`` (sets din, dout) and ``B{l}`` (sets, dout), with the
-    coefficients ``c`` (N, sets): one product, (c (x) h) flattened times W; ELU between
-    layers. Input ``x`` (N, din) normalised, output (N, dout) normalised."""
+    sets given side by side, ``W{l}`` (din, sets dout) and ``B{l}`` (sets, dout), with the
+    coefficients ``c`` (N, sets): one product h W{l} (N, sets dout), then each row's blocks
+    blended (the layer outputs, as DESIGN.md says: exact, the blend being linear); ELU
+    between layers. One set takes no ``c``. Input ``x`` (N, din) normalised, output (N,
+    dout) normalised.
+
+    Side by side rather than stacked (sets din, dout) because onnxruntime's one-row product
+    streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend: 0.45
+    against 0.7 ms)."""
     from onnx import helper, numpy_helper
-    inputs = [_value("x", ["N", dims[0][0]]), _value("c", ["N", sets])]
-    consts = [numpy_helper.from_array(np.array([1], np.int64), "axis1"),
-              numpy_helper.from_array(np.array([2], np.int64), "axis2"),
-              numpy_helper.from_array(np.array([0, -1], np.int64), "flat")]
-    nodes = [helper.make_node("Unsqueeze", ["c", "axis2"], ["cu"])]
+    inputs = [_value("x", ["N", dims[0][0]])]
+    consts, nodes = [], []
+    if sets > 1:
+        inputs.append(_value("c", ["N", sets]))
+        consts.append(numpy_helper.from_array(np.array([1], np.int64), "axis1"))
+        nodes.append(helper.make_node("Unsqueeze", ["c", "axis1"], ["cu"]))    # (N, 1, sets)
     h = "x"
     for l, (din, dout) in enumerate(dims):
-        inputs += [_value(f"W{l}", [sets * din, dout]), _value(f"B{l}", [sets, dout])]
-        nodes += [helper.make_node("Unsqueeze", [h, "axis1"], [f"hu{l}"]),
-                  helper.make_node("Mul", ["cu", f"hu{l}"], [f"xs{l}"]),
-                  helper.make_node("Reshape", [f"xs{l}", "flat"], [f"xf{l}"]),
-                  helper.make_node("MatMul", [f"xf{l}", f"W{l}"], [f"zw{l}"]),
-                  helper.make_node("MatMul", ["c", f"B{l}"], [f"zb{l}"]),
-                  helper.make_node("Add", [f"zw{l}", f"zb{l}"], [f"z{l}"])]
+        inputs += [_value(f"W{l}", [din, sets * dout]), _value(f"B{l}", [sets, dout])]
+        if sets == 1:
+            nodes += [helper.make_node("MatMul", [h, f"W{l}"], [f"zw{l}"]),
+                      helper.make_node("Add", [f"zw{l}", f"B{l}"], [f"z{l}"])]
+        else:
+            consts.append(numpy_helper.from_array(np.array([0, sets, dout], np.int64),
+                                                  f"blocks{l}"))
+            nodes += [helper.make_node("MatMul", [h, f"W{l}"], [f"zw{l}"]),
+                      helper.make_node("Reshape", [f"zw{l}", f"blocks{l}"], [f"zr{l}"]),
+                      helper.make_node("Add", [f"zr{l}", f"B{l}"], [f"zs{l}"]),
+                      helper.make_node("MatMul", ["cu", f"zs{l}"], [f"zc{l}"]),
+                      helper.make_node("Squeeze", [f"zc{l}", "axis1"], [f"z{l}"])]
         h = f"z{l}"
         if l < len(dims) - 1:
             nodes.append(helper.make_node("Elu", [h], [f"h{l}"]))
@@ -131,17 +143,10 @@ def _session(sets, dims):
     return _run_graph(nodes, inputs, [_value(h, ["N", dims[-1][1]])], consts)
 
 
-def _blend_session():
-    """A one-thread session of ``c`` (1, 4) times ``S`` (4, M): four sets blended."""
-    from onnx import helper
-    return _run_graph([helper.make_node("MatMul", ["c", "S"], ["w"])],
-                      [_value("c", [1, 4]), _value("S", [4, "M"])], [_value("w", [1, "M"])])
-
-
 class _RowRunner:
     """Single-row runs of a ``_session`` through an IOBinding over fixed buffers (``x``,
-    ``c`` and the output, numpy arrays the session reads and writes in place): a live step
-    pays no input conversion. Weights are bound only when they change; the bound ones are
+    ``c`` (sessions of several sets) and the output, numpy arrays the session reads and
+    writes in place): a live step pays no input conversion. Weights are bound only when they change; the bound ones are
     kept alive here (the binding holds no reference to numpy memory)."""
 
     def __init__(self, session, din, sets):
@@ -153,7 +158,8 @@ class _RowRunner:
         self.y = np.zeros((1, out.shape[1]), np.float32)
         self.io = session.io_binding()
         self.io.bind_ortvalue_input("x", ort.OrtValue.ortvalue_from_numpy(self.x))
-        self.io.bind_ortvalue_input("c", ort.OrtValue.ortvalue_from_numpy(self.c))
+        if sets > 1:
+            self.io.bind_ortvalue_input("c", ort.OrtValue.ortvalue_from_numpy(self.c))
         self.io.bind_ortvalue_output(out.name, ort.OrtValue.ortvalue_from_numpy(self.y))
         self._bound = None
 
@@ -220,21 +226,20 @@ class ExactBlend:
             self._row = _RowRunner(self._exact, self._dims[0][0], 1)
             return
         K = self.sets
-        # K + 3 stored sets (K-1, 0 .. K-1, 0, 1): every segment's four sets are one block
-        wrap = np.r_[K - 1, np.arange(K), 0, 1]
+        # per segment k its four sets k-1 .. k+2 side by side (K times the weights: 74 MB
+        # for hidden 512, for the product that streams fastest, see _session)
+        near = (np.arange(K)[:, None] + np.arange(-1, 3)) % K                    # (K, 4)
         self._sets, self._dims = [], []
         for w, bb in zip(W, b):
             din, dout = w.shape[0] // K, w.shape[1]
-            self._sets.append((np.ascontiguousarray(w.reshape(K, din * dout)[wrap]),
-                               np.ascontiguousarray(bb[wrap]), din, dout))
+            sets = w.reshape(K, din, dout)
+            side = np.ascontiguousarray(sets[near].transpose(0, 2, 1, 3)).reshape(
+                K, din, 4 * dout)
+            self._sets.append((side, np.ascontiguousarray(bb[near]), din, dout))
             self._dims.append((din, dout))
-        self._segment_feeds = []             # views of the four sets of each segment
-        for k in range(K):
-            feeds = {}
-            for l, (ws, bb, din, dout) in enumerate(self._sets):
-                feeds[f"W{l}"] = ws[k:k + 4].reshape(4 * din, dout)
-                feeds[f"B{l}"] = bb[k:k + 4]
-            self._segment_feeds.append(_weights(feeds))
+        self._segment_feeds = [_weights({name: a for l, (side, bb, _, _) in enumerate(self._sets)
+                                         for name, a in ((f"W{l}", side[k]), (f"B{l}", bb[k]))})
+                               for k in range(K)]
         self._exact = _session(4, self._dims)
         self._row = _RowRunner(self._exact, self._dims[0][0], 4)
 
@@ -243,9 +248,11 @@ class ExactBlend:
         return self.model.fits(layout)
 
     @staticmethod
-    def _run(session, weights, xn, c):
-        return session.run(None, dict(weights[0], x=np.ascontiguousarray(xn, np.float32),
-                                      c=np.ascontiguousarray(c, np.float32)))[0]
+    def _run(session, weights, xn, c=None):
+        feeds = dict(weights[0], x=np.ascontiguousarray(xn, np.float32))
+        if c is not None:
+            feeds["c"] = np.ascontiguousarray(c, np.float32)
+        return session.run(None, feeds)[0]
 
     def _normalise_into(self, runner, x, d):
         """The row's normalised input in ``runner.x`` (with cos/sin of ``d`` for the MLP)."""
@@ -275,8 +282,7 @@ class ExactBlend:
         if self.mlp:
             d = d[:, None]
             xn = np.concatenate([xn, np.cos(d), np.sin(d)], axis=1)
-            return self._run(self._exact, self._segment_feeds[0], xn,
-                             np.ones((len(xn), 1), np.float32))
+            return self._run(self._exact, self._segment_feeds[0], xn)
         k, coef = segments(d, self.sets)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)
         for seg in np.unique(k):
@@ -331,7 +337,6 @@ class CachedBlend(ExactBlend):
             self._pair = _session(2, self._dims)
             self._pair_row = _RowRunner(self._pair, self._dims[0][0], 2)
             self._single_row = _RowRunner(_session(1, self._dims), self._dims[0][0], 1)
-            self._blend = _blend_session()
 
     # ------------------------------------------------------------------ the cache
 
@@ -342,8 +347,8 @@ class CachedBlend(ExactBlend):
             feeds = self._cache.get(k)
             if feeds is not None:
                 feeds = feeds[0]
-                return [(feeds[f"W{l}"][half * din:(half + 1) * din], feeds[f"B{l}"][half])
-                        for l, (din, _) in enumerate(self._dims)]
+                return [(feeds[f"W{l}"][:, half * dout:(half + 1) * dout], feeds[f"B{l}"][half])
+                        for l, (_, dout) in enumerate(self._dims)]
         return self._blend_at(i * self.sets / self.bins)      # the edge's spline position
 
     def _blend_at(self, p):
@@ -354,23 +359,24 @@ class CachedBlend(ExactBlend):
         k %= self.sets
         self.fills += 1
         if t == 0.0:                             # the set's own direction: the set itself
-            return [(ws[k + 1].reshape(din, dout), bb[k + 1]) for ws, bb, din, dout in self._sets]
-        c = catmull_rom(np.float64(t)).astype(np.float32)[None]
-        return [(self._blend.run(None, {"c": c, "S": ws[k:k + 4]})[0].reshape(din, dout),
-                 (c @ bb[k:k + 4])[0]) for ws, bb, din, dout in self._sets]
+            return [(side[k][:, dout:2 * dout], bb[k, 1]) for side, bb, _, dout in self._sets]
+        c = catmull_rom(np.float64(t)).astype(np.float32)
+        # einsum's own loop: one thread, unlike numpy's BLAS (see the module docstring)
+        return [(np.einsum("j,ijk->ik", c, side[k].reshape(din, 4, dout)), c @ bb[k])
+                for side, bb, din, dout in self._sets]
 
     def _point_weights(self, theta):
         """The single session's weight inputs blended exactly at ``theta`` (a ``_weights``
         pair)."""
         feeds = {}
         for l, (W, b) in enumerate(self._blend_at((theta % TWO_PI) * self.sets / TWO_PI)):
-            feeds[f"W{l}"], feeds[f"B{l}"] = W, b[None]
+            feeds[f"W{l}"], feeds[f"B{l}"] = np.ascontiguousarray(W), b[None]
         return _weights(feeds)
 
     def _interval(self, i):
         """The pair session's weight inputs between edges i and i + 1 (cached, a
-        ``_weights`` pair): per layer ``W{l}`` (2 din, dout), the two edges' blends stacked,
-        and ``B{l}`` (2, dout)."""
+        ``_weights`` pair): per layer ``W{l}`` (din, 2 dout), the two edges' blends side by
+        side, and ``B{l}`` (2, dout)."""
         cache = self._cache
         feeds = cache.get(i)
         if feeds is not None:
@@ -379,7 +385,7 @@ class CachedBlend(ExactBlend):
         feeds = {}
         lo, hi = self._edge(i), self._edge((i + 1) % self.bins)
         for l, ((W0, b0), (W1, b1)) in enumerate(zip(lo, hi)):
-            feeds[f"W{l}"] = np.concatenate([W0, W1])
+            feeds[f"W{l}"] = np.concatenate([W0, W1], axis=1)
             feeds[f"B{l}"] = np.stack([b0, b1])
         cache[i] = weights = _weights(feeds)
         while len(cache) > self.max_entries:
