@@ -45,12 +45,18 @@ def _key_armature(action, drive, poses, frames):
     local = np.linalg.inv(drive.arm_world) @ np.array([r.joints for r in poses])
     bases = writer.bases(local)                                       # (N, J, 4, 4)
     pbones = arm.pose.bones
-    for j, b in enumerate(writer.feature):
-        pb = pbones[int(b)]
+    feature = [pbones[int(b)] for b in writer.feature]
+    rotations = _pure_rotation(bases)
+    channels = {}                     # feature slot -> (property, values): one call a mode
+    for mode in {pb.rotation_mode for pb in feature}:
+        slots = [j for j, pb in enumerate(feature) if pb.rotation_mode == mode]
+        prop, values = rotation_channels(rotations[:, slots], mode)
+        channels.update((j, (prop, values[:, i])) for i, j in enumerate(slots))
+    for j, pb in enumerate(feature):
         if writer.feature_parents[j] < 0:
             key_columns(bag, _bone_path(pb.name, "location"), frames, bases[:, j, :3, 3],
                         group=pb.name)
-        prop, values = rotation_channels(_pure_rotation(bases[:, j]), pb.rotation_mode)
+        prop, values = channels[j]
         key_columns(bag, _bone_path(pb.name, prop), frames, values, group=pb.name)
     # the bones between feature bones: their start pose, which the baked rotations assume
     between = set()
@@ -110,7 +116,7 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
     """Simulate ``frame_start``..``frame_end`` (default the scene range) with ``model`` and
     write the result into a new action assigned to the character (and a free character
     sword); ``nla``: put it in an NLA strip instead. ``blend``: how a loaded Model runs
-    (preview.live_model: 'exact' numpy, 'cached' or 'onnx'). Returns the action. Raises
+    (preview.live_model: 'exact', 'cached' or 'onnx'). Returns the action. Raises
     SwordBlockError, changing nothing, when the roles are incomplete or the model does not
     fit the character."""
     current, sub = scene.frame_current, scene.frame_subframe

@@ -113,8 +113,8 @@ def _session(sets, dims):
     dout) normalised.
 
     Side by side rather than stacked (sets din, dout) because onnxruntime's one-row product
-    streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend: 0.45
-    against 0.7 ms)."""
+    streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend at
+    hidden 512: 0.55 against 0.8 ms)."""
     from onnx import helper, numpy_helper
     inputs = [_value("x", ["N", dims[0][0]])]
     consts, nodes = [], []
@@ -146,8 +146,9 @@ def _session(sets, dims):
 class _RowRunner:
     """Single-row runs of a ``_session`` through an IOBinding over fixed buffers (``x``,
     ``c`` (sessions of several sets) and the output, numpy arrays the session reads and
-    writes in place): a live step pays no input conversion. Weights are bound only when they change; the bound ones are
-    kept alive here (the binding holds no reference to numpy memory)."""
+    writes in place): a live step pays no input conversion. Weights are bound only when
+    they change; the bound ones are kept alive here (the binding holds no reference to
+    numpy memory)."""
 
     def __init__(self, session, din, sets):
         import onnxruntime as ort
@@ -226,20 +227,22 @@ class ExactBlend:
             self._row = _RowRunner(self._exact, self._dims[0][0], 1)
             return
         K = self.sets
-        # per segment k its four sets k-1 .. k+2 side by side (K times the weights: 74 MB
-        # for hidden 512, for the product that streams fastest, see _session)
+        # per segment k its four sets k-1 .. k+2 side by side, (din, 4 dout): four times
+        # the weights (74 MB for hidden 512), for the product that streams fastest (_session)
         near = (np.arange(K)[:, None] + np.arange(-1, 3)) % K                    # (K, 4)
         self._sets, self._dims = [], []
         for w, bb in zip(W, b):
             din, dout = w.shape[0] // K, w.shape[1]
-            sets = w.reshape(K, din, dout)
-            side = np.ascontiguousarray(sets[near].transpose(0, 2, 1, 3)).reshape(
-                K, din, 4 * dout)
-            self._sets.append((side, np.ascontiguousarray(bb[near]), din, dout))
+            side = w.reshape(K, din, dout)[near].transpose(0, 2, 1, 3)     # (K, din, 4, dout)
+            self._sets.append((np.ascontiguousarray(side).reshape(K, din, 4 * dout),
+                               np.ascontiguousarray(bb[near]), din, dout))
             self._dims.append((din, dout))
-        self._segment_feeds = [_weights({name: a for l, (side, bb, _, _) in enumerate(self._sets)
-                                         for name, a in ((f"W{l}", side[k]), (f"B{l}", bb[k]))})
-                               for k in range(K)]
+        self._segment_feeds = []
+        for k in range(K):
+            feeds = {}
+            for l, (side, bb, _, _) in enumerate(self._sets):
+                feeds[f"W{l}"], feeds[f"B{l}"] = side[k], bb[k]
+            self._segment_feeds.append(_weights(feeds))
         self._exact = _session(4, self._dims)
         self._row = _RowRunner(self._exact, self._dims[0][0], 4)
 
