@@ -150,11 +150,17 @@ class Controller:
         self._o = self.root[:3, 3].copy()
         self._pick = [-1 - h for h in features.HISTORY]
         self._points = np.empty((2 * J + 10, 3))
-        self._out = {name: slice(a, b) for name, a, b in layout.outputs}
+        out = {name: np.arange(a, b) for name, a, b in layout.outputs}
+        # the prediction's X and Y axes, (J + 1, 2, 3): the joints' and the blade's (X normal)
+        self._axes = np.concatenate([out["joint_rot"], out["sword_normal"], out["sword_dir"]]
+                                    ).reshape(J + 1, 2, 3)
+        self._root_index = np.flatnonzero(self._roots)
+        self._root_pos = out["joint_pos"].reshape(J, 3)[self._root_index]
         self._parent_index = np.maximum(self.parents, 0)
         self._offsets3 = np.ascontiguousarray(self.offsets[:, :3, None])
         self._scale3 = self.scale[:, None, :]
-        self._root_index = np.flatnonzero(self._roots)
+        self._blank = np.zeros((J, 4, 4))           # each new pose starts as a copy
+        self._blank[:, 3, 3] = 1.0
 
     @classmethod
     def from_take(cls, model, take, row, **kwargs):
@@ -217,25 +223,16 @@ class Controller:
 
     def _pose(self, y):
         """World joints, sword segment and normal from a raw prediction (out_dim,) float64."""
-        R, RT, o, out, J = self._R, self._RT, self._o, self._out, len(self.parents)
-        rot = y[out["joint_rot"]].reshape(J, 2, 3)
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
-        xs = np.empty((J + 1, 3))
-        ys = np.empty((J + 1, 3))
-        xs[:J], ys[:J] = rot[:, 0], rot[:, 1]
-        xs[J], ys[J] = y[out["sword_normal"]], y[out["sword_dir"]]
-        frames = R @ orthonormal_frame(xs, ys)
-        joints = np.empty_like(self.joints)
+        axes = y.take(self._axes)
+        frames = self._R @ orthonormal_frame(axes[:, 0], axes[:, 1])
+        joints = self._blank.copy()
         joints[:, :3, :3] = frames[:-1] * self._scale3
-        joints[:, 3, :3] = 0.0
-        joints[:, 3, 3] = 1.0
-        roots = self._root_index
-        pos = y[out["joint_pos"]].reshape(J, 3)
-        joints[roots, :3, 3] = o + pos[roots] @ RT
-        turned = (joints[self._parent_index, :3, :3] @ self._offsets3)[:, :, 0]  # 0 for roots
-        joints[:, :3, 3] = joints[self._root_of, :3, 3] + self._ancestry @ turned
+        joints[self._root_index, :3, 3] = self._o + y.take(self._root_pos) @ self._RT
+        turned = (joints.take(self._parent_index, 0)[:, :3, :3] @ self._offsets3)[:, :, 0]
+        joints[:, :3, 3] = joints.take(self._root_of, 0)[:, :3, 3] + self._ancestry @ turned
         hand = joints[self.hand]
-        hilt = hand[:3, :3] @ self.grip[:3] + hand[:3, 3] * self.grip[3]
+        hilt = hand[:3] @ self.grip                     # the grip point, in the hand
         if self.rigid_sword:
             blade = _unit(hand[:3, :3] @ self.grip_dir)
             normal = _unit(hand[:3, :3] @ self.grip_normal)
@@ -274,14 +271,15 @@ class Controller:
                 message = "the model predicted NaN or infinite values"
         if not message:
             joints, sword, normal = self._pose(y.astype(np.float64))
-            if not (np.isfinite(joints).all() and np.isfinite(sword).all()):
+            # the rotations are orthonormal by construction and the sword follows the hand:
+            # only the heads can be non-finite, and then ``moved`` is NaN or infinite
+            step = joints[:, :3, 3] - self.joints[:, :3, 3]
+            moved = math.sqrt(float(np.add.reduce(step * step, axis=1).max()))
+            if math.isnan(moved):
                 message = "the predicted pose is not finite"
-            else:
-                step = joints[:, :3, 3] - self.joints[:, :3, 3]
-                moved = math.sqrt(float(np.einsum("ij,ij->i", step, step).max()))
-                if moved > self.max_step:
-                    message = (f"a joint jumped {moved:.3g} in one frame (limit "
-                               f"{self.max_step:.3g}); the prediction is exploding")
+            elif moved > self.max_step:
+                message = (f"a joint jumped {moved:.3g} in one frame (limit "
+                           f"{self.max_step:.3g}); the prediction is exploding")
         held = bool(message)
         if held:
             self.held_count += 1

@@ -56,6 +56,9 @@ def normalized(v):
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])     # the cross product's gathers
+
+
 def orthonormal_frame(x_axis, y_axis):
     """(..., 3, 3) rotation whose columns are X, Y, Z from two rough axes.
 
@@ -69,8 +72,8 @@ def orthonormal_frame(x_axis, y_axis):
     y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
     x = x - _dot(x, y)[..., None] * y
     norm = np.sqrt(_dot(x, x))
-    bad = norm < 1e-8
-    if bad.any():
+    if norm.size and norm.min() < 1e-8:
+        bad = norm < 1e-8
         helper = np.where(np.abs(y[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
         alt = helper - _dot(helper, y)[..., None] * y
         x = np.where(bad[..., None], alt, x)
@@ -78,11 +81,10 @@ def orthonormal_frame(x_axis, y_axis):
     x = x / norm[..., None]
     out = np.empty(x.shape + (3,))
     out[..., :, 0], out[..., :, 1] = x, y
-    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
-    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
-    out[..., 0, 2] = x1 * y2 - x2 * y1            # Z = X x Y, written out (np.cross is slow
-    out[..., 1, 2] = x2 * y0 - x0 * y2            # on small arrays)
-    out[..., 2, 2] = x0 * y1 - x1 * y0
+    # Z = X x Y: (x1 y2 - x2 y1, x2 y0 - x0 y2, x0 y1 - x1 y0), in four gathers (np.cross
+    # is slow on small arrays)
+    np.subtract(x.take(_NEXT, -1) * y.take(_AFTER, -1), x.take(_AFTER, -1) * y.take(_NEXT, -1),
+                out=out[..., :, 2])
     return out
 
 
@@ -106,7 +108,7 @@ def _orthonormal_frame_one(x, y):
 
 
 def _dot(u, v):
-    return np.einsum("...i,...i->...", u, v)
+    return np.add.reduce(u * v, axis=-1)
 
 
 def matrix_to_quaternion(m):
