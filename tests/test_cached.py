@@ -238,16 +238,6 @@ def test_a_nan_direction_gives_nan_as_the_model_does(direction_model):
         assert np.isnan(predictor.predict(x, d)).all()
 
 
-def test_scalar_catmull_rom_is_the_networks_bit_for_bit():
-    from swordblock_addon.core.cached import catmull_rom_scalar
-    from swordblock_addon.core.network import catmull_rom
-    t = np.r_[0.0, 1.0, np.nextafter(np.float32(1), 0),
-              np.random.default_rng(3).uniform(0, 1, 5000)].astype(np.float32)
-    want = catmull_rom(t)                                       # the array form, float32
-    got = np.concatenate([catmull_rom_scalar(v) for v in t])
-    assert want.dtype == got.dtype == np.float32 and np.array_equal(got, want)
-
-
 def test_input_statistics_are_exposed_and_the_file_is_read_once(direction_model, tmp_path):
     """Model, ExactBlend and CachedBlend give x_mean / x_std (the controller's input range
     check reads them); the blends take the arrays Model.load kept, not the file again."""

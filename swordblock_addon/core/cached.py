@@ -64,19 +64,6 @@ DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
 SETTLE = 3      # single-row steps in one uncached interval before it is filled
 POINT_TOL = 1e-5  # rad: a direction held this still runs one set blended at it (see above)
 TWO_PI = 2.0 * math.pi
-_TWO_PI32 = np.float32(TWO_PI)
-
-
-def catmull_rom_scalar(t):
-    """network.catmull_rom for one float32 ``t``: (1, 4) float32, bit for bit the same
-    (tests/test_cached.py checks it), written on numpy scalars because the array call costs
-    about six times as much at batch 1 (14 against 94 us here, a third of a step)."""
-    t2 = t * t
-    t3 = t2 * t
-    h, one = np.float32(0.5), np.float32(1.0)
-    return np.array([[-h * t + t2 - h * t3, one - np.float32(2.5) * t2 + np.float32(1.5) * t3,
-                      h * t + np.float32(2.0) * t2 - np.float32(1.5) * t3, -h * t2 + h * t3]],
-                    np.float32)
 
 
 def _options():
@@ -273,12 +260,20 @@ class ExactBlend:
         self._normalise_into(runner, x, d)
         if self.mlp:
             return runner.run(self._segment_feeds[0])
-        theta = d[0]                     # network.segments' float32 arithmetic, on scalars
-        wrapped = theta - _TWO_PI32 * np.floor(theta / _TWO_PI32)
-        p = wrapped * np.float32(self.sets / TWO_PI)
-        k = np.floor(p)
-        runner.c[:] = catmull_rom_scalar(p - k)
-        return runner.run(self._segment_feeds[int(k) % self.sets if np.isfinite(k) else 0])
+        # network.segments and catmull_rom on Python floats (numpy scalars cost 16 us here,
+        # these 2): a segment's edge gives its neighbour's weights, so float64 rounding
+        # that picks the other segment there changes nothing beyond rounding
+        p = (float(d[0]) % TWO_PI) * (self.sets / TWO_PI)
+        if not math.isfinite(p):
+            runner.c[0] = math.nan                   # NaN out, as the model's
+            return runner.run(self._segment_feeds[0])
+        k = math.floor(p)
+        t = p - k
+        t2 = t * t
+        t3 = t2 * t
+        runner.c[0] = (-0.5 * t + t2 - 0.5 * t3, 1.0 - 2.5 * t2 + 1.5 * t3,
+                       0.5 * t + 2.0 * t2 - 1.5 * t3, -0.5 * t2 + 0.5 * t3)
+        return runner.run(self._segment_feeds[k % self.sets])
 
     def _forward(self, xn, d):
         """Normalised output rows for normalised rows ``xn`` and directions ``d``."""
