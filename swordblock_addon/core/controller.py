@@ -148,8 +148,8 @@ class Controller:
         self._R = np.ascontiguousarray(self.root[:3, :3])
         self._RT = np.ascontiguousarray(self._R.T)
         self._o = self.root[:3, 3].copy()
-        self._pick = [-1 - h for h in features.HISTORY]
-        self._points = np.empty((2 * J + 10, 3))
+        self._pick = TIP_FRAMES - 1 - np.array(features.HISTORY)      # rows t, t-3, t-6
+        self._points = np.empty((4 * J + 10, 3))     # 2J + 10 points, then 2J joint axes
         out = {name: np.arange(a, b) for name, a, b in layout.outputs}
         # the prediction's X and Y axes, (J + 1, 2, 3): the joints' and the blade's (X normal)
         self._axes = np.concatenate([out["joint_rot"], out["sword_normal"], out["sword_dir"]]
@@ -193,24 +193,24 @@ class Controller:
     def _input(self, attacker_seg):
         R, o = self._R, self._o
         J = len(self.parents)
-        P = self._points                                   # every point, one transform
+        P = self._points                           # every point and axis, one transform
+        n = 2 * J + 10
         P[:J] = self.joints[:, :3, 3]
         P[J:2 * J] = self.prev_heads
-        P[2 * J:2 * J + 3] = self.sword_tips[self._pick]
-        P[2 * J + 3:2 * J + 6] = self.attacker_tips[self._pick]
+        self.sword_tips.take(self._pick, 0, out=P[2 * J:2 * J + 3])
+        self.attacker_tips.take(self._pick, 0, out=P[2 * J + 3:2 * J + 6])
         P[2 * J + 6:2 * J + 8] = self.sword
-        P[2 * J + 8:] = attacker_seg
-        P -= o
+        P[2 * J + 8:n] = attacker_seg
+        P[n:].reshape(J, 2, 3)[...] = np.swapaxes(self.joints[:, :3, :2], 1, 2)   # X, Y
+        P[:n] -= o
         Q = P @ R
-        rot_xy = (np.swapaxes(self.joints[:, :3, :2], 1, 2).reshape(2 * J, 3) @ R
-                  ).reshape(J, 2, 3)
         pos = Q[:J]
         return features.step_input(
-            self.layout, pos, Q[J:2 * J], rot_xy, Q[2 * J:2 * J + 3], Q[2 * J + 3:2 * J + 6],
-            Q[2 * J + 6:2 * J + 8], Q[2 * J + 8:], pos[self.centre])
+            self.layout, pos, Q[J:2 * J], Q[n:].reshape(J, 2, 3), Q[2 * J:2 * J + 3],
+            Q[2 * J + 3:2 * J + 6], Q[2 * J + 6:2 * J + 8], Q[2 * J + 8:n], pos[self.centre])
 
     def _check_input(self, x):
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             return "the input features are not finite"
         if self.max_feature_z is not None and self._x_mean is not None:
             z = np.abs(x - self._x_mean) / np.maximum(self._x_std, 1e-12)
