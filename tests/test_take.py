@@ -188,6 +188,31 @@ def test_constraints_and_drivers_fall_back_to_frame_set(scene, what):
     np.testing.assert_allclose(result.joints[8, 2], np.array(chest), atol=1e-5)
 
 
+def test_read_track_reads_the_attacker_as_read_take_does(scene):
+    """The drive's attacker track alone: the same values as the take's attacker, on the
+    fast path and, with a constraint on the attacker, by frame_set; the frame is kept."""
+    scene.render.fps = 24
+    arm = _synthetic_rig(scene)
+    attacker = _attacker(scene)
+    params = _synthetic_roles(arm, attacker)
+    scene.frame_set(4)
+    full = take.read_take(scene, params)
+    track = take.read_track(scene, params.attacker, full.frames, method="fast")
+    np.testing.assert_array_equal(track, full.attacker)
+    copy = attacker.constraints.new('COPY_LOCATION')
+    copy.target = bpy.data.objects["Pivot"]
+    copy.influence = 0.3
+    messages = []
+    track = take.read_track(scene, params.attacker, full.frames,
+                            report=lambda kind, text: messages.append(text))
+    assert any("constraints" in m for m in messages)
+    np.testing.assert_allclose(track, take.read_take(scene, params).attacker, atol=1e-6)
+    assert np.abs(track - full.attacker).max() > 1e-3          # the constraint moved it
+    assert scene.frame_current == 4 and scene.frame_subframe == 0.0
+    with pytest.raises(SwordBlockError, match="fast path does not apply"):
+        take.read_track(scene, params.attacker, full.frames, method="fast")
+
+
 def test_sample_frames_rates(scene):
     scene.frame_start, scene.frame_end = 1, 25
     for fps, base, step in ((60, 1.0, 2.0), (120, 1.0, 4.0), (24, 1.0, 0.8), (25, 1.0, 25 / 30),

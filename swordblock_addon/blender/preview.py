@@ -43,7 +43,7 @@ from .animation import assigned_channelbag
 from .panel import Section
 from .pose import PoseWriter
 from .roles import read_roles
-from .take import read_take, sample_frames, sword_reader
+from .take import read_take, read_track, sample_frames, sword_reader
 
 
 def _matrix(m):
@@ -143,15 +143,15 @@ class LiveDrive:
         end = scene.frame_end if frame_end is None else int(frame_end)
         scene_fps = scene.render.fps / scene.render.fps_base
         self.step_frames = scene_fps / fps
-        read_end = max(end, start + int(np.ceil((MIN_FRAMES - 1) * self.step_frames)))
-        take = read_take(scene, roles, frame_start=start, frame_end=read_end, fps=fps,
-                         report=report)
+        # the start state from the fewest frames a take has; the attacker over the range
+        take = read_take(scene, roles, frame_start=start, frame_end=start + int(
+            np.ceil((MIN_FRAMES - 1) * self.step_frames)), fps=fps, report=report)
         model.fits(features.Layout.for_take(take))
         self.model = live_model(model, blend)
-        count = len(sample_frames(scene, fps, start, end)) if end >= start else 1
         self.frame_start, self.frame_end = start, end
-        self.frames = take.frames[:max(count, 1)]
-        self.attacker = take.attacker[:len(self.frames)]
+        frames = sample_frames(scene, fps, start, end)
+        self.frames = frames if len(frames) else take.frames[:1]
+        self.attacker = read_track(scene, roles.attacker, self.frames, report=report)
         self.arm = scene.objects[roles.armature]
         constrained = [n for n in roles.joints
                        if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
@@ -256,11 +256,8 @@ class LiveDrive:
         digest = self._hash_attacker()
         if digest == self._attacker_hash:
             return False
-        take = read_take(self.scene, self.roles, frame_start=self.frames[0],
-                         frame_end=self.frames[0] + (max(len(self.frames), MIN_FRAMES) - 1)
-                         * self.step_frames, fps=self.roles.fps, method="fast",
-                         report=self.report)
-        self.attacker = take.attacker[:len(self.frames)]
+        self.attacker = read_track(self.scene, self.roles.attacker, self.frames,
+                                   method="fast", report=self.report)
         self._attacker_hash = digest
         self.reset()
         return True

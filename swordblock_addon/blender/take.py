@@ -431,7 +431,9 @@ def _sword(scene, params, what):
 
 
 def _read_fast(frames, arm, names, swords):
-    needs = {arm.name: set(names)}
+    """(joints, armature world, sword worlds) at ``frames`` from the F-curves; ``arm`` None
+    reads the swords alone (joints and armature world None)."""
+    needs = {} if arm is None else {arm.name: set(names)}
     for sword in swords:
         if sword.bone:
             needs.setdefault(sword.obj.name, set()).add(sword.bone)
@@ -443,8 +445,10 @@ def _read_fast(frames, arm, names, swords):
                 needs.setdefault(obj.parent.name, set()).add(obj.parent_bone)
             obj = obj.parent
     ev = _FastEvaluator(frames, needs)
-    arm_world = ev.world(arm)
-    joints = arm_world[:, None] @ np.stack([ev.pose(arm, n) for n in names], axis=1)
+    joints = arm_world = None
+    if arm is not None:
+        arm_world = ev.world(arm)
+        joints = arm_world[:, None] @ np.stack([ev.pose(arm, n) for n in names], axis=1)
     worlds = []
     for sword in swords:
         world = ev.world(sword.obj)
@@ -453,23 +457,52 @@ def _read_fast(frames, arm, names, swords):
 
 
 def _read_frame_set(scene, frames, arm, names, swords):
-    S, B = len(frames), len(arm.pose.bones)
+    """As _read_fast, by setting each frame (the caller restores the current frame)."""
+    S = len(frames)
+    B = 0 if arm is None else len(arm.pose.bones)
     pose = np.empty((S, B * 16), dtype=np.float32)
     arm_world = np.empty((S, 4, 4))
     worlds = [np.empty((S, 4, 4)) for _ in swords]
     for s, f in enumerate(frames):
         whole = math.floor(f)
         scene.frame_set(int(whole), subframe=float(f - whole))
-        arm.pose.bones.foreach_get("matrix", pose[s])
-        arm_world[s] = arm.matrix_world
+        if arm is not None:
+            arm.pose.bones.foreach_get("matrix", pose[s])
+            arm_world[s] = arm.matrix_world
         for k, sword in enumerate(swords):
             world = np.array(sword.obj.matrix_world)
             if sword.bone:
                 world = world @ np.array(sword.obj.pose.bones[sword.bone].matrix)
             worlds[k][s] = world
+    if arm is None:
+        return None, None, worlds
     pick = [arm.pose.bones.find(n) for n in names]
     pose = pose.reshape(S, B, 4, 4)[:, pick].transpose(0, 1, 3, 2).astype(np.float64)
     return arm_world[:, None] @ pose, arm_world, worlds
+
+
+def read_track(scene, params, frames, what="attacker", *, method="auto",
+               report=console.report):
+    """Hilt and tip (N, 2, 3), world, of the sword of ``params`` (a roles.SwordParams) at
+    scene ``frames`` (N,), read as read_take reads it (``method`` as there; the current
+    frame is kept): a drive's attacker track, without the character."""
+    sword = _sword(scene, params, what)
+    try:
+        worlds = _read_fast(frames, None, (), [sword])[2]
+    except _NeedFrameSet as why:
+        if method == "fast":
+            raise SwordBlockError(f"the numpy fast path does not apply: {why}") from None
+        report({'INFO'}, f"sampling the {what} sword with frame_set ({why})")
+        current, sub = scene.frame_current, scene.frame_subframe
+        try:
+            worlds = _read_frame_set(scene, frames, None, (), [sword])[2]
+        finally:
+            scene.frame_set(current, subframe=sub)
+    segment = sword.segment(worlds[0])[0]
+    if not np.isfinite(segment).all():
+        raise SwordBlockError(f"the {what} sword '{params.object}' has no finite position at "
+                              f"some of frames {frames[0]:g}-{frames[-1]:g}")
+    return segment
 
 
 def read_take(scene, roles, *, frame_start=None, frame_end=None, fps=None, method="auto",

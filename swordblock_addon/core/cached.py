@@ -261,8 +261,8 @@ class ExactBlend:
         if self.mlp:
             return runner.run(self._segment_feeds[0])
         # network.segments and catmull_rom on Python floats (numpy scalars cost 16 us here,
-        # these 2): a segment's edge gives its neighbour's weights, so float64 rounding
-        # that picks the other segment there changes nothing beyond rounding
+        # these 2): the spline is continuous across segments, so where float64 rounding
+        # picks the neighbouring segment the weights differ by rounding only
         p = (float(d[0]) % TWO_PI) * (self.sets / TWO_PI)
         if not math.isfinite(p):
             runner.c[0] = math.nan                   # NaN out, as the model's

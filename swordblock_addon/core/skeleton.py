@@ -216,15 +216,21 @@ def matrix_to_euler(rot, order, compat=None):
         ref = np.broadcast_to(np.asarray(compat, dtype=np.float64), e1[0].shape)
         first = pick(near(e1[0], ref), near(e2[0], ref), ref)
     if e1.ndim == 2:        # one rotation over time (a bone, an object): the loop on floats
-        prev = first.tolist()
-        out = [prev]
-        for a0, b0 in zip(e1[1:].tolist(), e2[1:].tolist()):
-            a = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, a0)]
-            b = [v + two_pi * round((p - v) / two_pi) for p, v in zip(prev, b0)]
-            da = sum(abs(x - p) for x, p in zip(a, prev))
-            db = sum(abs(x - p) for x, p in zip(b, prev))
-            prev = a if da <= db else b
-            out.append(prev)
+        p0, p1, p2 = first.tolist()
+        out = [(p0, p1, p2)]
+        for (a0, a1, a2), (b0, b1, b2) in zip(e1[1:].tolist(), e2[1:].tolist()):
+            a0 += two_pi * round((p0 - a0) / two_pi)
+            a1 += two_pi * round((p1 - a1) / two_pi)
+            a2 += two_pi * round((p2 - a2) / two_pi)
+            b0 += two_pi * round((p0 - b0) / two_pi)
+            b1 += two_pi * round((p1 - b1) / two_pi)
+            b2 += two_pi * round((p2 - b2) / two_pi)
+            if abs(a0 - p0) + abs(a1 - p1) + abs(a2 - p2) <= \
+                    abs(b0 - p0) + abs(b1 - p1) + abs(b2 - p2):
+                p0, p1, p2 = a0, a1, a2
+            else:
+                p0, p1, p2 = b0, b1, b2
+            out.append((p0, p1, p2))
         return np.array(out).reshape(e1.shape)
     out = np.empty_like(e1)
     out[0] = first
