@@ -199,6 +199,8 @@ def test_read_track_reads_the_attacker_as_read_take_does(scene):
     full = take.read_take(scene, params)
     track = take.read_track(scene, params.attacker, full.frames, method="fast")
     np.testing.assert_array_equal(track, full.attacker)
+    np.testing.assert_allclose(take.read_track(scene, params.attacker, full.frames,
+                                               method="frame_set"), track, atol=1e-6)
     copy = attacker.constraints.new('COPY_LOCATION')
     copy.target = bpy.data.objects["Pivot"]
     copy.influence = 0.3

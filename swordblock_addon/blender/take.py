@@ -481,23 +481,30 @@ def _read_frame_set(scene, frames, arm, names, swords):
     return arm_world[:, None] @ pose, arm_world, worlds
 
 
+def _read(scene, frames, arm, names, swords, method, report):
+    """(joints, armature world, sword worlds, path): _read_fast where it applies and
+    ``method`` allows, else _read_frame_set (the current frame kept); see read_take."""
+    if method != "frame_set":
+        try:
+            return (*_read_fast(frames, arm, names, swords), "fast")
+        except _NeedFrameSet as why:
+            if method == "fast":
+                raise SwordBlockError(f"the numpy fast path does not apply: {why}") from None
+            report({'INFO'}, f"sampling with frame_set ({why})")
+    current, sub = scene.frame_current, scene.frame_subframe
+    try:
+        return (*_read_frame_set(scene, frames, arm, names, swords), "frame_set")
+    finally:
+        scene.frame_set(current, subframe=sub)
+
+
 def read_track(scene, params, frames, what="attacker", *, method="auto",
                report=console.report):
     """Hilt and tip (N, 2, 3), world, of the sword of ``params`` (a roles.SwordParams) at
     scene ``frames`` (N,), read as read_take reads it (``method`` as there; the current
     frame is kept): a drive's attacker track, without the character."""
     sword = _sword(scene, params, what)
-    try:
-        worlds = _read_fast(frames, None, (), [sword])[2]
-    except _NeedFrameSet as why:
-        if method == "fast":
-            raise SwordBlockError(f"the numpy fast path does not apply: {why}") from None
-        report({'INFO'}, f"sampling the {what} sword with frame_set ({why})")
-        current, sub = scene.frame_current, scene.frame_subframe
-        try:
-            worlds = _read_frame_set(scene, frames, None, (), [sword])[2]
-        finally:
-            scene.frame_set(current, subframe=sub)
+    worlds = _read(scene, frames, None, (), [sword], method, report)[2]
     segment = sword.segment(worlds[0])[0]
     if not np.isfinite(segment).all():
         raise SwordBlockError(f"the {what} sword '{params.object}' has no finite position at "
@@ -532,21 +539,7 @@ def read_take(scene, roles, *, frame_start=None, frame_end=None, fps=None, metho
     if missing:
         raise SwordBlockError(f"feature joints not in armature '{arm.name}': {', '.join(missing)}")
 
-    path = "frame_set"
-    if method != "frame_set":
-        try:
-            joints, arm_world, worlds = _read_fast(frames, arm, names, swords)
-            path = "fast"
-        except _NeedFrameSet as why:
-            if method == "fast":
-                raise SwordBlockError(f"the numpy fast path does not apply: {why}") from None
-            report({'INFO'}, f"sampling with frame_set ({why})")
-    if path == "frame_set":
-        current, sub = scene.frame_current, scene.frame_subframe
-        try:
-            joints, arm_world, worlds = _read_frame_set(scene, frames, arm, names, swords)
-        finally:
-            scene.frame_set(current, subframe=sub)
+    joints, arm_world, worlds, path = _read(scene, frames, arm, names, swords, method, report)
 
     sword, normal = swords[0].segment(worlds[0])
     attacker, _ = swords[1].segment(worlds[1])
