@@ -94,21 +94,21 @@ def _session(sets, dims):
     """A one-thread onnxruntime session of the plain network whose weights are inputs:
     layer l turns rows h (N, din) into z = sum_j c_j (h W_lj + b_lj) for ``sets`` weight
     sets given side by side, ``W{l}`` (din, sets dout) and ``B{l}`` (sets, dout), with the
-    coefficients ``c`` (N, sets): one product h W{l} (N, sets dout), then each row's blocks
+    coefficients ``c``: one product h W{l} (N, sets dout), then each row's blocks
     blended (the layer outputs, as DESIGN.md says: exact, the blend being linear); ELU
-    between layers. One set takes no ``c``. Input ``x`` (N, din) normalised, output (N,
-    dout) normalised.
+    between layers. One set takes no ``c``. Input ``x`` (N, 1, din) normalised and ``c``
+    (N, 1, sets), output (N, 1, dout) normalised: with the middle axis the products
+    broadcast and no layer needs a node to add or drop it (14 nodes, not 17: 1.5% of a
+    bake frame).
 
     Side by side rather than stacked (sets din, dout) because onnxruntime's one-row product
     streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend at
     hidden 512: 0.55 against 0.8 ms)."""
     from onnx import helper, numpy_helper
-    inputs = [_value("x", ["N", dims[0][0]])]
+    inputs = [_value("x", ["N", 1, dims[0][0]])]
     consts, nodes = [], []
     if sets > 1:
-        inputs.append(_value("c", ["N", sets]))
-        consts.append(numpy_helper.from_array(np.array([1], np.int64), "axis1"))
-        nodes.append(helper.make_node("Unsqueeze", ["c", "axis1"], ["cu"]))    # (N, 1, sets)
+        inputs.append(_value("c", ["N", 1, sets]))
     h = "x"
     for l, (din, dout) in enumerate(dims):
         inputs += [_value(f"W{l}", [din, sets * dout]), _value(f"B{l}", [sets, dout])]
@@ -118,16 +118,15 @@ def _session(sets, dims):
         else:
             consts.append(numpy_helper.from_array(np.array([0, sets, dout], np.int64),
                                                   f"blocks{l}"))
-            nodes += [helper.make_node("MatMul", [h, f"W{l}"], [f"zw{l}"]),
+            nodes += [helper.make_node("MatMul", [h, f"W{l}"], [f"zw{l}"]),   # (N, 1, s dout)
                       helper.make_node("Reshape", [f"zw{l}", f"blocks{l}"], [f"zr{l}"]),
                       helper.make_node("Add", [f"zr{l}", f"B{l}"], [f"zs{l}"]),
-                      helper.make_node("MatMul", ["cu", f"zs{l}"], [f"zc{l}"]),
-                      helper.make_node("Squeeze", [f"zc{l}", "axis1"], [f"z{l}"])]
+                      helper.make_node("MatMul", ["c", f"zs{l}"], [f"z{l}"])]    # (N, 1, dout)
         h = f"z{l}"
         if l < len(dims) - 1:
             nodes.append(helper.make_node("Elu", [h], [f"h{l}"]))
             h = f"h{l}"
-    return _run_graph(nodes, inputs, [_value(h, ["N", dims[-1][1]])], consts)
+    return _run_graph(nodes, inputs, [_value(h, ["N", 1, dims[-1][1]])], consts)
 
 
 class _RowRunner:
@@ -140,15 +139,14 @@ class _RowRunner:
     def __init__(self, session, din, sets):
         import onnxruntime as ort
         self.session = session
-        self.x = np.zeros((1, din), np.float32)
-        self.c = np.ones((1, sets), np.float32)
         out = session.get_outputs()[0]
-        self.y = np.zeros((1, out.shape[1]), np.float32)
+        x, c, y = (np.zeros((1, 1, n), np.float32) for n in (din, sets, out.shape[2]))
+        self.x, self.c, self.y = x[:, 0], c[:, 0], y[:, 0]      # (1, n) views
         self.io = session.io_binding()
-        self.io.bind_ortvalue_input("x", ort.OrtValue.ortvalue_from_numpy(self.x))
+        self.io.bind_ortvalue_input("x", ort.OrtValue.ortvalue_from_numpy(x))
         if sets > 1:
-            self.io.bind_ortvalue_input("c", ort.OrtValue.ortvalue_from_numpy(self.c))
-        self.io.bind_ortvalue_output(out.name, ort.OrtValue.ortvalue_from_numpy(self.y))
+            self.io.bind_ortvalue_input("c", ort.OrtValue.ortvalue_from_numpy(c))
+        self.io.bind_ortvalue_output(out.name, ort.OrtValue.ortvalue_from_numpy(y))
         self._bound = None
 
     def run(self, weights):
@@ -239,10 +237,10 @@ class ExactBlend:
 
     @staticmethod
     def _run(session, weights, xn, c=None):
-        feeds = dict(weights[0], x=np.ascontiguousarray(xn, np.float32))
+        feeds = dict(weights[0], x=np.ascontiguousarray(xn, np.float32)[:, None])
         if c is not None:
-            feeds["c"] = np.ascontiguousarray(c, np.float32)
-        return session.run(None, feeds)[0]
+            feeds["c"] = np.ascontiguousarray(c, np.float32)[:, None]
+        return session.run(None, feeds)[0][:, 0]
 
     def _normalise_into(self, runner, x, d):
         """The row's normalised input in ``runner.x`` (with cos/sin of ``d`` for the MLP)."""
