@@ -226,6 +226,11 @@ def test_single_rows_and_shared_weights(direction_model):
     for i in range(len(x)):
         np.testing.assert_allclose(exact_blend.predict(x[i:i + 1], d[i:i + 1])[0], exact[i],
                                    rtol=1e-5, atol=tol)
+    # far outside [0, 2 pi) the wrap is float32's, as in the model's graph
+    far = np.array([1e4, -100.0, 123.456], np.float32)
+    for i, di in enumerate(far):
+        np.testing.assert_allclose(exact_blend.predict(x[i:i + 1], [di])[0],
+                                   model.predict(x[i:i + 1], [di])[0], rtol=1e-5, atol=tol / 10)
     np.testing.assert_array_equal(cached.predict(x, d), CachedBlend(model).predict(x, d))
 
 

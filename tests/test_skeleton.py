@@ -105,6 +105,13 @@ def test_rotation_channels_match_mathutils():
         sk.rotation_channels(rot, 'XXY')
 
 
+def test_a_nan_row_does_not_stop_the_fallback_of_another():
+    f = sk.orthonormal_frame([[0.0, 1.0, 0.0], [np.nan, 0.0, 0.0]], [[0.0, 2.0, 0.0], [0, 1.0, 0]])
+    np.testing.assert_allclose(f[0] @ f[0].T, np.eye(3), atol=1e-12)     # parallel: fallback
+    np.testing.assert_allclose(f[0][:, 1], [0, 1, 0], atol=1e-12)
+    assert np.isnan(f[1]).any()
+
+
 def test_orthonormal_frame_of_one_pair_is_the_batched_one():
     rng = np.random.default_rng(9)
     x, y = rng.normal(size=(30, 3)), rng.normal(size=(30, 3))

@@ -319,7 +319,7 @@ class LiveDrive:
 # ---------------------------------------------------------------------- the model
 
 _MODELS = {}
-_BLENDS = {}        # blend kind -> numpy predictor of one Model (the last used)
+_BLENDS = {}        # blend kind -> live predictor (core/cached.py) of one Model (the last used)
 
 
 def live_model(model, blend="cached"):

@@ -95,7 +95,7 @@ def _session(sets, dims):
     layer l turns rows h (N, din) into z = sum_j c_j (h W_lj + b_lj) for ``sets`` weight
     sets given side by side, ``W{l}`` (din, sets dout) and ``B{l}`` (sets, dout), with the
     coefficients ``c``: one product h W{l} (N, sets dout), then each row's blocks
-    blended (the layer outputs, as DESIGN.md says: exact, the blend being linear); ELU
+    blended (the layer outputs: exact, the blend being linear in the weights); ELU
     between layers. One set takes no ``c``. Input ``x`` (N, 1, din) normalised and ``c``
     (N, 1, sets), output (N, 1, dout) normalised: with the middle axis the products
     broadcast and no layer needs a node to add or drop it (14 nodes, not 17: 1.5% of a
@@ -168,9 +168,9 @@ def _weights(feeds):
 
 class ExactBlend:
     """The network of ``model`` (a core.model.Model), exactly: each row blends its four
-    sets (one product per layer with the four sets side by side, as core/network.py
-    trains), on one onnxruntime thread. Same interface as the model; the cost does not
-    depend on how the direction moves (the bake's case).
+    sets (per layer one product with the four sets side by side, then the four outputs
+    blended; see _session), on one onnxruntime thread. Same interface as the model; the cost
+    does not depend on how the direction moves (the bake's case).
     ``weights_from``: an ExactBlend (or CachedBlend) of the same model whose arrays to share.
     ``x_mean`` / ``x_std``: the training input statistics (float32, (in_dim,)), as the
     model's, for the controller's range check.
@@ -218,9 +218,11 @@ class ExactBlend:
         self._sets, self._dims = [], []
         for w, bb in zip(W, b):
             din, dout = w.shape[0] // K, w.shape[1]
-            side = w.reshape(K, din, dout)[near].transpose(0, 2, 1, 3)     # (K, din, 4, dout)
-            self._sets.append((np.ascontiguousarray(side).reshape(K, din, 4 * dout),
-                               np.ascontiguousarray(bb[near]), din, dout))
+            sets, side = w.reshape(K, din, dout), np.empty((K, din, 4, dout), np.float32)
+            for j in range(4):                  # one layer's K sets at a time in memory
+                side[:, :, j] = sets[near[:, j]]
+            self._sets.append((side.reshape(K, din, 4 * dout), np.ascontiguousarray(bb[near]),
+                               din, dout))
             self._dims.append((din, dout))
         self._segment_feeds = []
         for k in range(K):
@@ -258,13 +260,19 @@ class ExactBlend:
         self._normalise_into(runner, x, d)
         if self.mlp:
             return runner.run(self._segment_feeds[0])
-        # network.segments and catmull_rom on Python floats (numpy scalars cost 16 us here,
-        # these 2): the spline is continuous across segments, so where float64 rounding
-        # picks the neighbouring segment the weights differ by rounding only
-        p = (float(d[0]) % TWO_PI) * (self.sets / TWO_PI)
-        if not math.isfinite(p):
+        theta = float(d[0])
+        if not math.isfinite(theta):
             runner.c[0] = math.nan                   # NaN out, as the model's
             return runner.run(self._segment_feeds[0])
+        if not 0.0 <= theta < TWO_PI:                # wrapped in float32 as the model's graph
+            k, coef = segments(d, self.sets)
+            runner.c[:] = coef
+            return runner.run(self._segment_feeds[int(k[0])])
+        # a direction in [0, 2 pi), the controller's: network.segments and catmull_rom on
+        # Python floats (numpy scalars cost 16 us here, these 2); the spline is continuous
+        # across segments, so where float64 rounding picks the neighbouring one the weights
+        # differ by rounding only
+        p = theta * (self.sets / TWO_PI)
         k = math.floor(p)
         t = p - k
         t2 = t * t

@@ -275,7 +275,7 @@ class Controller:
             # only the heads can be non-finite, and then ``moved`` is NaN or infinite
             step = joints[:, :3, 3] - self.joints[:, :3, 3]
             moved = math.sqrt(float(np.add.reduce(step * step, axis=1).max()))
-            if math.isnan(moved):
+            if not math.isfinite(moved):
                 message = "the predicted pose is not finite"
             elif moved > self.max_step:
                 message = (f"a joint jumped {moved:.3g} in one frame (limit "

@@ -72,7 +72,7 @@ def orthonormal_frame(x_axis, y_axis):
     y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
     x = x - _dot(x, y)[..., None] * y
     norm = np.sqrt(_dot(x, x))
-    if norm.size and norm.min() < 1e-8:
+    if norm.size and not norm.min() >= 1e-8:        # (a NaN row must not hide the others)
         bad = norm < 1e-8
         helper = np.where(np.abs(y[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
         alt = helper - _dot(helper, y)[..., None] * y
