@@ -57,7 +57,7 @@ from collections import OrderedDict
 import numpy as np
 
 from .errors import SwordBlockError
-from .network import LAYERS, catmull_rom, segments
+from .network import LAYERS, catmull_rom, catmull_rom_terms, segments
 
 DEFAULT_BINS = 1024                 # see the module docstring
 DEFAULT_CAPACITY = 64 * 2 ** 20     # bytes of blended weights kept
@@ -268,17 +268,13 @@ class ExactBlend:
             k, coef = segments(d, self.sets)
             runner.c[:] = coef
             return runner.run(self._segment_feeds[int(k[0])])
-        # a direction in [0, 2 pi), the controller's: network.segments and catmull_rom on
-        # Python floats (numpy scalars cost 16 us here, these 2); the spline is continuous
-        # across segments, so where float64 rounding picks the neighbouring one the weights
-        # differ by rounding only
+        # a direction in [0, 2 pi), the controller's: network.segments on Python floats
+        # (numpy scalars cost 16 us here, these 2); the spline is continuous across
+        # segments, so where float64 rounding picks the neighbouring one the weights differ
+        # by rounding only
         p = theta * (self.sets / TWO_PI)
         k = math.floor(p)
-        t = p - k
-        t2 = t * t
-        t3 = t2 * t
-        runner.c[0] = (-0.5 * t + t2 - 0.5 * t3, 1.0 - 2.5 * t2 + 1.5 * t3,
-                       0.5 * t + 2.0 * t2 - 1.5 * t3, -0.5 * t2 + 0.5 * t3)
+        runner.c[0] = catmull_rom_terms(p - k)
         return runner.run(self._segment_feeds[k % self.sets])
 
     def _forward(self, xn, d):

@@ -322,4 +322,3 @@ def step_together(model, controllers, attackers):
         y = dict(zip(ok, model.predict(X, d)))
     return [(c.finish(seg, y.get(i), message), None if message else x, theta)
             for i, (c, (seg, x, theta, message)) in enumerate(zip(controllers, prepared))]
-

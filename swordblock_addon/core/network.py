@@ -49,12 +49,18 @@ LAYERS = 3
 
 def catmull_rom(t):
     """Coefficients (..., 4) of the sets k-1, k, k+1, k+2 for the spline parameter ``t``."""
+    return np.stack(catmull_rom_terms(t), axis=-1)
+
+
+def catmull_rom_terms(t):
+    """The four coefficients of ``catmull_rom`` as a tuple, for a float or an array ``t``
+    (a float costs no numpy call: the live step's case)."""
     t2 = t * t
     t3 = t2 * t
-    return np.stack((-0.5 * t + t2 - 0.5 * t3,
-                     1.0 - 2.5 * t2 + 1.5 * t3,
-                     0.5 * t + 2.0 * t2 - 1.5 * t3,
-                     -0.5 * t2 + 0.5 * t3), axis=-1)
+    return (-0.5 * t + t2 - 0.5 * t3,
+            1.0 - 2.5 * t2 + 1.5 * t3,
+            0.5 * t + 2.0 * t2 - 1.5 * t3,
+            -0.5 * t2 + 0.5 * t3)
 
 
 def segments(direction, sets, dtype=np.float32):
