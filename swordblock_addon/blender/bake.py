@@ -20,6 +20,7 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
 from ..core import console, features
+from ..core.controller import world_poses
 from ..core.errors import SwordBlockError
 from ..core.model import Model
 from ..core.skeleton import orthonormal_frame, rotation_channels
@@ -39,10 +40,10 @@ def _bone_path(name, prop):
     return f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
 
 
-def _key_armature(action, drive, poses, frames):
+def _key_armature(action, drive, joints, frames):
     arm, writer = drive.arm, drive.writer
     slot, bag = add_slot(action, arm)
-    local = np.linalg.inv(drive.arm_world) @ np.array([r.joints for r in poses])
+    local = np.linalg.inv(drive.arm_world) @ joints
     bases = writer.bases(local)                                       # (N, J, 4, 4)
     pbones = arm.pose.bones
     feature = [pbones[int(b)] for b in writer.feature]
@@ -75,11 +76,10 @@ def _key_armature(action, drive, poses, frames):
     return slot
 
 
-def _key_sword(action, drive, poses, frames):
+def _key_sword(action, drive, sword, normal, frames):
     obj = drive.sword_obj
     slot, bag = add_slot(action, obj)
-    world = drive.sword_matrix(np.array([r.sword for r in poses]),
-                               np.array([r.sword_normal for r in poses]))
+    world = drive.sword_matrix(sword, normal)
     if obj.parent is not None:
         parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
         world = np.linalg.inv(parent) @ world
@@ -130,9 +130,10 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
         drive.restore()
     frames = drive.frames
     action = bpy.data.actions.new(f"{drive.arm.name}_SwordBlock")
+    joints, sword, normal = world_poses(poses)
     try:
-        arm_slot = _key_armature(action, drive, poses, frames)
-        sword_slot = _key_sword(action, drive, poses, frames) if drive.sword_obj else None
+        arm_slot = _key_armature(action, drive, joints, frames)
+        sword_slot = _key_sword(action, drive, sword, normal, frames) if drive.sword_obj else None
     except Exception:
         bpy.data.actions.remove(action)         # nothing half-written
         raise

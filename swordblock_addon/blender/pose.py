@@ -21,33 +21,34 @@ from ..core.errors import SwordBlockError
 CLASSES = ()
 
 
-def _cofactor_indices():
-    """Flat (row-major 4x4) indices a, b, c, d such that the inverse of a 3x3 block times
-    its determinant is ``f[a] * f[b] - f[c] * f[d]`` (row-major 3x3)."""
+def _cofactor_rows():
+    """Rows a, b, c, d (9 each) of a flat row-major 4x4 such that the inverse of its 3x3
+    block times its determinant is ``f[a] * f[b] - f[c] * f[d]`` (row-major 3x3), then the
+    block's first row (for the determinant): 39 indices."""
     idx = [[], [], [], []]
     for i in range(3):
         for j in range(3):          # inv[i, j] = cofactor[j, i] / det
             r1, r2, c1, c2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
             for k, v in enumerate((4 * r1 + c1, 4 * r2 + c2, 4 * r1 + c2, 4 * r2 + c1)):
                 idx[k].append(v)
-    return tuple(np.array(i) for i in idx)
+    return np.array(sum(idx, []) + [0, 1, 2])
 
 
-_COF = _cofactor_indices()
+_COF = _cofactor_rows()
 _EYE = np.eye(4)
 
 
-def _affine_inverse(m):
-    """Inverse of affine matrices (..., 4, 4) (last row 0 0 0 1), by the adjugate of the 3x3
-    part: exact, and several times faster than np.linalg.inv on small batches."""
+def _linear_inverse(m):
+    """(..., 4, 4) matrices whose 3x3 block is the inverse of ``m``'s and whose translation
+    is zero (a basis needs only its parent's inverse rotation and scale: the translation
+    of a child's basis is fixed), by the adjugate on rows of 9 contiguous values: exact, and
+    several times faster than np.linalg.inv on small batches."""
     f = m.reshape(-1, 16)
-    a, b, c, d = _COF
-    adj = f[:, a] * f[:, b] - f[:, c] * f[:, d]
-    det = f[:, 0] * adj[:, 0] + f[:, 1] * adj[:, 3] + f[:, 2] * adj[:, 6]
+    g = f.T.take(_COF, axis=0)                                  # (39, n)
+    adj = g[:9] * g[9:18] - g[18:27] * g[27:36]
+    det = np.add.reduce(g[36:] * adj[::3], axis=0)
     inv = np.zeros((len(f), 4, 4))
-    inv3 = inv[:, :3, :3]
-    np.divide(adj.reshape(-1, 3, 3), det[:, None, None], out=inv3)
-    inv[:, :3, 3] = -(inv3 @ f[:, [3, 7, 11], None])[:, :, 0]
+    np.divide(adj.reshape(3, 3, -1), det, out=inv[:, :3, :3].transpose(1, 2, 0))
     inv[:, 3, 3] = 1.0
     return inv.reshape(m.shape)
 
@@ -132,7 +133,7 @@ class PoseWriter:
     def bases(self, matrices):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``."""
         m = np.asarray(matrices, dtype=np.float64)
-        parent_inv = _affine_inverse(m[..., self._parent_index, :, :])
+        parent_inv = _linear_inverse(m.take(self._parent_index, axis=-3))
         parent_inv[..., self._root_slots, :, :] = _EYE
         out = self._inv_chain @ parent_inv @ m
         heads = out[..., :3, 3]                 # a view: (..., J, 3)

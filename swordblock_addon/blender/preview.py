@@ -228,8 +228,10 @@ class LiveDrive:
         self.controller = Controller(self.model, t.joints[0], self._root, t.sword[0],
                                      t.sword_normal[0], attacker=t.attacker[0],
                                      rigid_sword=self.rigid)
-        self.cache = [PoseResult(t.joints[0].copy(), t.sword[0].copy(), t.sword_normal[0].copy(),
-                                 False, "", 0)]
+        R, o = self._root[:3, :3], self._root[:3, 3]
+        self.cache = [PoseResult(self._root, np.linalg.inv(self._root) @ t.joints[0],
+                                 (t.sword[0] - o) @ R, t.sword_normal[0] @ R,
+                                 world=(t.joints[0], t.sword[0], t.sword_normal[0]))]
         self.messages = []
 
     def index(self, frame):
@@ -265,19 +267,28 @@ class LiveDrive:
     def show(self, result):
         """Pose the character (and a free character sword) as ``result``."""
         self.last = result
-        self.writer.write(self._arm_inv @ result.joints)
+        if self.sword_obj is not None:          # one matrix: mathutils costs less than numpy
+            sword = Matrix(self.sword_rotation(result.sword, result.sword_normal).tolist()
+                           ).to_4x4()
+            sword.translation = result.sword[0].tolist()
+        self.writer.write(self._arm_inv @ result.root @ result.local)
         if self.sword_obj is not None:
-            self.sword_obj.matrix_world = Matrix(
-                self.sword_matrix(result.sword, result.sword_normal).tolist())
+            self.sword_obj.matrix_world = sword
+
+    def sword_rotation(self, sword, normal):
+        """World rotation (3, 3) of the free sword object for a hilt/tip and a flat normal
+        perpendicular to the blade (as the controller gives them): the object's start
+        rotation turned as the blade turned (its scale kept). Batched: (N, 2, 3), (N, 3) ->
+        (N, 3, 3)."""
+        sword = np.asarray(sword, dtype=np.float64)
+        return orthonormal_frame(normal, sword[..., 1, :] - sword[..., 0, :]) @ self._sword_turn
 
     def sword_matrix(self, sword, normal):
-        """World matrix (4, 4) of the free sword object for a hilt/tip and a flat normal
-        perpendicular to the blade (as the controller gives them): the object's start matrix
-        turned as the blade turned (its scale kept). Batched: (N, 2, 3), (N, 3) -> (N, 4, 4)."""
-        sword, n = np.asarray(sword, dtype=np.float64), np.asarray(normal, dtype=np.float64)
-        out = np.zeros(n.shape[:-1] + (4, 4))
-        out[..., :3, :3] = orthonormal_frame(n, sword[..., 1, :] - sword[..., 0, :]) \
-            @ self._sword_turn
+        """World matrices (N, 4, 4) of the free sword object for hilts/tips (N, 2, 3) and
+        normals (N, 3): ``sword_rotation`` at the hilt."""
+        sword = np.asarray(sword, dtype=np.float64)
+        out = np.zeros(sword.shape[:-2] + (4, 4))
+        out[..., :3, :3] = self.sword_rotation(sword, normal)
         out[..., :3, 3] = sword[..., 0, :]
         out[..., 3, 3] = 1.0
         return out
@@ -290,9 +301,9 @@ class LiveDrive:
         return res
 
     def read_attacker(self):
-        """The attacker sword's current hilt and tip (world), from its world matrix."""
-        segment, _ = self._attacker_sword.current()
-        return segment[0], segment[1]
+        """The attacker sword's current hilt and tip (world, mathutils Vectors), from its
+        world matrix."""
+        return self._attacker_sword.current()
 
     def step(self, attacker_hilt=None, attacker_tip=None):
         """Interactive: one model step from the attacker's current position (or the given

@@ -400,13 +400,12 @@ class _Sword:
 
 
     def current(self):
-        """(2, 3) hilt/tip and (3,) flat normal now, from its current world matrix."""
+        """Hilt and tip (mathutils Vectors) now, from its current world matrix."""
         world = self.obj.matrix_world       # mathutils: cheaper than numpy for one matrix
         if self.bone:
             world = world @ self.obj.pose.bones[self.bone].matrix
         hilt = world.translation
-        segment = np.array((hilt, hilt + self.length * world.col[1].xyz.normalized()))
-        return segment, np.array(world.col[0].xyz.normalized())
+        return hilt, hilt + self.length * world.col[1].xyz.normalized()
 
 
 def sword_reader(scene, params, what):

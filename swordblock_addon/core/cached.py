@@ -1,7 +1,8 @@
 """Fast predictors for live use and the bake: the model file's network run from its
 initializers (the graph of core/onnx_export.py: ``x_mean``, ``x_std``, ``W{l}`` (K din,
-dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std``, ``y_mean``) by small onnxruntime
-sessions on one thread whose weights are inputs (``_session``), bound without a copy.
+dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std`` (folded into the last layer),
+``y_mean``) by small onnxruntime sessions on one thread whose weights are inputs
+(``_session``), bound without a copy.
 
 One thread, because numpy's OpenBLAS spreads a batch-1 product over threads that wait for
 a free core: while two other processes kept this 2-core machine busy, an exact step took
@@ -97,9 +98,10 @@ def _session(sets, dims):
     coefficients ``c``: one product h W{l} (N, sets dout), then each row's blocks
     blended (the layer outputs: exact, the blend being linear in the weights); ELU
     between layers. One set takes no ``c``. Input ``x`` (N, 1, din) normalised and ``c``
-    (N, 1, sets), output (N, 1, dout) normalised: with the middle axis the products
-    broadcast and no layer needs a node to add or drop it (14 nodes, not 17: 1.5% of a
-    bake frame).
+    (N, 1, sets), output (N, 1, dout) (the raw prediction less its mean where the last
+    layer's weights hold the output scale, as ExactBlend's): with the middle axis the
+    products broadcast and no layer needs a node to add or drop it (14 nodes, not 17: 1.5%
+    of a bake frame).
 
     Side by side rather than stacked (sets din, dout) because onnxruntime's one-row product
     streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend at
@@ -183,7 +185,7 @@ class ExactBlend:
         if weights_from is not None:         # another blend of the same model: share
             if weights_from.model is not model:
                 raise ValueError("weights_from must be a blend of the same model")
-            for name in ("x_mean", "x_std", "_y_std", "_y_mean", "mlp", "_sets", "_dims",
+            for name in ("x_mean", "x_std", "_y_mean", "mlp", "_sets", "_dims",
                          "_exact", "_segment_feeds"):
                 setattr(self, name, getattr(weights_from, name))
             self._row = _RowRunner(self._exact, self._dims[0][0], 1 if self.mlp else 4)
@@ -192,13 +194,17 @@ class ExactBlend:
         try:
             self.x_mean = init["x_mean"].astype(np.float32)
             self.x_std = init["x_std"].astype(np.float32)
-            self._y_std = init["y_std"].astype(np.float32)
+            y_std = init["y_std"].astype(np.float32)
             self._y_mean = init["y_mean"].astype(np.float32)
             W = [np.asarray(init[f"W{l}"], np.float32) for l in range(LAYERS)]
             b = [np.asarray(init[f"b{l}"], np.float32) for l in range(LAYERS)]
         except KeyError as err:
             raise SwordBlockError(f"model {self.path} lacks weight {err} of a SwordBlock "
                                   "network") from None
+        # the output's scale in the last layer (one array operation less after it; its mean
+        # is added after, in float32 as the model's graph does: inside, where the blend
+        # sums four sets, it would cost float32 rounding of the mean)
+        W[-1], b[-1] = W[-1] * y_std, b[-1] * y_std
         self.mlp = self.arch == "mlp" or self.sets <= 1
         if self.mlp:
             self._sets = None
@@ -254,7 +260,7 @@ class ExactBlend:
             runner.x[0, din], runner.x[0, din + 1] = np.cos(d[0]), np.sin(d[0])
 
     def _forward_row(self, x, d):
-        """Normalised output (1, out_dim) of one raw row ``x`` (1, in_dim) (a buffer: copy
+        """Output less its mean (1, out_dim) of one raw row ``x`` (1, in_dim) (a buffer: copy
         before the next call)."""
         runner = self._row
         self._normalise_into(runner, x, d)
@@ -278,7 +284,7 @@ class ExactBlend:
         return runner.run(self._segment_feeds[k % self.sets])
 
     def _forward(self, xn, d):
-        """Normalised output rows for normalised rows ``xn`` and directions ``d``."""
+        """Output rows less their mean for normalised rows ``xn`` and directions ``d``."""
         if self.mlp:
             d = d[:, None]
             xn = np.concatenate([xn, np.cos(d), np.sin(d)], axis=1)
@@ -298,10 +304,8 @@ class ExactBlend:
         if len(x) != len(d):
             raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
         if len(x) == 1:
-            y = self._forward_row(x, d) * self._y_std
-        else:
-            y = self._forward((x - self.x_mean) / self.x_std, d)
-            y *= self._y_std
+            return self._forward_row(x, d) + self._y_mean
+        y = self._forward((x - self.x_mean) / self.x_std, d)
         y += self._y_mean
         return y
 

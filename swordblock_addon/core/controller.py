@@ -1,10 +1,12 @@
 """The runtime controller: steps the character one model frame at a time from the attacker
 sword, autoregressively, with no Blender.
 
-State: the feature joints' world matrices at t (and their heads at t-1), the character
-sword (hilt, tip, flat normal) and the last 7 tips of both swords. ``step`` builds the input
-(``features.step_input``) in the root frame fixed when the drive started (the character
-does not step), predicts t+1, and rebuilds a rigid pose from it:
+State, in the root frame fixed when the drive started (the character does not step): the
+feature joints' heads at t and t-1 and their X/Y axes at t, the character sword (hilt, tip)
+and the last 7 tips of both swords; and the world pose that the results give. ``step``
+builds the input (``features.frame_input``) from that state and the attacker sword,
+predicts t+1 (which is in the same frame), and rebuilds a rigid pose from it (the
+PoseResult gives it in world space too):
 
 - every joint's rotation from its predicted X/Y axes (``skeleton.orthonormal_frame``);
 - feature roots take the predicted position; every other joint sits at its fixed offset in
@@ -23,7 +25,6 @@ The predictor is any object with ``.layout`` (features.Layout) and
 """
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -38,21 +39,63 @@ MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is a
 MAX_FEATURE_Z = None
 
 
-@dataclass
 class PoseResult:
-    """One controller step: the character at the new frame, in world space.
+    """One controller step: the character at the new frame.
 
     ``joints`` (J, 4, 4) world matrices of the feature joints; ``sword`` (2, 3) hilt and tip;
     ``sword_normal`` (3,) unit flat normal; ``held``: the prediction was refused and the
     previous pose kept, ``message`` says why ('' otherwise); ``frame``: steps taken so far.
+    The pose is kept in the frame ``root`` (4, 4), as ``local`` (J, 4, 4) (joints = root @
+    local), ``sword_local`` and ``normal_local``; the world values are computed when first
+    read (``world_poses`` computes many at once), or given as ``world`` (joints, sword,
+    sword_normal) where they are known exactly (a start pose).
     """
 
-    joints: np.ndarray
-    sword: np.ndarray
-    sword_normal: np.ndarray
-    held: bool
-    message: str
-    frame: int
+    __slots__ = ("root", "local", "sword_local", "normal_local", "held", "message", "frame",
+                 "_joints", "_sword")
+
+    def __init__(self, root, local, sword_local, normal_local, held=False, message="", frame=0,
+                 world=None):
+        self.root, self.local = root, local
+        self.sword_local, self.normal_local = sword_local, normal_local
+        self.held, self.message, self.frame = held, message, frame
+        self._joints, self._sword = (None, None) if world is None else (world[0], world[1:])
+
+    @property
+    def joints(self):
+        if self._joints is None:
+            self._joints = self.root @ self.local
+        return self._joints
+
+    def _sword_pose(self):
+        if self._sword is None:
+            RT = self.root[:3, :3].T
+            self._sword = (self.sword_local @ RT + self.root[:3, 3], self.normal_local @ RT)
+        return self._sword
+
+    @property
+    def sword(self):
+        return self._sword_pose()[0]
+
+    @property
+    def sword_normal(self):
+        return self._sword_pose()[1]
+
+
+def world_poses(results):
+    """The world pose of many PoseResults, in one product each (the ones given their world
+    pose keep it): joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3)."""
+    root = np.array([r.root for r in results])
+    RT, o = np.swapaxes(root[:, :3, :3], 1, 2), root[:, None, :3, 3]
+    out = (root[:, None] @ np.array([r.local for r in results]),
+           np.array([r.sword_local for r in results]) @ RT + o,
+           (np.array([r.normal_local for r in results])[:, None] @ RT)[:, 0])
+    for i, r in enumerate(results):
+        if r._joints is not None:
+            out[0][i] = r._joints
+        if r._sword is not None:
+            out[1][i], out[2][i] = r._sword
+    return out
 
 
 def _unit(v):
@@ -116,7 +159,6 @@ class Controller:
         for j, p in enumerate(self.parents):
             if p >= 0:
                 self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
-        self._roots = self.parents < 0
         self._root_of, self._ancestry = self._chains()
         heads = joints[:, :3, 3]
         self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
@@ -130,35 +172,40 @@ class Controller:
         self.grip_dir = hand_inv[:3, :3] @ blade0[:, 1]                  # for a rigid sword
         self.grip_normal = hand_inv[:3, :3] @ blade0[:, 0]
 
-        self.joints = joints
-        self.prev_heads = (heads if prev_joints is None
-                           else np.array(prev_joints, dtype=np.float64)[:, :3, 3])
-        self.sword = sword
-        self.sword_normal = normalized(np.array(sword_normal, dtype=np.float64))
-        self.sword_tips = _history(sword_history, sword[1], "sword")
-        att_tip = sword[1] if attacker is None else np.asarray(attacker, dtype=np.float64)[1]
-        self.attacker_tips = _history(attacker_history, att_tip, "attacker")
         self.frame = 0
         self.held_count = 0
+        # the state, in the root frame
+        R, o = self.root[:3, :3], self.root[:3, 3]
+        self._local = np.linalg.inv(self.root) @ joints
+        prev = heads if prev_joints is None else np.array(prev_joints, np.float64)[:, :3, 3]
+        self._heads, self._prev = (heads - o) @ R, (prev - o) @ R
+        self._axes = normalized(np.swapaxes(joints[:, :3, :2], 1, 2) @ R)  # (J, 2, 3) X, Y
+        self._sword = (sword - o) @ R
+        self._normal = normalized(np.array(sword_normal, dtype=np.float64)) @ R
+        self._start = (joints, sword, normalized(np.array(sword_normal, dtype=np.float64)))
+        att_tip = sword[1] if attacker is None else np.asarray(attacker, dtype=np.float64)[1]
+        tips = np.stack([_history(sword_history, sword[1], "sword"),
+                         _history(attacker_history, att_tip, "attacker")], axis=1)
+        self._tips = (tips - o) @ R                  # (7, 2, 3): t-6 .. t, sword and attacker
         self._precompute()
 
     def _precompute(self):
-        """What every step reuses: the root frame's parts, output slices, buffers."""
+        """What every step reuses: the root frame's parts, output indices, constants."""
         layout, J = self.layout, len(self.parents)
         self._R = np.ascontiguousarray(self.root[:3, :3])
-        self._RT = np.ascontiguousarray(self._R.T)
         self._o = self.root[:3, 3].copy()
         self._pick = TIP_FRAMES - 1 - np.array(features.HISTORY)      # rows t, t-3, t-6
-        self._points = np.empty((4 * J + 10, 3))     # 2J + 10 points, then 2J joint axes
         out = {name: np.arange(a, b) for name, a, b in layout.outputs}
         # the prediction's X and Y axes, (J + 1, 2, 3): the joints' and the blade's (X normal)
-        self._axes = np.concatenate([out["joint_rot"], out["sword_normal"], out["sword_dir"]]
-                                    ).reshape(J + 1, 2, 3)
-        self._root_index = np.flatnonzero(self._roots)
-        self._root_pos = out["joint_pos"].reshape(J, 3)[self._root_index]
+        self._axes_index = np.concatenate(
+            [out["joint_rot"], out["sword_normal"], out["sword_dir"]]).reshape(J + 1, 2, 3)
+        # each joint's root's predicted position, (J, 3)
+        self._root_head = out["joint_pos"].reshape(J, 3)[self._root_of]
         self._parent_index = np.maximum(self.parents, 0)
         self._offsets3 = np.ascontiguousarray(self.offsets[:, :3, None])
         self._scale3 = self.scale[:, None, :]
+        self._grip3 = self.grip[:3].copy()
+        self._tip_scale = np.array([[0.0], [self.sword_length]])     # hilt, tip on the blade
         self._blank = np.zeros((J, 4, 4))           # each new pose starts as a copy
         self._blank[:, 3, 3] = 1.0
 
@@ -190,27 +237,8 @@ class Controller:
 
     # ------------------------------------------------------------------ stepping
 
-    def _input(self, attacker_seg):
-        R, o = self._R, self._o
-        J = len(self.parents)
-        P = self._points                           # every point and axis, one transform
-        n = 2 * J + 10
-        P[:J] = self.joints[:, :3, 3]
-        P[J:2 * J] = self.prev_heads
-        self.sword_tips.take(self._pick, 0, out=P[2 * J:2 * J + 3])
-        self.attacker_tips.take(self._pick, 0, out=P[2 * J + 3:2 * J + 6])
-        P[2 * J + 6:2 * J + 8] = self.sword
-        P[2 * J + 8:n] = attacker_seg
-        P[n:].reshape(J, 2, 3)[...] = np.swapaxes(self.joints[:, :3, :2], 1, 2)   # X, Y
-        P[:n] -= o
-        Q = P @ R
-        pos = Q[:J]
-        return features.step_input(
-            self.layout, pos, Q[J:2 * J], Q[n:].reshape(J, 2, 3), Q[2 * J:2 * J + 3],
-            Q[2 * J + 3:2 * J + 6], Q[2 * J + 6:2 * J + 8], Q[2 * J + 8:n], pos[self.centre])
-
     def _check_input(self, x):
-        if not np.isfinite(x).all():
+        if not math.isfinite(x.sum(dtype=np.float64)):   # (no float32 value overflows it)
             return "the input features are not finite"
         if self.max_feature_z is not None and self._x_mean is not None:
             z = np.abs(x - self._x_mean) / np.maximum(self._x_std, 1e-12)
@@ -222,58 +250,58 @@ class Controller:
         return ""
 
     def _pose(self, y):
-        """World joints, sword segment and normal from a raw prediction (out_dim,) float64."""
+        """The rigid pose of a raw prediction (out_dim,) float64, in the root frame: joint
+        heads (J, 3), rotations with scale (J, 3, 3), the joints' and the blade's frames
+        (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its normal (3,)."""
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
-        axes = y.take(self._axes)
-        frames = self._R @ orthonormal_frame(axes[:, 0], axes[:, 1])
-        joints = self._blank.copy()
-        joints[:, :3, :3] = frames[:-1] * self._scale3
-        joints[self._root_index, :3, 3] = self._o + y.take(self._root_pos) @ self._RT
-        turned = (joints.take(self._parent_index, 0)[:, :3, :3] @ self._offsets3)[:, :, 0]
-        joints[:, :3, 3] = joints.take(self._root_of, 0)[:, :3, 3] + self._ancestry @ turned
-        hand = joints[self.hand]
-        hilt = hand[:3] @ self.grip                     # the grip point, in the hand
+        axes = y.take(self._axes_index)
+        frames = orthonormal_frame(axes[:, 0], axes[:, 1])
+        rot = frames[:-1] * self._scale3
+        turned = (rot.take(self._parent_index, 0) @ self._offsets3)[:, :, 0]
+        heads = y.take(self._root_head) + self._ancestry @ turned
+        hand = rot[self.hand]
+        hilt = hand @ self._grip3 + heads[self.hand]      # the grip point, in the hand
         if self.rigid_sword:
-            blade = _unit(hand[:3, :3] @ self.grip_dir)
-            normal = _unit(hand[:3, :3] @ self.grip_normal)
+            blade, normal = _unit(hand @ self.grip_dir), _unit(hand @ self.grip_normal)
         else:
-            blade, normal = frames[-1][:, 1], frames[-1][:, 0]
-        sword = np.empty((2, 3))
-        sword[0] = hilt
-        sword[1] = hilt + self.sword_length * blade
-        return joints, sword, normal
+            blade, normal = frames[-1, :, 1], frames[-1, :, 0]
+        return heads, rot, frames, hilt + self._tip_scale * blade, normal
 
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
         attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
-        seg, x, theta, message = self.prepare(attacker_hilt, attacker_tip)
+        x, theta, message = self.prepare(attacker_hilt, attacker_tip)
         y = None
         if not message:
             y = self.model.predict(x[None], np.array([theta], dtype=np.float32))[0]
-        return self.finish(seg, y, message)
+        return self.finish(y, message)
 
     def prepare(self, attacker_hilt, attacker_tip):
-        """The first half of ``step``: ``(attacker segment, input x, direction, message)``,
-        the message non-empty when the input is refused (then ``finish`` without a
-        prediction). ``step_together`` predicts many controllers' inputs in one batch."""
-        attacker_seg = np.empty((2, 3))
-        attacker_seg[0], attacker_seg[1] = attacker_hilt, attacker_tip
-        self.attacker_tips[-1] = attacker_seg[1]
-        x, theta = self._input(attacker_seg)
-        return attacker_seg, x, theta, self._check_input(x)
+        """The first half of ``step``: ``(input x, direction, message)``, the message
+        non-empty when the input is refused (then ``finish`` without a prediction).
+        ``step_together`` predicts many controllers' inputs in one batch."""
+        attacker = (np.array((attacker_hilt, attacker_tip), dtype=np.float64) - self._o) @ self._R
+        tips = self._tips
+        tips[-1, 1] = attacker[1]
+        history = tips.take(self._pick, 0)                  # (3, 2, 3): t, t-3, t-6
+        heads = self._heads
+        x, theta = features.frame_input(heads, self._prev, self._axes, history[:, 0],
+                                        history[:, 1], self._sword, attacker,
+                                        heads[self.centre])
+        return x, theta, self._check_input(x)
 
-    def finish(self, attacker_seg, y, message=""):
+    def finish(self, y, message=""):
         """The second half of ``step``: the new pose from the raw prediction ``y``
         (out_dim,), checked, or the last good pose held when ``message`` says why."""
         if not message:
-            y = np.asarray(y)
-            if not np.isfinite(y).all():
+            y = np.asarray(y, dtype=np.float64)
+            if not math.isfinite(y.sum()):             # (no float32 value overflows it)
                 message = "the model predicted NaN or infinite values"
         if not message:
-            joints, sword, normal = self._pose(y.astype(np.float64))
+            heads, rot, frames, sword, normal = self._pose(y)
             # the rotations are orthonormal by construction and the sword follows the hand:
             # only the heads can be non-finite, and then ``moved`` is NaN or infinite
-            step = joints[:, :3, 3] - self.joints[:, :3, 3]
+            step = heads - self._heads
             moved = math.sqrt(float(np.add.reduce(step * step, axis=1).max()))
             if not math.isfinite(moved):
                 message = "the predicted pose is not finite"
@@ -283,28 +311,30 @@ class Controller:
         held = bool(message)
         if held:
             self.held_count += 1
-            joints, sword, normal = self.joints, self.sword, self.sword_normal
-            self.prev_heads = joints[:, :3, 3]
+            self._prev = self._heads                # the held pose stands still
         else:
-            self.prev_heads = self.joints[:, :3, 3]
-        self.joints, self.sword, self.sword_normal = joints, sword, normal
-        self.sword_tips[:-1] = self.sword_tips[1:]
-        self.sword_tips[-1] = sword[1]
-        self.attacker_tips[:-1] = self.attacker_tips[1:]
-        self.attacker_tips[-1] = attacker_seg[1]
+            local = self._blank.copy()
+            local[:, :3, :3] = rot
+            local[:, :3, 3] = heads
+            self._prev, self._heads, self._local = self._heads, heads, local
+            self._axes = frames[:-1, :, :2].swapaxes(1, 2)
+            self._sword, self._normal = sword, normal
+            self._start = None                      # (held poses are the start pose exactly)
+        tips = self._tips
+        tips[:-1] = tips[1:]                        # (the attacker's tip at t stays last)
+        tips[-1, 0] = self._sword[1]
         self.frame += 1
-        return PoseResult(joints=joints.copy(), sword=sword.copy(), sword_normal=normal.copy(),
-                          held=held, message=message and f"frame {self.frame}: {message}; "
-                          "holding the last good pose", frame=self.frame)
+        return PoseResult(self.root, self._local, self._sword, self._normal, held,
+                          message and f"frame {self.frame}: {message}; holding the last good "
+                          "pose", self.frame, self._start)
 
     def run(self, attacker):
         """Step through attacker segments (N, 2, 3) (frames t..t+N-1); returns a dict of
         stacked results: joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3), held (N,)
         bool, messages (list of the non-empty messages)."""
         out = [self.step(a[0], a[1]) for a in np.asarray(attacker, dtype=np.float64)]
-        return {"joints": np.array([r.joints for r in out]),
-                "sword": np.array([r.sword for r in out]),
-                "sword_normal": np.array([r.sword_normal for r in out]),
+        joints, sword, normal = world_poses(out)
+        return {"joints": joints, "sword": sword, "sword_normal": normal,
                 "held": np.array([r.held for r in out], dtype=bool),
                 "messages": [r.message for r in out if r.message]}
 
@@ -314,11 +344,11 @@ def step_together(model, controllers, attackers):
     inputs (the trainer's self-rollouts): ``attackers`` [(hilt, tip)] per controller.
     Returns [(PoseResult, input x or None when refused, direction)]."""
     prepared = [c.prepare(h, t) for c, (h, t) in zip(controllers, attackers)]
-    ok = [i for i, (_, _, _, message) in enumerate(prepared) if not message]
+    ok = [i for i, (_, _, message) in enumerate(prepared) if not message]
     y = {}
     if ok:
-        X = np.array([prepared[i][1] for i in ok], np.float32)
-        d = np.array([prepared[i][2] for i in ok], np.float32)
+        X = np.array([prepared[i][0] for i in ok], np.float32)
+        d = np.array([prepared[i][1] for i in ok], np.float32)
         y = dict(zip(ok, model.predict(X, d)))
-    return [(c.finish(seg, y.get(i), message), None if message else x, theta)
-            for i, (c, (seg, x, theta, message)) in enumerate(zip(controllers, prepared))]
+    return [(c.finish(y.get(i), message), None if message else x, theta)
+            for i, (c, (x, theta, message)) in enumerate(zip(controllers, prepared))]

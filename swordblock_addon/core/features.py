@@ -27,6 +27,7 @@ LAYOUT_FORMAT = "swordblock-layout"
 LAYOUT_VERSION = 1
 HISTORY = (0, 3, 6)  # sword tip rows before t in the input
 TWO_PI = 2.0 * np.pi
+_TWO_PI32 = np.float32(TWO_PI)     # directions are float32 below it
 
 _EPS = 1e-12
 
@@ -86,12 +87,19 @@ def closest_points(p0, p1, q0, q1):
 
 
 def _closest_pair(p0, p1, q0, q1):
-    """closest_points for one pair of segments (3,), in Python floats: the same arithmetic,
-    without the per-call cost of a dozen tiny array operations (the live step's case)."""
-    a0, a1, a2 = p0.tolist()
-    b0, b1, b2 = q0.tolist()
-    d10, d11, d12 = (p1 - p0).tolist()
-    d20, d21, d22 = (q1 - q0).tolist()
+    """closest_points for one pair of segments (3,) (``_closest_floats`` as arrays)."""
+    dist, c_p, c_q = _closest_floats(p0.tolist(), p1.tolist(), q0.tolist(), q1.tolist())
+    return np.float64(dist), np.array(c_p), np.array(c_q)
+
+
+def _closest_floats(p0, p1, q0, q1):
+    """closest_points of one pair of segments given as float triples, in Python floats: the
+    same arithmetic, without the per-call cost of a dozen tiny array operations (the live
+    step's case). Returns ``(dist, c_p, c_q)``: a float and two triples."""
+    a0, a1, a2 = p0
+    b0, b1, b2 = q0
+    d10, d11, d12 = p1[0] - a0, p1[1] - a1, p1[2] - a2
+    d20, d21, d22 = q1[0] - b0, q1[1] - b1, q1[2] - b2
     r0, r1, r2 = a0 - b0, a1 - b1, a2 - b2
     a = d10 * d10 + d11 * d11 + d12 * d12
     e = d20 * d20 + d21 * d21 + d22 * d22
@@ -102,10 +110,10 @@ def _closest_pair(p0, p1, q0, q1):
     s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
     t = min(max((b * s + f) / e, 0.0), 1.0) if e > _EPS else 0.0
     s = min(max((b * t - c) / a, 0.0), 1.0) if a > _EPS else 0.0
-    c_p = np.array((a0 + d10 * s, a1 + d11 * s, a2 + d12 * s))
-    c_q = np.array((b0 + d20 * t, b1 + d21 * t, b2 + d22 * t))
-    g0, g1, g2 = (c_p - c_q).tolist()
-    return np.float64(math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)), c_p, c_q
+    c_p = (a0 + d10 * s, a1 + d11 * s, a2 + d12 * s)
+    c_q = (b0 + d20 * t, b1 + d21 * t, b2 + d22 * t)
+    g0, g1, g2 = c_p[0] - c_q[0], c_p[1] - c_q[1], c_p[2] - c_q[2]
+    return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2), c_p, c_q
 
 
 def _dot(u, v):
@@ -135,7 +143,7 @@ def strike_direction(v):
 def _direction32(theta):
     """float32 directions, kept below 2 pi after rounding."""
     out = np.asarray(theta, dtype=np.float32)
-    return np.where(out >= np.float32(TWO_PI), np.float32(0.0), out)
+    return np.where(out >= _TWO_PI32, np.float32(0.0), out)
 
 
 def root_frame(left_foot, right_foot, left_hip, right_hip):
@@ -368,8 +376,8 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
         (pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre))
     lead = pos.shape[:-2]
     if not lead:
-        return _inputs_one(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
-                           attacker_seg, centre)
+        return frame_input(pos, prev_pos, _unit(rot_xy), sword_hist, attacker_hist,
+                           sword_seg, attacker_seg, centre)
     dist, c_sword, c_att = closest_points(sword_seg[..., 0, :], sword_seg[..., 1, :],
                                           attacker_seg[..., 0, :], attacker_seg[..., 1, :])
     to_tip = attacker_seg[..., 1, :] - centre
@@ -381,31 +389,22 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
     return x, strike_direction(to_tip)
 
 
-def _inputs_one(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg,
+def frame_input(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg,
                 centre):
-    """``_inputs`` for one frame: the same formulas, element for element, written for
-    unbatched arrays (the runtime step), where a dozen tiny array operations would cost
-    more than the arithmetic. Returns (x float32, theta float)."""
-    J = pos.shape[0]
-    x = np.empty(12 * J + 27, dtype=np.float32)
-    x[:3 * J] = pos.ravel()
-    x[3 * J:6 * J] = (pos - prev_pos).ravel()
-    r = rot_xy.reshape(2 * J, 3)
-    norm = np.sqrt(np.einsum("ij,ij->i", r, r))
-    x[6 * J:12 * J] = (r / np.maximum(norm, _EPS)[:, None]).ravel()
-    k = 12 * J
-    x[k:k + 9] = sword_hist.ravel()
-    x[k + 9:k + 18] = attacker_hist.ravel()
-    dist, c_sword, c_att = _closest_pair(sword_seg[0], sword_seg[1], attacker_seg[0],
-                                         attacker_seg[1])
-    x[k + 18] = dist
-    x[k + 19:k + 22] = c_sword
-    x[k + 22:k + 25] = c_att
-    tx, ty, tz = (attacker_seg[1] - centre).tolist()
-    x[k + 25] = math.atan2(tx, ty)
-    x[k + 26] = math.atan2(tz, float(np.hypot(tx, ty)))
-    theta = math.atan2(tz, tx) % TWO_PI
-    return x, (0.0 if theta >= TWO_PI else theta)
+    """``step_input`` of one frame from float64 arrays, unchecked, the axes ``rot_xy``
+    already unit (the controller's step): ``_inputs``' formulas, element for element,
+    written for unbatched arrays, where a dozen tiny array operations would cost more than
+    the arithmetic. Returns ``(x (Din,) float32, direction float)``, the direction rounded
+    to float32 as training's."""
+    (s0, s1), (q0, q1) = sword_seg.tolist(), attacker_seg.tolist()
+    dist, c_sword, c_att = _closest_floats(s0, s1, q0, q1)
+    c0, c1, c2 = centre.tolist()
+    tx, ty, tz = q1[0] - c0, q1[1] - c1, q1[2] - c2
+    x = np.concatenate((pos, pos - prev_pos, rot_xy, sword_hist, attacker_hist, (dist,) + c_sword
+                        + c_att + (math.atan2(tx, ty), math.atan2(tz, math.hypot(tx, ty)))),
+                       axis=None, dtype=np.float32)
+    theta = np.float32(math.atan2(tz, tx) % TWO_PI)
+    return x, (0.0 if theta >= _TWO_PI32 else float(theta))
 
 
 def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
@@ -424,9 +423,8 @@ def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_s
                          f"and axes {np.shape(rot_xy)}")
     x, theta = _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
                        attacker_seg, centre)
-    if isinstance(theta, float):                 # one frame
-        theta32 = np.float32(theta)
-        return x, (0.0 if theta32 >= np.float32(TWO_PI) else float(theta32))
+    if isinstance(theta, float):                 # one frame: frame_input rounded it
+        return x, theta
     theta = _direction32(theta)
     return x, (float(theta) if theta.ndim == 0 else theta)
 
