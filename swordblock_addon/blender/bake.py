@@ -76,10 +76,10 @@ def _key_armature(action, drive, joints, frames):
     return slot
 
 
-def _key_sword(action, drive, sword, normal, frames):
+def _key_sword(action, drive, poses, hilts, frames):
     obj = drive.sword_obj
     slot, bag = add_slot(action, obj)
-    world = drive.sword_matrix(sword, normal)
+    world = drive.sword_matrices(poses, hilts)
     if obj.parent is not None:
         parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
         world = np.linalg.inv(parent) @ world
@@ -130,10 +130,11 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
         drive.restore()
     frames = drive.frames
     action = bpy.data.actions.new(f"{drive.arm.name}_SwordBlock")
-    joints, sword, normal = world_poses(poses)
+    joints, sword, _ = world_poses(poses)
     try:
         arm_slot = _key_armature(action, drive, joints, frames)
-        sword_slot = _key_sword(action, drive, sword, normal, frames) if drive.sword_obj else None
+        sword_slot = (_key_sword(action, drive, poses, sword[:, 0], frames) if drive.sword_obj
+                      else None)
     except Exception:
         bpy.data.actions.remove(action)         # nothing half-written
         raise

@@ -30,11 +30,11 @@ import os
 import bpy
 import numpy as np
 from bpy.app.handlers import persistent
-from mathutils import Matrix
+from mathutils import Matrix, Vector
 
 from ..core import console, features
 from ..core.cached import CachedBlend, ExactBlend
-from ..core.controller import Controller, PoseResult
+from ..core.controller import Controller
 from ..core.errors import SwordBlockError
 from ..core.model import Model, bundled_model_path
 from ..core.skeleton import orthonormal_frame
@@ -176,6 +176,7 @@ class LiveDrive:
                 t = self._take0
                 f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
                 self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
+                self._sword_turn_m = Matrix(self._sword_turn.tolist())  # for show
             self.detach()
         finally:
             scene.frame_set(current, subframe=sub)
@@ -228,10 +229,7 @@ class LiveDrive:
         self.controller = Controller(self.model, t.joints[0], self._root, t.sword[0],
                                      t.sword_normal[0], attacker=t.attacker[0],
                                      rigid_sword=self.rigid)
-        R, o = self._root[:3, :3], self._root[:3, 3]
-        self.cache = [PoseResult(self._root, np.linalg.inv(self._root) @ t.joints[0],
-                                 (t.sword[0] - o) @ R, t.sword_normal[0] @ R,
-                                 world=(t.joints[0], t.sword[0], t.sword_normal[0]))]
+        self.cache = [self.controller.current()]
         self.messages = []
 
     def index(self, frame):
@@ -267,30 +265,24 @@ class LiveDrive:
     def show(self, result):
         """Pose the character (and a free character sword) as ``result``."""
         self.last = result
-        if self.sword_obj is not None:          # one matrix: mathutils costs less than numpy
-            sword = Matrix(self.sword_rotation(result.sword, result.sword_normal).tolist()
-                           ).to_4x4()
-            sword.translation = result.sword[0].tolist()
+        if self.sword_obj is not None:      # one matrix: mathutils costs less than numpy
+            root = Matrix(result.root.tolist())
+            sword = (root.to_3x3() @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
+                     ).to_4x4()
+            sword.translation = root @ Vector(result.sword_local[0])
         self.writer.write(self._arm_inv @ result.root @ result.local)
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = sword
 
-    def sword_rotation(self, sword, normal):
-        """World rotation (3, 3) of the free sword object for a hilt/tip and a flat normal
-        perpendicular to the blade (as the controller gives them): the object's start
-        rotation turned as the blade turned (its scale kept). Batched: (N, 2, 3), (N, 3) ->
-        (N, 3, 3)."""
-        sword = np.asarray(sword, dtype=np.float64)
-        return orthonormal_frame(normal, sword[..., 1, :] - sword[..., 0, :]) @ self._sword_turn
-
-    def sword_matrix(self, sword, normal):
-        """World matrices (N, 4, 4) of the free sword object for hilts/tips (N, 2, 3) and
-        normals (N, 3): ``sword_rotation`` at the hilt."""
-        sword = np.asarray(sword, dtype=np.float64)
-        out = np.zeros(sword.shape[:-2] + (4, 4))
-        out[..., :3, :3] = self.sword_rotation(sword, normal)
-        out[..., :3, 3] = sword[..., 0, :]
-        out[..., 3, 3] = 1.0
+    def sword_matrices(self, results, hilts):
+        """World matrices (N, 4, 4) of the free sword object for PoseResults and their world
+        hilts (N, 3): the object's start rotation turned as the blade's frame turned (its
+        scale kept), at the hilt."""
+        root = np.array([r.root[:3, :3] for r in results])
+        out = np.zeros((len(results), 4, 4))
+        out[:, :3, :3] = root @ np.array([r.sword_frame for r in results]) @ self._sword_turn
+        out[:, :3, 3] = hilts
+        out[:, 3, 3] = 1.0
         return out
 
     def frame(self, frame):

@@ -2,11 +2,10 @@
 sword, autoregressively, with no Blender.
 
 State, in the root frame fixed when the drive started (the character does not step): the
-feature joints' heads at t and t-1 and their X/Y axes at t, the character sword (hilt, tip)
-and the last 7 tips of both swords; and the world pose that the results give. ``step``
-builds the input (``features.frame_input``) from that state and the attacker sword,
-predicts t+1 (which is in the same frame), and rebuilds a rigid pose from it (the
-PoseResult gives it in world space too):
+feature joints' matrices at t, their heads at t-1, the character sword (hilt, tip, blade
+frame) and the last 7 tips of both swords. ``step`` moves the attacker sword into that
+frame, builds the input (``features.frame_input``), predicts t+1 (in the same frame), and
+rebuilds a rigid pose from it (the PoseResult gives it in world space too):
 
 - every joint's rotation from its predicted X/Y axes (``skeleton.orthonormal_frame``);
 - feature roots take the predicted position; every other joint sits at its fixed offset in
@@ -46,18 +45,19 @@ class PoseResult:
     ``sword_normal`` (3,) unit flat normal; ``held``: the prediction was refused and the
     previous pose kept, ``message`` says why ('' otherwise); ``frame``: steps taken so far.
     The pose is kept in the frame ``root`` (4, 4), as ``local`` (J, 4, 4) (joints = root @
-    local), ``sword_local`` and ``normal_local``; the world values are computed when first
-    read (``world_poses`` computes many at once), or given as ``world`` (joints, sword,
-    sword_normal) where they are known exactly (a start pose).
+    local), ``sword_local`` (2, 3) and ``sword_frame`` (3, 3), the blade's frame (columns:
+    the flat normal, the blade, their cross product); the world values are computed when
+    first read (``world_poses`` computes many at once), or given as ``world`` (joints,
+    sword, sword_normal) where they are known exactly (a start pose).
     """
 
-    __slots__ = ("root", "local", "sword_local", "normal_local", "held", "message", "frame",
+    __slots__ = ("root", "local", "sword_local", "sword_frame", "held", "message", "frame",
                  "_joints", "_sword")
 
-    def __init__(self, root, local, sword_local, normal_local, held=False, message="", frame=0,
+    def __init__(self, root, local, sword_local, sword_frame, held=False, message="", frame=0,
                  world=None):
         self.root, self.local = root, local
-        self.sword_local, self.normal_local = sword_local, normal_local
+        self.sword_local, self.sword_frame = sword_local, sword_frame
         self.held, self.message, self.frame = held, message, frame
         self._joints, self._sword = (None, None) if world is None else (world[0], world[1:])
 
@@ -69,8 +69,8 @@ class PoseResult:
 
     def _sword_pose(self):
         if self._sword is None:
-            RT = self.root[:3, :3].T
-            self._sword = (self.sword_local @ RT + self.root[:3, 3], self.normal_local @ RT)
+            R = self.root[:3, :3]
+            self._sword = (self.sword_local @ R.T + self.root[:3, 3], R @ self.sword_frame[:, 0])
         return self._sword
 
     @property
@@ -86,21 +86,16 @@ def world_poses(results):
     """The world pose of many PoseResults, in one product each (the ones given their world
     pose keep it): joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3)."""
     root = np.array([r.root for r in results])
-    RT, o = np.swapaxes(root[:, :3, :3], 1, 2), root[:, None, :3, 3]
-    out = (root[:, None] @ np.array([r.local for r in results]),
-           np.array([r.sword_local for r in results]) @ RT + o,
-           (np.array([r.normal_local for r in results])[:, None] @ RT)[:, 0])
+    R = root[:, :3, :3]
+    sword = np.array([r.sword_local for r in results]) @ np.swapaxes(R, 1, 2)
+    out = (root[:, None] @ np.array([r.local for r in results]), sword + root[:, None, :3, 3],
+           (R @ np.array([r.sword_frame[:, :1] for r in results]))[:, :, 0])
     for i, r in enumerate(results):
         if r._joints is not None:
             out[0][i] = r._joints
         if r._sword is not None:
             out[1][i], out[2][i] = r._sword
     return out
-
-
-def _unit(v):
-    """``skeleton.normalized`` of one 3-vector, without its per-call cost (a live step)."""
-    return v / max(math.sqrt(float(v @ v)), 1e-12)
 
 
 def _history(tips, fallback, what):
@@ -181,8 +176,9 @@ class Controller:
         self._heads, self._prev = (heads - o) @ R, (prev - o) @ R
         self._axes = normalized(np.swapaxes(joints[:, :3, :2], 1, 2) @ R)  # (J, 2, 3) X, Y
         self._sword = (sword - o) @ R
-        self._normal = normalized(np.array(sword_normal, dtype=np.float64)) @ R
-        self._start = (joints, sword, normalized(np.array(sword_normal, dtype=np.float64)))
+        normal = normalized(np.array(sword_normal, dtype=np.float64))
+        self._sword_frame = orthonormal_frame(normal @ R, self._sword[1] - self._sword[0])
+        self._start = (joints, sword, normal)
         att_tip = sword[1] if attacker is None else np.asarray(attacker, dtype=np.float64)[1]
         tips = np.stack([_history(sword_history, sword[1], "sword"),
                          _history(attacker_history, att_tip, "attacker")], axis=1)
@@ -252,7 +248,7 @@ class Controller:
     def _pose(self, y):
         """The rigid pose of a raw prediction (out_dim,) float64, in the root frame: joint
         heads (J, 3), rotations with scale (J, 3, 3), the joints' and the blade's frames
-        (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its normal (3,)."""
+        (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its frame (3, 3)."""
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
         axes = y.take(self._axes_index)
         frames = orthonormal_frame(axes[:, 0], axes[:, 1])
@@ -261,11 +257,11 @@ class Controller:
         heads = y.take(self._root_head) + self._ancestry @ turned
         hand = rot[self.hand]
         hilt = hand @ self._grip3 + heads[self.hand]      # the grip point, in the hand
-        if self.rigid_sword:
-            blade, normal = _unit(hand @ self.grip_dir), _unit(hand @ self.grip_normal)
+        if self.rigid_sword:                    # the blade's frame turns with the hand
+            sword_frame = orthonormal_frame(hand @ self.grip_normal, hand @ self.grip_dir)
         else:
-            blade, normal = frames[-1, :, 1], frames[-1, :, 0]
-        return heads, rot, frames, hilt + self._tip_scale * blade, normal
+            sword_frame = frames[-1]
+        return heads, rot, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
 
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
@@ -298,7 +294,7 @@ class Controller:
             if not math.isfinite(y.sum()):             # (no float32 value overflows it)
                 message = "the model predicted NaN or infinite values"
         if not message:
-            heads, rot, frames, sword, normal = self._pose(y)
+            heads, rot, frames, sword, sword_frame = self._pose(y)
             # the rotations are orthonormal by construction and the sword follows the hand:
             # only the heads can be non-finite, and then ``moved`` is NaN or infinite
             step = heads - self._heads
@@ -318,15 +314,20 @@ class Controller:
             local[:, :3, 3] = heads
             self._prev, self._heads, self._local = self._heads, heads, local
             self._axes = frames[:-1, :, :2].swapaxes(1, 2)
-            self._sword, self._normal = sword, normal
-            self._start = None                      # (held poses are the start pose exactly)
+            self._sword, self._sword_frame = sword, sword_frame
+            self._start = None                      # (the given start pose is left behind)
         tips = self._tips
         tips[:-1] = tips[1:]                        # (the attacker's tip at t stays last)
         tips[-1, 0] = self._sword[1]
         self.frame += 1
-        return PoseResult(self.root, self._local, self._sword, self._normal, held,
-                          message and f"frame {self.frame}: {message}; holding the last good "
-                          "pose", self.frame, self._start)
+        return self.current(held, message and f"frame {self.frame}: {message}; holding the "
+                            "last good pose")
+
+    def current(self, held=False, message=""):
+        """The current pose as a PoseResult (before the first step taken: the start pose,
+        exactly as given)."""
+        return PoseResult(self.root, self._local, self._sword, self._sword_frame, held,
+                          message, self.frame, self._start)
 
     def run(self, attacker):
         """Step through attacker segments (N, 2, 3) (frames t..t+N-1); returns a dict of
