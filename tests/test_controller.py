@@ -223,3 +223,27 @@ def test_controllers_stepped_together_equal_each_stepped_alone():
         res, x, _ = out[-1]
         assert res.held and x is None and "standard deviations" in res.message
     assert model.batches == [3] * 10                       # one batch a frame, refused left out
+
+
+def test_world_poses_of_many_results_equal_each_result_and_the_take():
+    from swordblock_addon.core.controller import world_poses
+    take = rig_take()
+    ctl = Controller.from_take(Oracle(take), take, 6)
+    results = [ctl.current()] + [ctl.step(*take.attacker[6 + k]) for k in range(8)]
+    joints, sword, normal = world_poses(results)
+    # the start pose exactly as given; then the replayed take, as each result gives it
+    np.testing.assert_array_equal(joints[0], take.joints[6])
+    np.testing.assert_array_equal(sword[0], take.sword[6])
+    for i, r in enumerate(results):
+        np.testing.assert_allclose(joints[i], r.joints, atol=1e-12)
+        np.testing.assert_allclose(sword[i], r.sword, atol=1e-12)
+        np.testing.assert_allclose(normal[i], r.sword_normal, atol=1e-12)
+    np.testing.assert_allclose(joints, take.joints[6:15], atol=1e-5)
+    np.testing.assert_allclose(sword, take.sword[6:15], atol=1e-5)
+    np.testing.assert_allclose(normal, take.sword_normal[6:15], atol=1e-5)
+    # the blade's frame: the normal, the blade and their cross product, orthonormal
+    for r in results:
+        f = r.root[:3, :3] @ r.sword_frame
+        np.testing.assert_allclose(f.T @ f, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(f[:, 1] * np.linalg.norm(r.sword[1] - r.sword[0]),
+                                   r.sword[1] - r.sword[0], atol=1e-12)
