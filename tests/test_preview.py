@@ -182,7 +182,7 @@ def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path
             poses[blend].append(res.joints)
         # the sword object as the one-frame path drew it is the batched (bake) matrix
         np.testing.assert_allclose(np.array(scene.swordblock.sword.object.matrix_world),
-                                   drive.sword_matrices([res], res.sword[None, 0])[0],
+                                   drive.sword_matrices([res])[0],
                                    atol=1e-6)
         drive.restore()
     cached, exact = np.array(poses["cached"]), np.array(poses["onnx"])

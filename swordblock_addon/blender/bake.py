@@ -20,7 +20,6 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
 from ..core import console, features
-from ..core.controller import world_poses
 from ..core.errors import SwordBlockError
 from ..core.model import Model
 from ..core.skeleton import orthonormal_frame, rotation_channels
@@ -40,11 +39,10 @@ def _bone_path(name, prop):
     return f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
 
 
-def _key_armature(action, drive, joints, frames):
+def _key_armature(action, drive, poses, frames):
     arm, writer = drive.arm, drive.writer
     slot, bag = add_slot(action, arm)
-    local = np.linalg.inv(drive.arm_world) @ joints
-    bases = writer.bases(local)                                       # (N, J, 4, 4)
+    bases = writer.bases(np.array([r.local for r in poses]), drive.arm_root)   # (N, J, 4, 4)
     pbones = arm.pose.bones
     feature = [pbones[int(b)] for b in writer.feature]
     rotations = _pure_rotation(bases)
@@ -76,10 +74,10 @@ def _key_armature(action, drive, joints, frames):
     return slot
 
 
-def _key_sword(action, drive, poses, hilts, frames):
+def _key_sword(action, drive, poses, frames):
     obj = drive.sword_obj
     slot, bag = add_slot(action, obj)
-    world = drive.sword_matrices(poses, hilts)
+    world = drive.sword_matrices(poses)
     if obj.parent is not None:
         parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
         world = np.linalg.inv(parent) @ world
@@ -130,11 +128,9 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
         drive.restore()
     frames = drive.frames
     action = bpy.data.actions.new(f"{drive.arm.name}_SwordBlock")
-    joints, sword, _ = world_poses(poses)
     try:
-        arm_slot = _key_armature(action, drive, joints, frames)
-        sword_slot = (_key_sword(action, drive, poses, sword[:, 0], frames) if drive.sword_obj
-                      else None)
+        arm_slot = _key_armature(action, drive, poses, frames)
+        sword_slot = _key_sword(action, drive, poses, frames) if drive.sword_obj else None
     except Exception:
         bpy.data.actions.remove(action)         # nothing half-written
         raise
@@ -143,7 +139,8 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, blend="ex
         _assign(drive.sword_obj, action, sword_slot, frames[0], nla)
     scene.frame_set(current, subframe=sub)
     held = len(drive.messages)
-    report({'WARNING'} if held else {'INFO'}, f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
+    report({'WARNING'} if held else {'INFO'},
+           f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
            f"'{action.name}'" + (f"; {held} unsafe predictions were held, first: "
                                  f"{drive.messages[0]}" if held else ""))
     return action

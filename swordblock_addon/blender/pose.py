@@ -129,21 +129,35 @@ class PoseWriter:
         self._root_slots = np.flatnonzero(self._is_root)
         self._child_slots = np.flatnonzero(~self._is_root)
         self._child_translation = self._translation[self._child_slots]
+        self._frame = self._frame_chains = None
 
-    def bases(self, matrices):
-        """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``."""
+    def bases(self, matrices, frame=None):
+        """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``, or
+        for ``matrices`` in the frame ``frame`` (4, 4): armature space = frame @ matrices.
+        A child's basis does not depend on the frame (it cancels), so only the feature roots'
+        chains take it (those of the last frame are kept, the frame known by identity)."""
         m = np.asarray(matrices, dtype=np.float64)
         parent_inv = _linear_inverse(m.take(self._parent_index, axis=-3))
         parent_inv[..., self._root_slots, :, :] = _EYE
-        out = self._inv_chain @ parent_inv @ m
+        out = self._chains_in(frame) @ parent_inv @ m
         heads = out[..., :3, 3]                 # a view: (..., J, 3)
         heads[..., self._child_slots, :] = self._child_translation
         return out
 
-    def write(self, matrices):
+    def _chains_in(self, frame):
+        if frame is None:
+            return self._inv_chain
+        if frame is not self._frame:
+            chains = self._inv_chain.copy()
+            chains[self._root_slots] = chains[self._root_slots] @ frame
+            self._frame, self._frame_chains = frame, chains
+        return self._frame_chains
+
+    def write(self, matrices, frame=None):
         """Pose the armature so that the feature bones' armature-space matrices are
-        ``matrices`` (J, 4, 4); all bones in one ``foreach_set``."""
-        self._buffer[self.feature] = np.swapaxes(self.bases(matrices), -1, -2)
+        ``matrices`` (J, 4, 4) (or these in ``frame``, as ``bases``); all bones in one
+        ``foreach_set``."""
+        self._buffer[self.feature] = np.swapaxes(self.bases(matrices, frame), -1, -2)
         self.object.pose.bones.foreach_set("matrix_basis", self._buffer.ravel())
         self.object.update_tag()    # foreach_set does not tag the depsgraph itself
 

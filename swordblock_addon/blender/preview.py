@@ -156,12 +156,12 @@ class LiveDrive:
         constrained = [n for n in roles.joints
                        if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
         if constrained:
-            report({'WARNING'}, f"SwordBlock: constraints on {', '.join(constrained[:4])} act on top of the "
-                   "driven pose")
-        self.arm_world = _matrix(self.arm.matrix_world)
-        self._arm_inv = np.linalg.inv(self.arm_world)
+            report({'WARNING'}, f"SwordBlock: constraints on {', '.join(constrained[:4])} act "
+                   "on top of the driven pose")
         self._take0 = take.slice(0, 1)
         self._root = features.root_frames(self._take0)[0]
+        # a result's local pose is in the drive's root frame: this in armature space
+        self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
         self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
         self._sword_setup(scene, roles)
         self._attacker_hash = self._hash_attacker()
@@ -176,7 +176,10 @@ class LiveDrive:
                 t = self._take0
                 f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
                 self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
-                self._sword_turn_m = Matrix(self._sword_turn.tolist())  # for show
+                # for show, in mathutils: a result's pose is in the drive's root frame
+                self._root_m = Matrix(self._root.tolist())
+                self._root_rot_m = self._root_m.to_3x3()
+                self._sword_turn_m = Matrix(self._sword_turn.tolist())
             self.detach()
         finally:
             scene.frame_set(current, subframe=sub)
@@ -266,23 +269,22 @@ class LiveDrive:
         """Pose the character (and a free character sword) as ``result``."""
         self.last = result
         if self.sword_obj is not None:      # one matrix: mathutils costs less than numpy
-            root = Matrix(result.root.tolist())
-            sword = (root.to_3x3() @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
+            sword = (self._root_rot_m @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
                      ).to_4x4()
-            sword.translation = root @ Vector(result.sword_local[0])
-        self.writer.write(self._arm_inv @ result.root @ result.local)
+            sword.translation = self._root_m @ Vector(result.sword_local[0])
+        self.writer.write(result.local, self.arm_root)
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = sword
 
-    def sword_matrices(self, results, hilts):
-        """World matrices (N, 4, 4) of the free sword object for PoseResults and their world
-        hilts (N, 3): the object's start rotation turned as the blade's frame turned (its
-        scale kept), at the hilt."""
-        root = np.array([r.root[:3, :3] for r in results])
+    def sword_matrices(self, results):
+        """World matrices (N, 4, 4) of the free sword object for PoseResults: the object's
+        start rotation turned as the blade's frame turned (its scale kept), at the hilt."""
+        root = np.array([r.root for r in results])
         out = np.zeros((len(results), 4, 4))
-        out[:, :3, :3] = root @ np.array([r.sword_frame for r in results]) @ self._sword_turn
-        out[:, :3, 3] = hilts
-        out[:, 3, 3] = 1.0
+        out[:, :3, :3] = root[:, :3, :3] @ np.array([r.sword_frame for r in results]) \
+            @ self._sword_turn
+        out[:, :, 3] = (root @ np.array([np.append(r.sword_local[0], 1.0) for r in results])
+                        [:, :, None])[:, :, 0]
         return out
 
     def frame(self, frame):

@@ -1,8 +1,8 @@
 """Fast predictors for live use and the bake: the model file's network run from its
 initializers (the graph of core/onnx_export.py: ``x_mean``, ``x_std``, ``W{l}`` (K din,
-dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std`` (folded into the last layer),
-``y_mean``) by small onnxruntime sessions on one thread whose weights are inputs
-(``_session``), bound without a copy.
+dout) the K sets stacked, ``b{l}`` (K, dout), ``y_std``, ``y_mean``; the scales folded
+into the first and last layers) by small onnxruntime sessions on one thread whose weights
+are inputs (``_session``), bound without a copy.
 
 One thread, because numpy's OpenBLAS spreads a batch-1 product over threads that wait for
 a free core: while two other processes kept this 2-core machine busy, an exact step took
@@ -97,9 +97,9 @@ def _session(sets, dims):
     sets given side by side, ``W{l}`` (din, sets dout) and ``B{l}`` (sets, dout), with the
     coefficients ``c``: one product h W{l} (N, sets dout), then each row's blocks
     blended (the layer outputs: exact, the blend being linear in the weights); ELU
-    between layers. One set takes no ``c``. Input ``x`` (N, 1, din) normalised and ``c``
-    (N, 1, sets), output (N, 1, dout) (the raw prediction less its mean where the last
-    layer's weights hold the output scale, as ExactBlend's): with the middle axis the
+    between layers. One set takes no ``c``. Input ``x`` (N, 1, din) centred and ``c``
+    (N, 1, sets), output (N, 1, dout) (the raw prediction less its mean where the first
+    and last layers' weights hold the input and output scales, as ExactBlend's): with the middle axis the
     products broadcast and no layer needs a node to add or drop it (14 nodes, not 17: 1.5%
     of a bake frame).
 
@@ -201,11 +201,15 @@ class ExactBlend:
         except KeyError as err:
             raise SwordBlockError(f"model {self.path} lacks weight {err} of a SwordBlock "
                                   "network") from None
-        # the output's scale in the last layer (one array operation less after it; its mean
-        # is added after, in float32 as the model's graph does: inside, where the blend
-        # sums four sets, it would cost float32 rounding of the mean)
-        W[-1], b[-1] = W[-1] * y_std, b[-1] * y_std
         self.mlp = self.arch == "mlp" or self.sets <= 1
+        # the input's and the output's scales in the first and last layers' weights (an
+        # array operation less each): a row is only centred before and its mean added after
+        # (in float32 as the model's graph does; inside, where the blend sums four sets,
+        # the mean would cost float32 rounding)
+        din = len(self.x_std)
+        W[0] = (W[0].reshape(-1, din + 2 * self.mlp, W[0].shape[1]) / np.r_[
+            self.x_std, np.ones(2 * self.mlp, np.float32)][:, None]).reshape(W[0].shape)
+        W[-1], b[-1] = W[-1] * y_std, b[-1] * y_std
         if self.mlp:
             self._sets = None
             self._dims = [(w.shape[0], w.shape[1]) for w in W]
@@ -250,12 +254,10 @@ class ExactBlend:
             feeds["c"] = np.ascontiguousarray(c, np.float32)[:, None]
         return session.run(None, feeds)[0][:, 0]
 
-    def _normalise_into(self, runner, x, d):
-        """The row's normalised input in ``runner.x`` (with cos/sin of ``d`` for the MLP)."""
+    def _centre_into(self, runner, x, d):
+        """The row's centred input in ``runner.x`` (with cos/sin of ``d`` for the MLP)."""
         din = len(self.x_mean)
-        out = runner.x[:, :din]
-        np.subtract(x, self.x_mean, out=out)
-        np.divide(out, self.x_std, out=out)
+        np.subtract(x, self.x_mean, out=runner.x[:, :din])
         if self.mlp:
             runner.x[0, din], runner.x[0, din + 1] = np.cos(d[0]), np.sin(d[0])
 
@@ -263,7 +265,7 @@ class ExactBlend:
         """Output less its mean (1, out_dim) of one raw row ``x`` (1, in_dim) (a buffer: copy
         before the next call)."""
         runner = self._row
-        self._normalise_into(runner, x, d)
+        self._centre_into(runner, x, d)
         if self.mlp:
             return runner.run(self._segment_feeds[0])
         theta = float(d[0])
@@ -284,7 +286,7 @@ class ExactBlend:
         return runner.run(self._segment_feeds[k % self.sets])
 
     def _forward(self, xn, d):
-        """Output rows less their mean for normalised rows ``xn`` and directions ``d``."""
+        """Output rows less their mean for centred rows ``xn`` and directions ``d``."""
         if self.mlp:
             d = d[:, None]
             xn = np.concatenate([xn, np.cos(d), np.sin(d)], axis=1)
@@ -305,7 +307,7 @@ class ExactBlend:
             raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
         if len(x) == 1:
             return self._forward_row(x, d) + self._y_mean
-        y = self._forward((x - self.x_mean) / self.x_std, d)
+        y = self._forward(x - self.x_mean, d)
         y += self._y_mean
         return y
 
@@ -397,13 +399,14 @@ class CachedBlend(ExactBlend):
         return weights
 
     def _bin(self, direction):
-        """(edge index (N,), fraction s (N,)) of directions in radians (any real value)."""
+        """(edge index (N,), fraction s (N,) float32) of directions in radians (any real
+        value); of one direction, (index, s) as numbers."""
         if len(direction) == 1:
             u = (float(direction[0]) % TWO_PI) * (self.bins / TWO_PI)
             if not math.isfinite(u):
-                return (0,), np.array([np.nan], np.float32)     # NaN out, as the model's
+                return 0, math.nan                          # NaN out, as the model's
             i = math.floor(u)
-            return (i % self.bins,), np.array([u - i], np.float32)
+            return i % self.bins, u - i
         d = np.asarray(direction, dtype=np.float64).reshape(-1)
         u = np.mod(d, TWO_PI) * (self.bins / TWO_PI)
         i = np.floor(u)
@@ -424,9 +427,9 @@ class CachedBlend(ExactBlend):
                 self._point = (theta, self._point_weights(theta))
             self.point_steps += 1
             runner = self._single_row
-            self._normalise_into(runner, x, d)
+            self._centre_into(runner, x, d)
             return runner.run(self._point[1])
-        (i,), s = self._bin(d)
+        i, s = self._bin(d)
         if i not in self._cache:
             self._streak = self._streak + 1 if i == self._last else 1
             self._last = i
@@ -434,8 +437,9 @@ class CachedBlend(ExactBlend):
                 self.exact_steps += 1
                 return super()._forward_row(x, d)
         runner = self._pair_row
-        self._normalise_into(runner, x, d)
-        runner.c[0, 0], runner.c[0, 1] = 1.0 - s[0], s[0]
+        self._centre_into(runner, x, d)
+        s = np.float32(s)                       # as the batch's float32 fraction
+        runner.c[0, 0], runner.c[0, 1] = 1.0 - s, s
         return runner.run(self._interval(i))
 
     def _forward(self, xn, d):

@@ -246,22 +246,24 @@ class Controller:
         return ""
 
     def _pose(self, y):
-        """The rigid pose of a raw prediction (out_dim,) float64, in the root frame: joint
-        heads (J, 3), rotations with scale (J, 3, 3), the joints' and the blade's frames
-        (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its frame (3, 3)."""
+        """The rigid pose of a raw prediction (out_dim,) float64, in the root frame: the
+        joints' matrices (J, 4, 4), the joints' and the blade's frames (J + 1, 3, 3), the
+        sword's hilt and tip (2, 3) and its frame (3, 3)."""
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
         axes = y.take(self._axes_index)
         frames = orthonormal_frame(axes[:, 0], axes[:, 1])
-        rot = frames[:-1] * self._scale3
+        local = self._blank.copy()                  # rotations and heads computed into it
+        rot, heads = local[:, :3, :3], local[:, :3, 3]
+        np.multiply(frames[:-1], self._scale3, out=rot)
         turned = (rot.take(self._parent_index, 0) @ self._offsets3)[:, :, 0]
-        heads = y.take(self._root_head) + self._ancestry @ turned
+        np.add(y.take(self._root_head), self._ancestry @ turned, out=heads)
         hand = rot[self.hand]
         hilt = hand @ self._grip3 + heads[self.hand]      # the grip point, in the hand
         if self.rigid_sword:                    # the blade's frame turns with the hand
             sword_frame = orthonormal_frame(hand @ self.grip_normal, hand @ self.grip_dir)
         else:
             sword_frame = frames[-1]
-        return heads, rot, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
+        return local, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
 
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
@@ -294,7 +296,8 @@ class Controller:
             if not math.isfinite(y.sum()):             # (no float32 value overflows it)
                 message = "the model predicted NaN or infinite values"
         if not message:
-            heads, rot, frames, sword, sword_frame = self._pose(y)
+            local, frames, sword, sword_frame = self._pose(y)
+            heads = local[:, :3, 3]
             # the rotations are orthonormal by construction and the sword follows the hand:
             # only the heads can be non-finite, and then ``moved`` is NaN or infinite
             step = heads - self._heads
@@ -309,9 +312,6 @@ class Controller:
             self.held_count += 1
             self._prev = self._heads                # the held pose stands still
         else:
-            local = self._blank.copy()
-            local[:, :3, :3] = rot
-            local[:, :3, 3] = heads
             self._prev, self._heads, self._local = self._heads, heads, local
             self._axes = frames[:-1, :, :2].swapaxes(1, 2)
             self._sword, self._sword_frame = sword, sword_frame
