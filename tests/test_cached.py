@@ -296,3 +296,35 @@ def test_single_rows_from_a_one_interval_cache_match_a_large_one(direction_model
         for got in (small.predict(row, [dk]), big.predict(row, [dk])):
             assert np.abs(got - want).max() <= 1e-3 * np.abs(want).max()
     assert small.exact_steps - before[0] == SETTLE - 1 and big.exact_steps == before[1]
+
+
+def test_a_direction_network_of_one_set_runs_as_its_one_set(layout, tmp_path):
+    """K = 1: every blend is the one set (no cos/sin inputs, unlike the MLP)."""
+    from swordblock_addon.core.network import Network
+    rng = np.random.default_rng(3)
+    din, dout = layout.in_dim, layout.out_dim
+    net = Network("direction", din, dout, hidden=24, sets=1, x_mean=rng.normal(size=din),
+                  x_std=rng.uniform(0.2, 3, din), y_mean=rng.normal(size=dout),
+                  y_std=rng.uniform(0.2, 3, dout))
+    for l in range(3):
+        W, b = net.sets(l)
+        W[...] = rng.normal(scale=1.5 / math.sqrt(W.shape[1]), size=W.shape)
+        b[...] = rng.normal(scale=0.3, size=b.shape)
+    net.sync()
+    export_onnx(net, layout, tmp_path / "one.onnx")
+    model = Model.load(tmp_path / "one.onnx")
+    x, d = _inputs(net, rng, 50)
+    # the plain network in float64, by hand: ELU between layers, the set's own weights
+    h = (x.astype(np.float64) - net.x_mean) / net.x_std
+    for l in range(3):
+        W, b = net.sets(l)
+        h = h @ W[0].astype(np.float64) + b[0]
+        if l < 2:
+            h = np.where(h > 0, h, np.expm1(np.minimum(h, 0)))
+    want = h * net.y_std + net.y_mean
+    tol = 1e-4 * np.abs(want).max()
+    np.testing.assert_allclose(model.predict(x, d), want, rtol=1e-4, atol=tol)
+    for predictor in (ExactBlend(model), CachedBlend(model)):
+        np.testing.assert_allclose(predictor.predict(x, d), want, rtol=1e-4, atol=tol)
+        np.testing.assert_allclose(predictor.predict(x[:1], d[:1])[0], want[0], rtol=1e-4,
+                                   atol=tol)

@@ -247,3 +247,7 @@ def test_world_poses_of_many_results_equal_each_result_and_the_take():
         np.testing.assert_allclose(f.T @ f, np.eye(3), atol=1e-12)
         np.testing.assert_allclose(f[:, 1] * np.linalg.norm(r.sword[1] - r.sword[0]),
                                    r.sword[1] - r.sword[0], atol=1e-12)
+    # no steps: empty stacks of the right shapes
+    empty = Controller.from_take(Oracle(take), take, 6).run(np.zeros((0, 2, 3)))
+    assert empty["joints"].shape == (0, len(RIG), 4, 4) and empty["sword"].shape == (0, 2, 3)
+    assert empty["sword_normal"].shape == (0, 3) and empty["held"].shape == (0,)

@@ -135,7 +135,8 @@ class PoseWriter:
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``, or
         for ``matrices`` in the frame ``frame`` (4, 4): armature space = frame @ matrices.
         A child's basis does not depend on the frame (it cancels), so only the feature roots'
-        chains take it (those of the last frame are kept, the frame known by identity)."""
+        chains take it (those of the last frame are kept, the frame known by identity: do
+        not change its values in place)."""
         m = np.asarray(matrices, dtype=np.float64)
         parent_inv = _linear_inverse(m.take(self._parent_index, axis=-3))
         parent_inv[..., self._root_slots, :, :] = _EYE

@@ -404,7 +404,7 @@ class _Sword:
         world = self.obj.matrix_world       # mathutils: cheaper than numpy for one matrix
         if self.bone:
             world = world @ self.obj.pose.bones[self.bone].matrix
-        hilt = world.translation
+        hilt = world.translation.copy()         # (a view of the object's matrix)
         return hilt, hilt + self.length * world.col[1].xyz.normalized()
 
 

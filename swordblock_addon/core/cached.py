@@ -98,10 +98,10 @@ def _session(sets, dims):
     coefficients ``c``: one product h W{l} (N, sets dout), then each row's blocks
     blended (the layer outputs: exact, the blend being linear in the weights); ELU
     between layers. One set takes no ``c``. Input ``x`` (N, 1, din) centred and ``c``
-    (N, 1, sets), output (N, 1, dout) (the raw prediction less its mean where the first
-    and last layers' weights hold the input and output scales, as ExactBlend's): with the middle axis the
-    products broadcast and no layer needs a node to add or drop it (14 nodes, not 17: 1.5%
-    of a bake frame).
+    (N, 1, sets), output (N, 1, dout) (the raw prediction less its mean where the first and
+    last layers' weights hold the input and output scales, as ExactBlend's): with the
+    middle axis the products broadcast and no layer needs a node to add or drop it (14
+    nodes, not 17: 1.5% of a bake frame).
 
     Side by side rather than stacked (sets din, dout) because onnxruntime's one-row product
     streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend at
@@ -201,14 +201,15 @@ class ExactBlend:
         except KeyError as err:
             raise SwordBlockError(f"model {self.path} lacks weight {err} of a SwordBlock "
                                   "network") from None
-        self.mlp = self.arch == "mlp" or self.sets <= 1
+        self.mlp = self.arch == "mlp" or self.sets <= 1      # one set: the plain network
+        angles = 2 * (self.arch == "mlp")        # the MLP's inputs end with cos, sin of theta
         # the input's and the output's scales in the first and last layers' weights (an
         # array operation less each): a row is only centred before and its mean added after
         # (in float32 as the model's graph does; inside, where the blend sums four sets,
         # the mean would cost float32 rounding)
         din = len(self.x_std)
-        W[0] = (W[0].reshape(-1, din + 2 * self.mlp, W[0].shape[1]) / np.r_[
-            self.x_std, np.ones(2 * self.mlp, np.float32)][:, None]).reshape(W[0].shape)
+        W[0] = (W[0].reshape(-1, din + angles, W[0].shape[1]) / np.r_[
+            self.x_std, np.ones(angles, np.float32)][:, None]).reshape(W[0].shape)
         W[-1], b[-1] = W[-1] * y_std, b[-1] * y_std
         if self.mlp:
             self._sets = None
@@ -258,7 +259,7 @@ class ExactBlend:
         """The row's centred input in ``runner.x`` (with cos/sin of ``d`` for the MLP)."""
         din = len(self.x_mean)
         np.subtract(x, self.x_mean, out=runner.x[:, :din])
-        if self.mlp:
+        if self.arch == "mlp":
             runner.x[0, din], runner.x[0, din + 1] = np.cos(d[0]), np.sin(d[0])
 
     def _forward_row(self, x, d):
@@ -288,8 +289,8 @@ class ExactBlend:
     def _forward(self, xn, d):
         """Output rows less their mean for centred rows ``xn`` and directions ``d``."""
         if self.mlp:
-            d = d[:, None]
-            xn = np.concatenate([xn, np.cos(d), np.sin(d)], axis=1)
+            if self.arch == "mlp":
+                xn = np.concatenate([xn, np.cos(d)[:, None], np.sin(d)[:, None]], axis=1)
             return self._run(self._exact, self._segment_feeds[0], xn)
         k, coef = segments(d, self.sets)
         y = np.empty((len(xn), self.layout.out_dim), np.float32)

@@ -48,7 +48,8 @@ class PoseResult:
     local), ``sword_local`` (2, 3) and ``sword_frame`` (3, 3), the blade's frame (columns:
     the flat normal, the blade, their cross product); the world values are computed when
     first read (``world_poses`` computes many at once), or given as ``world`` (joints,
-    sword, sword_normal) where they are known exactly (a start pose).
+    sword, sword_normal) where they are known exactly (a start pose). The arrays are the
+    controller's (a held result shares them with the one before): read them, do not write.
     """
 
     __slots__ = ("root", "local", "sword_local", "sword_frame", "held", "message", "frame",
@@ -83,8 +84,9 @@ class PoseResult:
 
 
 def world_poses(results):
-    """The world pose of many PoseResults, in one product each (the ones given their world
-    pose keep it): joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3)."""
+    """The world pose of many PoseResults (at least one), in one product each (the ones
+    given their world pose keep it): joints (N, J, 4, 4), sword (N, 2, 3), sword_normal
+    (N, 3)."""
     root = np.array([r.root for r in results])
     R = root[:, :3, :3]
     sword = np.array([r.sword_local for r in results]) @ np.swapaxes(R, 1, 2)
@@ -247,8 +249,10 @@ class Controller:
 
     def _pose(self, y):
         """The rigid pose of a raw prediction (out_dim,) float64, in the root frame: the
-        joints' matrices (J, 4, 4), the joints' and the blade's frames (J + 1, 3, 3), the
-        sword's hilt and tip (2, 3) and its frame (3, 3)."""
+        joints' matrices (J, 4, 4), the frames of the joints' and the blade's predicted
+        axes (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its frame (3, 3): the
+        predicted blade's, or for a rigid sword the hand's grip turned with the hand (its
+        normal made perpendicular to the blade)."""
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
         axes = y.take(self._axes_index)
         frames = orthonormal_frame(axes[:, 0], axes[:, 1])
@@ -324,8 +328,8 @@ class Controller:
                             "last good pose")
 
     def current(self, held=False, message=""):
-        """The current pose as a PoseResult (before the first step taken: the start pose,
-        exactly as given)."""
+        """The current pose as a PoseResult (until a step's prediction is taken: the start
+        pose, exactly as given)."""
         return PoseResult(self.root, self._local, self._sword, self._sword_frame, held,
                           message, self.frame, self._start)
 
@@ -334,7 +338,9 @@ class Controller:
         stacked results: joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3), held (N,)
         bool, messages (list of the non-empty messages)."""
         out = [self.step(a[0], a[1]) for a in np.asarray(attacker, dtype=np.float64)]
-        joints, sword, normal = world_poses(out)
+        J = len(self.parents)
+        joints, sword, normal = world_poses(out) if out else (
+            np.empty((0, J, 4, 4)), np.empty((0, 2, 3)), np.empty((0, 3)))
         return {"joints": joints, "sword": sword, "sword_normal": normal,
                 "held": np.array([r.held for r in out], dtype=bool),
                 "messages": [r.message for r in out if r.message]}

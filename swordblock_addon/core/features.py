@@ -368,8 +368,9 @@ def _fill(groups, lead, parts):
 
 def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre):
     """Input vectors (..., 12J + 27) float32 and directions (...,) float64 from root-frame
-    arrays: the one implementation behind ``take_features`` and ``step_input``; leading axes
-    batch. The attacker tip for yaw, pitch and direction is ``attacker_seg[..., 1, :]``.
+    arrays (one frame: ``frame_input``'s, its direction already rounded to float32): the one
+    implementation behind ``take_features`` and ``step_input``; leading axes batch. The
+    attacker tip for yaw, pitch and direction is ``attacker_seg[..., 1, :]``.
     """
     pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre = (
         np.asarray(a, dtype=np.float64) for a in
