@@ -226,11 +226,11 @@ def test_controllers_stepped_together_equal_each_stepped_alone():
 
 
 def test_world_poses_of_many_results_equal_each_result_and_the_take():
-    from swordblock_addon.core.controller import world_poses
+    from swordblock_addon.core.controller import world_joints, world_swords
     take = rig_take()
     ctl = Controller.from_take(Oracle(take), take, 6)
     results = [ctl.current()] + [ctl.step(*take.attacker[6 + k]) for k in range(8)]
-    joints, sword, normal = world_poses(results)
+    joints, (sword, normal) = world_joints(results), world_swords(results)
     # the start pose exactly as given; then the replayed take, as each result gives it
     np.testing.assert_array_equal(joints[0], take.joints[6])
     np.testing.assert_array_equal(sword[0], take.sword[6])

@@ -34,7 +34,7 @@ from mathutils import Matrix, Vector
 
 from ..core import console, features
 from ..core.cached import CachedBlend, ExactBlend
-from ..core.controller import Controller
+from ..core.controller import Controller, world_swords
 from ..core.errors import SwordBlockError
 from ..core.model import Model, bundled_model_path
 from ..core.skeleton import orthonormal_frame
@@ -279,12 +279,11 @@ class LiveDrive:
     def sword_matrices(self, results):
         """World matrices (N, 4, 4) of the free sword object for PoseResults: the object's
         start rotation turned as the blade's frame turned (its scale kept), at the hilt."""
-        root = np.array([r.root for r in results])
         out = np.zeros((len(results), 4, 4))
-        out[:, :3, :3] = root[:, :3, :3] @ np.array([r.sword_frame for r in results]) \
-            @ self._sword_turn
-        out[:, :, 3] = (root @ np.array([np.append(r.sword_local[0], 1.0) for r in results])
-                        [:, :, None])[:, :, 0]
+        out[:, :3, :3] = np.array([r.root[:3, :3] for r in results]) \
+            @ np.array([r.sword_frame for r in results]) @ self._sword_turn
+        out[:, :3, 3] = world_swords(results)[0][:, 0]
+        out[:, 3, 3] = 1.0
         return out
 
     def frame(self, frame):

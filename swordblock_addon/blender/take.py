@@ -458,9 +458,9 @@ def _read_fast(frames, arm, names, swords):
 def _read_frame_set(scene, frames, arm, names, swords):
     """As _read_fast, by setting each frame (the caller restores the current frame)."""
     S = len(frames)
-    B = 0 if arm is None else len(arm.pose.bones)
-    pose = np.empty((S, B * 16), dtype=np.float32)
-    arm_world = np.empty((S, 4, 4))
+    if arm is not None:
+        pose = np.empty((S, len(arm.pose.bones) * 16), dtype=np.float32)
+        arm_world = np.empty((S, 4, 4))
     worlds = [np.empty((S, 4, 4)) for _ in swords]
     for s, f in enumerate(frames):
         whole = math.floor(f)
@@ -476,7 +476,7 @@ def _read_frame_set(scene, frames, arm, names, swords):
     if arm is None:
         return None, None, worlds
     pick = [arm.pose.bones.find(n) for n in names]
-    pose = pose.reshape(S, B, 4, 4)[:, pick].transpose(0, 1, 3, 2).astype(np.float64)
+    pose = pose.reshape(S, -1, 4, 4)[:, pick].transpose(0, 1, 3, 2).astype(np.float64)
     return arm_world[:, None] @ pose, arm_world, worlds
 
 

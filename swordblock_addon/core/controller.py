@@ -47,57 +47,57 @@ class PoseResult:
     The pose is kept in the frame ``root`` (4, 4), as ``local`` (J, 4, 4) (joints = root @
     local), ``sword_local`` (2, 3) and ``sword_frame`` (3, 3), the blade's frame (columns:
     the flat normal, the blade, their cross product); the world values are computed when
-    first read (``world_poses`` computes many at once), or given as ``world`` (joints,
-    sword, sword_normal) where they are known exactly (a start pose). The arrays are the
-    controller's (a held result shares them with the one before): read them, do not write.
-    """
+    read (``world_joints`` and ``world_swords`` compute many at once), or given as
+    ``world`` (joints, sword, sword_normal) where they are known exactly (a start pose).
+    The arrays are the controller's (a held result shares them with the one before): read
+    them, do not write."""
 
     __slots__ = ("root", "local", "sword_local", "sword_frame", "held", "message", "frame",
-                 "_joints", "_sword")
+                 "_world")
 
     def __init__(self, root, local, sword_local, sword_frame, held=False, message="", frame=0,
                  world=None):
         self.root, self.local = root, local
         self.sword_local, self.sword_frame = sword_local, sword_frame
         self.held, self.message, self.frame = held, message, frame
-        self._joints, self._sword = (None, None) if world is None else (world[0], world[1:])
+        self._world = world
 
     @property
     def joints(self):
-        if self._joints is None:
-            self._joints = self.root @ self.local
-        return self._joints
-
-    def _sword_pose(self):
-        if self._sword is None:
-            R = self.root[:3, :3]
-            self._sword = (self.sword_local @ R.T + self.root[:3, 3], R @ self.sword_frame[:, 0])
-        return self._sword
+        return world_joints([self])[0]
 
     @property
     def sword(self):
-        return self._sword_pose()[0]
+        return world_swords([self])[0][0]
 
     @property
     def sword_normal(self):
-        return self._sword_pose()[1]
+        return world_swords([self])[1][0]
 
 
-def world_poses(results):
-    """The world pose of many PoseResults (at least one), in one product each (the ones
-    given their world pose keep it): joints (N, J, 4, 4), sword (N, 2, 3), sword_normal
-    (N, 3)."""
+def world_joints(results):
+    """World matrices (N, J, 4, 4) of the feature joints of PoseResults (at least one), in
+    one product (a result given its world pose keeps it)."""
+    out = np.array([r.root for r in results])[:, None] @ np.array([r.local for r in results])
+    for i, r in enumerate(results):
+        if r._world is not None:
+            out[i] = r._world[0]
+    return out
+
+
+def world_swords(results):
+    """World hilt and tip (N, 2, 3) and unit flat normal (N, 3) of the character sword of
+    PoseResults (at least one), in one product each (a result given its world pose keeps
+    it)."""
     root = np.array([r.root for r in results])
     R = root[:, :3, :3]
-    sword = np.array([r.sword_local for r in results]) @ np.swapaxes(R, 1, 2)
-    out = (root[:, None] @ np.array([r.local for r in results]), sword + root[:, None, :3, 3],
-           (R @ np.array([r.sword_frame[:, :1] for r in results]))[:, :, 0])
+    sword = np.array([r.sword_local for r in results]) @ np.swapaxes(R, 1, 2) \
+        + root[:, None, :3, 3]
+    normal = (R @ np.array([r.sword_frame[:, :1] for r in results]))[:, :, 0]
     for i, r in enumerate(results):
-        if r._joints is not None:
-            out[0][i] = r._joints
-        if r._sword is not None:
-            out[1][i], out[2][i] = r._sword
-    return out
+        if r._world is not None:
+            sword[i], normal[i] = r._world[1:]
+    return sword, normal
 
 
 def _history(tips, fallback, what):
@@ -173,9 +173,13 @@ class Controller:
         self.held_count = 0
         # the state, in the root frame
         R, o = self.root[:3, :3], self.root[:3, 3]
-        self._local = np.linalg.inv(self.root) @ joints
+        self._local = np.zeros((J, 4, 4))
+        self._local[:, 3, 3] = 1.0
+        self._local[:, :3, :3] = R.T @ joints[:, :3, :3]
+        self._local[:, :3, 3] = (heads - o) @ R
+        self._heads = self._local[:, :3, 3]         # as after every step: a view of the pose
         prev = heads if prev_joints is None else np.array(prev_joints, np.float64)[:, :3, 3]
-        self._heads, self._prev = (heads - o) @ R, (prev - o) @ R
+        self._prev = (prev - o) @ R
         self._axes = normalized(np.swapaxes(joints[:, :3, :2], 1, 2) @ R)  # (J, 2, 3) X, Y
         self._sword = (sword - o) @ R
         normal = normalized(np.array(sword_normal, dtype=np.float64))
@@ -338,9 +342,11 @@ class Controller:
         stacked results: joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3), held (N,)
         bool, messages (list of the non-empty messages)."""
         out = [self.step(a[0], a[1]) for a in np.asarray(attacker, dtype=np.float64)]
-        J = len(self.parents)
-        joints, sword, normal = world_poses(out) if out else (
-            np.empty((0, J, 4, 4)), np.empty((0, 2, 3)), np.empty((0, 3)))
+        if out:
+            joints, (sword, normal) = world_joints(out), world_swords(out)
+        else:
+            joints, sword, normal = (np.empty((0, len(self.parents), 4, 4)),
+                                     np.empty((0, 2, 3)), np.empty((0, 3)))
         return {"joints": joints, "sword": sword, "sword_normal": normal,
                 "held": np.array([r.held for r in out], dtype=bool),
                 "messages": [r.message for r in out if r.message]}
