@@ -258,6 +258,7 @@ def test_bake_of_a_model_file_runs_the_exact_exact_blend(scene, tmp_path):
     from swordblock_addon.blender.bake import bake, bench_model
     from swordblock_addon.blender.preview import LiveDrive
     from swordblock_addon.core.cached import ExactBlend
+    from swordblock_addon.core.controller import outputs_read
     ob, layout = make_scene(scene, user_action=False)
     model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
     runs = {}
@@ -265,6 +266,9 @@ def test_bake_of_a_model_file_runs_the_exact_exact_blend(scene, tmp_path):
         drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES, blend=blend)
         runs[blend] = np.array([r.joints for r in drive.simulate()])
         assert isinstance(drive.model, ExactBlend) == (blend == "exact")
+        if blend == "exact":          # only the columns the controller reads are computed
+            assert list(drive.model.outputs) == list(outputs_read(model.layout))
+            assert drive.model.out_dim < model.layout.out_dim
         drive.restore()
     # numpy and onnxruntime compute the same blend
     np.testing.assert_allclose(runs["exact"], runs["onnx"], atol=1e-5)

@@ -328,3 +328,35 @@ def test_a_direction_network_of_one_set_runs_as_its_one_set(layout, tmp_path):
         np.testing.assert_allclose(predictor.predict(x, d), want, rtol=1e-4, atol=tol)
         np.testing.assert_allclose(predictor.predict(x[:1], d[:1])[0], want[0], rtol=1e-4,
                                    atol=tol)
+
+
+@pytest.mark.parametrize("arch", ["direction", "mlp"])
+def test_outputs_computes_those_columns_only(layout, tmp_path, arch):
+    from swordblock_addon.core.controller import outputs_read
+    net = random_net(arch, layout, hidden=40)
+    export_onnx(net, layout, tmp_path / "net.onnx")
+    model = Model.load(tmp_path / "net.onnx")
+    cols = outputs_read(layout)
+    x, d = _inputs(net, np.random.default_rng(11), 60)
+    want = model.predict(x, d)[:, cols]
+    tol = 1e-5 * np.abs(want).max()
+    exact = ExactBlend(model, outputs=cols)
+    shared = CachedBlend(model, weights_from=exact)
+    assert exact.out_dim == len(cols) and list(shared.outputs) == list(cols)
+    # the last layer's weights hold those columns only
+    assert exact._dims[-1] == (40, len(cols))
+    cached = CachedBlend(model).predict(x, d)[:, cols]     # the cache's own interpolation
+    for predictor, full in ((exact, want), (CachedBlend(model, outputs=cols), cached),
+                            (shared, cached)):
+        np.testing.assert_allclose(predictor.predict(x, d), full, rtol=1e-5, atol=tol)
+    for predictor in (exact, CachedBlend(model, outputs=cols)):     # single rows: exact here
+        rows = np.concatenate([predictor.predict(x[i:i + 1], d[i:i + 1]) for i in range(8)])
+        np.testing.assert_allclose(rows, want[:8], rtol=1e-5, atol=tol)
+    assert max_relative_deviation(model, shared) < 1e-3          # against the file's columns
+    np.testing.assert_array_equal(ExactBlend(model, outputs=np.arange(layout.out_dim)).predict(
+        x, d), ExactBlend(model).predict(x, d))                 # every column: all
+    for bad in ([3, 2], [0, 0], [-1], [layout.out_dim], [], [0.5]):
+        with pytest.raises(ValueError, match="sorted unique"):
+            ExactBlend(model, outputs=bad)
+    with pytest.raises(ValueError, match="other outputs"):
+        CachedBlend(model, outputs=cols[1:], weights_from=exact)

@@ -164,6 +164,7 @@ def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path
     from swordblock_addon.blender.bake import bench_model
     from swordblock_addon.blender.preview import LiveDrive
     from swordblock_addon.core.cached import CachedBlend
+    from swordblock_addon.core.controller import outputs_read
     make_scene(scene, user_action=False)
     model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
     attacker = scene.swordblock.attacker.object
@@ -174,6 +175,8 @@ def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path
         scene.frame_set(5)
         drive = LiveDrive(scene, model, frame_start=5, frame_end=5, blend=blend)
         assert isinstance(drive.model, CachedBlend) == (blend == "cached")
+        if blend == "cached":
+            assert list(drive.model.outputs) == list(outputs_read(model.layout))
         poses[blend] = []
         for k in range(8):
             attacker.location = Vector((0.4 - 0.1 * k, -1.0, 1.2 + 0.05 * k))

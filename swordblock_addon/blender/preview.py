@@ -34,7 +34,7 @@ from mathutils import Matrix, Vector
 
 from ..core import console, features
 from ..core.cached import CachedBlend, ExactBlend
-from ..core.controller import Controller, world_swords
+from ..core.controller import Controller, outputs_read, world_swords
 from ..core.errors import SwordBlockError
 from ..core.model import Model, bundled_model_path
 from ..core.skeleton import orthonormal_frame
@@ -331,7 +331,8 @@ def live_model(model, blend="cached"):
     CachedBlend (blended weights cached per direction interval, fast while the direction
     stays: the interactive drive), 'exact' its ExactBlend (the exact blend, deterministic
     whatever the direction does: playback and bake), 'onnx' the model file's own graph;
-    kept across drives of the same model. Any other predictor is used as it is."""
+    kept across drives of the same model. The blends compute only the output columns the
+    controller reads. Any other predictor is used as it is."""
     if blend not in ("cached", "exact", "onnx"):
         raise ValueError(f"blend must be 'cached', 'exact' or 'onnx', not {blend!r}")
     if not isinstance(model, Model) or blend == "onnx":
@@ -342,7 +343,7 @@ def live_model(model, blend="cached"):
     if held is None:
         share = next(iter(_BLENDS.values()), None)          # one copy of the weights
         held = _BLENDS[blend] = (CachedBlend if blend == "cached" else ExactBlend)(
-            model, weights_from=share)
+            model, outputs=outputs_read(model.layout), weights_from=share)
     return held
 
 

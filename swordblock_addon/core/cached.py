@@ -10,10 +10,10 @@ a free core: while two other processes kept this 2-core machine busy, an exact s
 work is bound by reading the weights, which one core does nearly as fast).
 
 - ``ExactBlend``: the exact blend (one product per layer with the row's four sets side by
-  side, then the four layer outputs blended), about 0.55 ms at batch 1 for hidden 512
-  (reading 9.2 MB of weights, more than this CPU's 8 MB cache), 0.2 ms for the bundled
-  hidden 256; its cost does not depend on how the direction moves (playback and bake,
-  whose direction sweeps).
+  side, then the four layer outputs blended), about 0.5 ms at batch 1 for hidden 512
+  (reading 9.2 MB of weights, more than this CPU's 8 MB cache), 0.4 ms for the 153 of 297
+  output columns a live step reads (8.0 MB), 0.2 ms for the bundled hidden 256; its cost
+  does not depend on how the direction moves (playback and bake, whose direction sweeps).
 - ``CachedBlend``: PFNN's "constant" mode, filled lazily. The direction is quantised into
   ``bins`` evenly spaced edges theta_i = 2 pi i / bins; each edge's Catmull-Rom blend of the
   sets is computed when first needed; the interval between edges i and i + 1 keeps both
@@ -47,8 +47,10 @@ Single rows (a live step) run through an IOBinding over fixed buffers (``_RowRun
 
 The MLP architecture has one weight set: both run the plain network. The interface is the
 model's (``layout``, ``meta``, ``arch``, ``sets``, ``hidden``, ``path``, ``fits``,
-``predict``), so the controller, the live drive and the bake take any of them. Evaluation
-keeps the exact model.
+``predict``), so the controller, the live drive and the bake take any of them. Given
+``outputs`` (column indices) they compute and return only those columns, which the
+controller finds through ``.outputs``; the live drive and the bake ask for those the
+controller reads (``controller.outputs_read``). Evaluation keeps the exact model.
 """
 
 
@@ -104,8 +106,8 @@ def _session(sets, dims):
     nodes, not 17: 1.5% of a bake frame).
 
     Side by side rather than stacked (sets din, dout) because onnxruntime's one-row product
-    streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend at
-    hidden 512: 0.55 against 0.8 ms)."""
+    streams a wide matrix at about 21 GB/s here and a tall one at 14 (the exact blend of
+    every output at hidden 512: 0.55 against 0.8 ms)."""
     from onnx import helper, numpy_helper
     inputs = [_value("x", ["N", 1, dims[0][0]])]
     consts, nodes = [], []
@@ -161,6 +163,21 @@ class _RowRunner:
         return self.y
 
 
+def _columns(outputs, out_dim):
+    """``outputs`` as sorted unique column indices (int64), or None for all ``out_dim``."""
+    if outputs is None:
+        return None
+    cols = np.asarray(outputs)
+    if cols.ndim != 1 or not np.issubdtype(cols.dtype, np.integer) or not len(cols) \
+            or np.any(np.diff(cols) <= 0) or cols[0] < 0 or cols[-1] >= out_dim:
+        raise ValueError(f"outputs must be sorted unique column indices below {out_dim}")
+    return None if len(cols) == out_dim else cols.astype(np.int64)
+
+
+def _listed(cols):
+    return None if cols is None else cols.tolist()
+
+
 def _weights(feeds):
     """(feeds, OrtValues over the same memory): a session's weight inputs for both ways of
     running it (``run`` with the arrays, a _RowRunner with the values)."""
@@ -173,18 +190,29 @@ class ExactBlend:
     sets (per layer one product with the four sets side by side, then the four outputs
     blended; see _session), on one onnxruntime thread. Same interface as the model; the cost
     does not depend on how the direction moves (the bake's case).
-    ``weights_from``: an ExactBlend (or CachedBlend) of the same model whose arrays to share.
+    ``outputs``: the output columns to compute (sorted indices; None: all), those ``predict``
+    returns: the last layer's weights for the others are never read (a live step needs 153
+    of 297 columns at 24 joints, ``controller.outputs_read``: 8.0 of 9.2 MB of weights at
+    hidden 512).
+    ``weights_from``: an ExactBlend (or CachedBlend) of the same model whose arrays (and
+    outputs) to share.
     ``x_mean`` / ``x_std``: the training input statistics (float32, (in_dim,)), as the
     model's, for the controller's range check.
     """
 
-    def __init__(self, model, *, weights_from=None):
+    def __init__(self, model, *, outputs=None, weights_from=None):
         self.model = model
         self.layout, self.meta, self.path = model.layout, model.meta, model.path
         self.arch, self.sets, self.hidden = model.arch, model.sets, model.hidden
+        self.outputs = _columns(outputs, self.layout.out_dim)
+        if weights_from is not None and outputs is None:
+            self.outputs = weights_from.outputs
+        self.out_dim = self.layout.out_dim if self.outputs is None else len(self.outputs)
         if weights_from is not None:         # another blend of the same model: share
             if weights_from.model is not model:
                 raise ValueError("weights_from must be a blend of the same model")
+            if _listed(weights_from.outputs) != _listed(self.outputs):
+                raise ValueError("weights_from computes other outputs")
             for name in ("x_mean", "x_std", "_y_mean", "mlp", "_sets", "_dims",
                          "_exact", "_segment_feeds"):
                 setattr(self, name, getattr(weights_from, name))
@@ -201,6 +229,10 @@ class ExactBlend:
         except KeyError as err:
             raise SwordBlockError(f"model {self.path} lacks weight {err} of a SwordBlock "
                                   "network") from None
+        if self.outputs is not None:            # the other columns are never computed
+            cols = self.outputs
+            y_std, self._y_mean = y_std[cols], self._y_mean[cols]
+            W[-1], b[-1] = W[-1][:, cols], b[-1][..., cols]
         self.mlp = self.arch == "mlp" or self.sets <= 1      # one set: the plain network
         angles = 2 * (self.arch == "mlp")        # the MLP's inputs end with cos, sin of theta
         # the input's and the output's scales in the first and last layers' weights (an
@@ -293,7 +325,7 @@ class ExactBlend:
                 xn = np.concatenate([xn, np.cos(d)[:, None], np.sin(d)[:, None]], axis=1)
             return self._run(self._exact, self._segment_feeds[0], xn)
         k, coef = segments(d, self.sets)
-        y = np.empty((len(xn), self.layout.out_dim), np.float32)
+        y = np.empty((len(xn), self.out_dim), np.float32)
         for seg in np.unique(k):
             rows = np.flatnonzero(k == seg)
             y[rows] = self._run(self._exact, self._segment_feeds[int(seg)], xn[rows], coef[rows])
@@ -301,7 +333,7 @@ class ExactBlend:
 
     def predict(self, x, direction):
         """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,),
-        as Model.predict."""
+        as Model.predict (of the columns ``outputs`` where given)."""
         x = np.asarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
         d = np.asarray(direction, dtype=np.float32).reshape(-1)
         if len(x) != len(d):
@@ -323,12 +355,13 @@ class CachedBlend(ExactBlend):
         bins: direction edges around the circle (a multiple of the model's K is best).
         capacity: bytes of blended weights kept (least recently used intervals go first;
             at least one interval, two edges, is always kept).
-        weights_from: an ExactBlend of the same model whose arrays to share.
+        outputs: the output columns to compute (None: all), as ExactBlend's.
+        weights_from: an ExactBlend of the same model whose arrays (and outputs) to share.
     """
 
     def __init__(self, model, bins=DEFAULT_BINS, capacity=DEFAULT_CAPACITY, *,
-                 weights_from=None):
-        super().__init__(model, weights_from=weights_from)
+                 outputs=None, weights_from=None):
+        super().__init__(model, outputs=outputs, weights_from=weights_from)
         bins = int(bins)
         if bins < 2:
             raise ValueError(f"CachedBlend needs at least 2 direction bins, not {bins}")
@@ -450,7 +483,7 @@ class CachedBlend(ExactBlend):
         c = np.empty((len(xn), 2), np.float32)
         c[:, 0] = 1.0 - s
         c[:, 1] = s
-        y = np.empty((len(xn), self.layout.out_dim), np.float32)
+        y = np.empty((len(xn), self.out_dim), np.float32)
         for edge in np.unique(i):
             rows = np.flatnonzero(i == edge)
             y[rows] = self._run(self._pair, self._interval(int(edge)), xn[rows], c[rows])
@@ -464,7 +497,8 @@ def max_relative_deviation(exact, cached, rows=2048, seed=0):
 
     Inputs are drawn around the model's training statistics (mean + std * N(0, 1));
     directions are uniform on [0, 2 pi) plus the seam (0, just below 2 pi, 2 pi, -1e-6) and
-    every set's own direction.
+    every set's own direction. Where ``cached`` computes only some ``outputs`` and ``exact``
+    all (a Model), those columns of ``exact`` are compared.
     """
     rng = np.random.default_rng(seed)
     x = (cached.x_mean + cached.x_std * rng.standard_normal(
@@ -474,6 +508,8 @@ def max_relative_deviation(exact, cached, rows=2048, seed=0):
                     np.arange(K) * TWO_PI / K]
     d = np.r_[special, rng.uniform(0.0, TWO_PI, rows - len(special))].astype(np.float32)
     y = np.asarray(exact.predict(x, d), np.float64)
+    if cached.outputs is not None and getattr(exact, "outputs", None) is None:
+        y = y[:, cached.outputs]
     yc = np.asarray(cached.predict(x, d), np.float64)
     std = y.std(axis=0)
     std = np.maximum(std, 1e-9 * max(float(std.max()), 1e-30))

@@ -20,7 +20,8 @@ range, or whose joints move implausibly far is refused: the last good pose is he
 result says why (``held``, ``message``; ``Controller.held_count``).
 
 The predictor is any object with ``.layout`` (features.Layout) and
-``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)`` (core.model.Model).
+``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)`` (core.model.Model),
+or, where it has ``.outputs`` (column indices, core/cached.py), of those columns.
 """
 
 import math
@@ -98,6 +99,17 @@ def world_swords(results):
         if r._world is not None:
             sword[i], normal[i] = r._world[1:]
     return sword, normal
+
+
+def outputs_read(layout):
+    """The output columns a controller reads (sorted): the feature roots' positions, every
+    joint's X and Y axes, the blade's direction and normal (the other joints sit at fixed
+    offsets from their parents; velocities and the predicted tip are not used). A predictor
+    may compute only these (``outputs``, core/cached.py)."""
+    out = {name: np.arange(a, b) for name, a, b in layout.outputs}
+    roots = np.flatnonzero(np.array(layout.parents) < 0)
+    return np.unique(np.concatenate([out["joint_pos"].reshape(-1, 3)[roots].ravel(),
+                                     out["joint_rot"], out["sword_dir"], out["sword_normal"]]))
 
 
 def _history(tips, fallback, what):
@@ -198,6 +210,14 @@ class Controller:
         self._o = self.root[:3, 3].copy()
         self._pick = TIP_FRAMES - 1 - np.array(features.HISTORY)      # rows t, t-3, t-6
         out = {name: np.arange(a, b) for name, a, b in layout.outputs}
+        cols = getattr(self.model, "outputs", None)
+        if cols is not None:            # the predictor computes only these columns
+            if not np.isin(outputs_read(layout), cols).all():
+                raise SwordBlockError("the predictor does not compute every output column "
+                                      "the controller reads (controller.outputs_read)")
+            where = np.full(layout.out_dim, -1)
+            where[cols] = np.arange(len(cols))
+            out = {name: where[index] for name, index in out.items()}
         # the prediction's X and Y axes, (J + 1, 2, 3): the joints' and the blade's (X normal)
         self._axes_index = np.concatenate(
             [out["joint_rot"], out["sword_normal"], out["sword_dir"]]).reshape(J + 1, 2, 3)
@@ -252,10 +272,10 @@ class Controller:
         return ""
 
     def _pose(self, y):
-        """The rigid pose of a raw prediction (out_dim,) float64, in the root frame: the
-        joints' matrices (J, 4, 4), the frames of the joints' and the blade's predicted
-        axes (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its frame (3, 3): the
-        predicted blade's, or for a rigid sword the hand's grip turned with the hand (its
+        """The rigid pose of a raw prediction (the predictor's columns) float64, in the root
+        frame: the joints' matrices (J, 4, 4), the frames of the joints' and the blade's
+        predicted axes (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its frame (3, 3):
+        the predicted blade's, or for a rigid sword the hand's grip turned with the hand (its
         normal made perpendicular to the blade)."""
         # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
         axes = y.take(self._axes_index)
@@ -298,7 +318,8 @@ class Controller:
 
     def finish(self, y, message=""):
         """The second half of ``step``: the new pose from the raw prediction ``y``
-        (out_dim,), checked, or the last good pose held when ``message`` says why."""
+        (the predictor's columns), checked, or the last good pose held when ``message`` says
+        why."""
         if not message:
             y = np.asarray(y, dtype=np.float64)
             if not math.isfinite(y.sum()):             # (no float32 value overflows it)

@@ -579,10 +579,12 @@ def bench(args):
     session of 26,000 frames) and batch-1 inference ms on one onnxruntime thread: the live
     predictor (core/cached.CachedBlend) with the direction held still
     (``infer_ms_p50``) and on consecutive recorded rows, whose direction moves
-    (``infer_moving_ms_p50``), the exact blend and the model file's own graph; medians."""
+    (``infer_moving_ms_p50``), the exact blend and the model file's own graph; medians. The
+    blends compute the output columns a live step reads (controller.outputs_read)."""
     import tempfile
 
     from .cached import CachedBlend, ExactBlend, max_relative_deviation
+    from .controller import outputs_read
     from .dataset import Dataset
     from .model import Model
     from .session import generate_session
@@ -597,7 +599,7 @@ def bench(args):
         for _ in range(min(repeat, 3)):
             speeds.append(Trainer(data, out, TrainConfig(epochs=1)).step()["samples_per_s"])
         model = Model.load(out)
-        exact = ExactBlend(model)
+        exact = ExactBlend(model, outputs=outputs_read(model.layout))   # as a live step's
         rows = np.arange(1000, 1000 + 200 * repeat) % len(data)
         held = np.full(1, data.direction[rows[0]], np.float32)
         figures = {"train_samples_per_s": float(np.median(speeds))}
