@@ -285,13 +285,30 @@ def test_bake_operator_end_to_end(scene, tmp_path):
     ob, _ = make_scene(scene)
     bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
     scene.swordblock.model_path = str(tmp_path / "m.onnx")
-    assert bpy.ops.swordblock.bake(frame_start=1, frame_end=12) == {'FINISHED'}
+    user_keys = keys_of(ob.animation_data.action)
+    sword = np.array(scene.swordblock.sword.object.matrix_world)
+    bpy.ops.ed.undo_push(message="before the bake")
+    # called as the panel's button is: with an undo step (bpy.ops pushes none by default)
+    assert bpy.ops.swordblock.bake('EXEC_DEFAULT', True, frame_start=1, frame_end=12) == \
+        {'FINISHED'}
     action = ob.animation_data.action
     assert action.name == "Bench_SwordBlock" and action.users >= 1
     frames = keys_of(action)[('pose.bones["hips"].location', 0)][::2]
     assert frames[0] == 1.0 and frames[-1] == 12.0
     assert ob.animation_data.nla_tracks["SwordBlock: previous"].strips[0].action.name == \
         "UserAction"
+    # one undo puts the scene back as it was (undo reloads the data: look everything up again)
+    bpy.ops.ed.undo()
+    ob = bpy.data.objects["Bench"]
+    assert ob.animation_data.action.name == "UserAction"
+    assert "Bench_SwordBlock" not in bpy.data.actions and not ob.animation_data.nla_tracks
+    after = keys_of(ob.animation_data.action)
+    assert after.keys() == user_keys.keys()
+    for key, co in user_keys.items():
+        np.testing.assert_array_equal(after[key], co)
+    sword_obj = bpy.context.scene.swordblock.sword.object
+    assert sword_obj.animation_data is None or sword_obj.animation_data.action is None
+    np.testing.assert_array_equal(np.array(sword_obj.matrix_world), sword)
 
 
 def test_cli_bake_leaves_no_stray_files(scene, tmp_path):
