@@ -22,10 +22,10 @@ work is bound by reading the weights, which one core does nearly as fast).
 
       z = (1 - s) (x W_i + b_i) + s (x W_{i+1} + b_{i+1})
 
-  (one product with the two edges side by side; 4.6 MB for hidden 512, which stay in the
-  CPU cache while the direction stays in the interval: about 0.2 ms): the network with its
-  weights interpolated linearly between the two edges' blends. The error is second order in the
-  edge spacing: measured with ``max_relative_deviation`` (max abs error / std of the exact
+  (one product with the two edges side by side; 4.6 MB for hidden 512, 4.0 for the live
+  columns, which stay in the CPU cache while the direction stays in the interval: about
+  0.2 ms): the network with its weights interpolated linearly between the two edges'
+  blends. The error is second order in the edge spacing: measured with ``max_relative_deviation`` (max abs error / std of the exact
   output, per output column), trained K = 8 models give about 1e-2 at 128 bins, 3.5e-3 at
   256 and 2e-4 to 3.5e-4 at 1024; independent random sets (the bench model, the worst case)
   5.7e-4 at 1024. Nearest-edge lookup without the interpolation is first order: 4.5e-2 at

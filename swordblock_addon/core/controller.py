@@ -106,10 +106,33 @@ def outputs_read(layout):
     joint's X and Y axes, the blade's direction and normal (the other joints sit at fixed
     offsets from their parents; velocities and the predicted tip are not used). A predictor
     may compute only these (``outputs``, core/cached.py)."""
+    axes, root_heads = _columns_read(layout, _chains(layout.parents)[0])
+    return np.unique(np.concatenate([axes.ravel(), root_heads.ravel()]))
+
+
+def _columns_read(layout, root_of):
+    """Where a step reads the prediction, as output columns: the X and Y axes of the joints
+    and of the blade (X its normal) (J + 1, 2, 3), and each joint's root's position (J, 3)
+    (``root_of``: each joint's root, from ``_chains``)."""
     out = {name: np.arange(a, b) for name, a, b in layout.outputs}
-    roots = np.flatnonzero(np.array(layout.parents) < 0)
-    return np.unique(np.concatenate([out["joint_pos"].reshape(-1, 3)[roots].ravel(),
-                                     out["joint_rot"], out["sword_dir"], out["sword_normal"]]))
+    J = layout.num_joints
+    axes = np.concatenate([out["joint_rot"], out["sword_normal"], out["sword_dir"]])
+    return axes.reshape(J + 1, 2, 3), out["joint_pos"].reshape(J, 3)[root_of]
+
+
+def _chains(parents):
+    """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
+    j up to its root: a joint's position is its root's plus the sum of the offsets along
+    its chain, each turned by its parent's matrix (forward kinematics in one product)."""
+    J = len(parents)
+    root_of = np.arange(J)
+    ancestry = np.zeros((J, J))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            root_of[j] = root_of[p]
+            ancestry[j] = ancestry[p]
+            ancestry[j, j] = 1.0
+    return root_of, ancestry
 
 
 def _history(tips, fallback, what):
@@ -168,7 +191,7 @@ class Controller:
         for j, p in enumerate(self.parents):
             if p >= 0:
                 self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
-        self._root_of, self._ancestry = self._chains()
+        self._root_of, self._ancestry = _chains(self.parents)
         heads = joints[:, :3, 3]
         self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
         self.max_step = max_heights_per_s * self.height / layout.fps
@@ -209,20 +232,16 @@ class Controller:
         self._R = np.ascontiguousarray(self.root[:3, :3])
         self._o = self.root[:3, 3].copy()
         self._pick = TIP_FRAMES - 1 - np.array(features.HISTORY)      # rows t, t-3, t-6
-        out = {name: np.arange(a, b) for name, a, b in layout.outputs}
+        # the prediction's X and Y axes (J + 1, 2, 3), each joint's root's position (J, 3)
+        self._axes_index, self._root_head = _columns_read(layout, self._root_of)
         cols = getattr(self.model, "outputs", None)
         if cols is not None:            # the predictor computes only these columns
-            if not np.isin(outputs_read(layout), cols).all():
-                raise SwordBlockError("the predictor does not compute every output column "
-                                      "the controller reads (controller.outputs_read)")
             where = np.full(layout.out_dim, -1)
             where[cols] = np.arange(len(cols))
-            out = {name: where[index] for name, index in out.items()}
-        # the prediction's X and Y axes, (J + 1, 2, 3): the joints' and the blade's (X normal)
-        self._axes_index = np.concatenate(
-            [out["joint_rot"], out["sword_normal"], out["sword_dir"]]).reshape(J + 1, 2, 3)
-        # each joint's root's predicted position, (J, 3)
-        self._root_head = out["joint_pos"].reshape(J, 3)[self._root_of]
+            self._axes_index, self._root_head = where[self._axes_index], where[self._root_head]
+            if self._axes_index.min() < 0 or self._root_head.min() < 0:
+                raise SwordBlockError("the predictor does not compute every output column "
+                                      "the controller reads (controller.outputs_read)")
         self._parent_index = np.maximum(self.parents, 0)
         self._offsets3 = np.ascontiguousarray(self.offsets[:, :3, None])
         self._scale3 = self.scale[:, None, :]
@@ -242,20 +261,6 @@ class Controller:
         return cls(model, take.joints[row], root, take.sword[row], take.sword_normal[row],
                    prev_joints=take.joints[row - 1], sword_history=take.sword[hist, 1],
                    attacker_history=take.attacker[hist, 1], **kwargs)
-
-    def _chains(self):
-        """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
-        j up to its root: a joint's position is its root's plus the sum of the offsets along
-        its chain, each turned by its parent's matrix (forward kinematics in one product)."""
-        J = len(self.parents)
-        root_of = np.arange(J)
-        ancestry = np.zeros((J, J))
-        for j, p in enumerate(self.parents):
-            if p >= 0:
-                root_of[j] = root_of[p]
-                ancestry[j] = ancestry[p]
-                ancestry[j, j] = 1.0
-        return root_of, ancestry
 
     # ------------------------------------------------------------------ stepping
 
