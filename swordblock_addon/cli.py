@@ -1,15 +1,14 @@
 """The one command line, shared by ``python -m swordblock_addon`` and
 ``blender --command swordblock``.
 
-Each subcommand names the function that runs it as "module:function" (relative to this
-package), imported only when that subcommand runs, so that ``train`` and ``evaluate`` work
-without bpy (in Blender's own Python, as the trainer subprocess does). A handler takes the
-parsed arguments and returns an exit code; a SwordBlockError becomes one line on stderr and
-exit code 1.
+Each subcommand has a handler here that turns the parsed arguments into one call of the
+function the panel's operator also uses. A handler imports what it runs when it runs, so
+that ``train`` and ``evaluate`` work without bpy (in Blender's own Python, as the trainer
+subprocess does); it returns an exit code, and a SwordBlockError becomes one line on stderr
+and exit code 1.
 """
 
 import argparse
-import importlib
 import sys
 
 from .core.errors import SwordBlockError
@@ -35,7 +34,7 @@ def _add_export(sub):
     p.add_argument("--fps", type=float,
                    help="model frame rate (default: the scene's model fps, 30 for mocap)")
     p.add_argument("--hand", help="sword hand bone for mocap without a sword (default: auto)")
-    p.set_defaults(run="blender.export:cli_export")
+    p.set_defaults(run=_export)
 
 
 def _add_sample(sub):
@@ -45,7 +44,7 @@ def _add_sample(sub):
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--out", help="write the session as a .blend")
     p.add_argument("--dataset", help="write its training features (.npz)")
-    p.set_defaults(run="blender.session:cli_sample")
+    p.set_defaults(run=_sample)
 
 
 def _add_strikes(sub):
@@ -57,7 +56,7 @@ def _add_strikes(sub):
     p.add_argument("--tolerance", type=float, default=0.015,
                    help="how far the keyed blade tip may stray from the exact path, metres")
     p.add_argument("--out", required=True, help=".blend to write")
-    p.set_defaults(run="blender.strikes:cli_strikes")
+    p.set_defaults(run=_strikes)
 
 
 def _add_train(sub):
@@ -74,7 +73,7 @@ def _add_train(sub):
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     p.add_argument("--stdin-cancel", action="store_true",
                    help="stop cleanly when standard input closes (the Blender training job)")
-    p.set_defaults(run="core.train:cli_train")
+    p.set_defaults(run=_train)
 
 
 def _add_bake(sub):
@@ -84,7 +83,7 @@ def _add_bake(sub):
     p.add_argument("--frames", type=_frames, help="A-B (default: the scene's range)")
     p.add_argument("--out", required=True, help=".blend to write")
     p.add_argument("--nla", action="store_true", help="push the baked action to an NLA strip")
-    p.set_defaults(run="blender.bake:cli_bake")
+    p.set_defaults(run=_bake)
 
 
 def _add_evaluate(sub):
@@ -93,7 +92,7 @@ def _add_evaluate(sub):
     p.add_argument("dataset", help="dataset file (.npz) whose held-out takes are replayed")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--report", help="folder for the evaluation report (JSON and pictures)")
-    p.set_defaults(run="core.evaluate:cli_evaluate")
+    p.set_defaults(run=_evaluate)
 
 
 def _add_demo(sub):
@@ -101,23 +100,18 @@ def _add_demo(sub):
     p.add_argument("--out", required=True, help="folder for demo.blend, model and reports")
     p.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
     p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(run="blender.demo:cli_demo")
+    p.set_defaults(run=_demo)
 
 
-BENCHES = {
-    "export": "blender.export:bench",
-    "sample": "blender.session:bench",
-    "train": "core.train:bench",
-    "live": "blender.bake:bench",
-}
+BENCHES = ("export", "live", "sample", "train")
 
 
 def _add_bench(sub):
     p = sub.add_parser("bench", help="print speed figures (medians)")
-    p.add_argument("what", choices=sorted(BENCHES))
+    p.add_argument("what", choices=BENCHES)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--repeat", type=int, default=5, help="repetitions (median is reported)")
-    p.set_defaults(run=None)
+    p.set_defaults(run=_bench)
 
 
 def build_parser():
@@ -131,19 +125,68 @@ def build_parser():
     return parser
 
 
-def _handler(target):
-    module, func = target.split(":")
-    if module.startswith("blender."):
-        importlib.import_module(f"{__package__}.blender").ensure_registered()
-    return getattr(importlib.import_module(f"{__package__}.{module}"), func)
+def _blender():
+    """Register the add-on on the bare ``bpy`` module (inside Blender it is registered)."""
+    from .blender import ensure_registered
+    ensure_registered()
+
+
+def _export(args):
+    _blender()
+    from .blender.data.export import export_files
+    export_files(args.inputs, args.out, append=args.append, fps=args.fps, hand=args.hand)
+
+
+def _sample(args):
+    _blender()
+    from .blender.data.sparring import sample_files
+    sample_files(minutes=args.minutes, seed=args.seed, fps=args.fps, out=args.out,
+                 dataset=args.dataset)
+
+
+def _strikes(args):
+    _blender()
+    from .blender.strikes import strikes_file
+    strikes_file(args.blend, args.out, count=args.count, seed=args.seed, start=args.start,
+                 tolerance=args.tolerance)
+
+
+def _train(args):
+    from .core.model.train import TrainConfig, train_file
+    options = {k: getattr(args, k) for k in ("epochs", "hidden", "sets") if getattr(args, k)}
+    config = TrainConfig(arch=args.arch, seed=args.seed, **options)
+    return train_file(args.dataset, args.out, config, resume=args.resume,
+                      stdin_cancel=args.stdin_cancel)
+
+
+def _bake(args):
+    _blender()
+    from .blender.drive.bake import bake_file
+    bake_file(args.blend, args.model, args.out, frames=args.frames, nla=args.nla)
+
+
+def _evaluate(args):
+    from .core.evaluation.evaluate import evaluate_files
+    evaluate_files(args.model, args.dataset, as_json=args.json, report_dir=args.report)
+
+
+def _demo(args):
+    _blender()
+    from .blender.demo import FULL, QUICK, run_demo
+    return run_demo(args.out, QUICK if args.quick else FULL, seed=args.seed)
+
+
+def _bench(args):
+    _blender()
+    from .bench import BENCHES as run
+    run[args.what](max(1, args.repeat), args.json)
 
 
 def main(argv=None):
     """Run one subcommand; returns the exit code."""
     args = build_parser().parse_args(argv)
-    target = BENCHES[args.what] if args.command == "bench" else args.run
     try:
-        return int(_handler(target)(args) or 0)
+        return int(args.run(args) or 0)
     except SwordBlockError as err:
         print(f"swordblock {args.command}: error: {err}", file=sys.stderr)
         return 1

@@ -8,9 +8,9 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from swordblock_addon.core import features  # noqa: E402
-from swordblock_addon.core.errors import SwordBlockError  # noqa: E402
-from swordblock_addon.core.skeleton import quaternion_to_matrix  # noqa: E402
+from swordblock_addon.core.motion import features
+from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.motion.skeleton import quaternion_to_matrix
 
 FRAMES = 40
 
@@ -57,9 +57,9 @@ class NaNModel(Wobble):
 def make_scene(scene, *, parented_sword=False, user_action=True):
     """The bench character (24 joints, keyed attacker) with a user action on the armature
     and bones in several rotation modes."""
-    from swordblock_addon.blender.bake import build_bench_scene
-    from swordblock_addon.blender.roles import read_roles
-    from swordblock_addon.blender.take import read_take
+    from swordblock_addon.bench import build_bench_scene
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.blender.scene.take import read_take
     ob = build_bench_scene(scene, frames=FRAMES)
     for name, mode in (("spine", 'XYZ'), ("upperarm.r", 'ZXY'), ("forearm.r", 'AXIS_ANGLE'),
                        ("hand.r", 'YZX'), ("thigh.l", 'ZYX')):
@@ -101,8 +101,8 @@ def feature_world(ob, names):
 
 
 def test_baked_keys_replay_the_simulation(scene):
-    from swordblock_addon.blender.bake import PREVIOUS_TRACK, bake
-    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.blender.drive.bake import PREVIOUS_TRACK, bake
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene)
     user = ob.animation_data.action
     user_keys = keys_of(user)
@@ -146,7 +146,7 @@ def test_baked_keys_replay_the_simulation(scene):
 
 
 def test_parented_sword_stays_in_the_hand(scene):
-    from swordblock_addon.blender.bake import bake
+    from swordblock_addon.blender.drive.bake import bake
     ob, layout = make_scene(scene, parented_sword=True, user_action=False)
     sword = scene.swordblock.sword.object
     hand0 = feature_world(ob, ["hand.r"])[0]
@@ -169,7 +169,8 @@ def snapshot(scene, ob):
 
 
 def test_model_that_does_not_fit_is_refused(scene, tmp_path):
-    from swordblock_addon.blender.bake import bake, bench_model
+    from swordblock_addon.bench import bench_model
+    from swordblock_addon.blender.drive.bake import bake
     ob, layout = make_scene(scene)
     real = bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
     scene.frame_set(7)
@@ -186,7 +187,7 @@ def test_model_that_does_not_fit_is_refused(scene, tmp_path):
 
 
 def test_nan_model_is_caught(scene):
-    from swordblock_addon.blender.bake import bake
+    from swordblock_addon.blender.drive.bake import bake
     ob, layout = make_scene(scene, user_action=False)
     start = feature_world(ob, layout.joint_names)
     messages = []
@@ -198,7 +199,7 @@ def test_nan_model_is_caught(scene):
 
 def test_euler_and_axis_angle_match_mathutils():
     from mathutils import Euler, Matrix
-    from swordblock_addon.blender.bake import rotation_channels
+    from swordblock_addon.blender.drive.bake import rotation_channels
     rng = np.random.default_rng(4)
     rot = quaternion_to_matrix(rng.normal(size=(50, 4)))
     for mode in ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX'):
@@ -213,7 +214,7 @@ def test_euler_and_axis_angle_match_mathutils():
 def saved_scene(scene, tmp_path):
     """The bench scene saved as ``scene.blend`` beside a small model ``m.onnx``: (blend,
     model) paths for the ``bake`` command."""
-    from swordblock_addon.blender.bake import bench_model
+    from swordblock_addon.bench import bench_model
     make_scene(scene)
     bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
     blend = tmp_path / "scene.blend"
@@ -236,8 +237,8 @@ def test_cli_bake(scene, tmp_path):
 
 
 def test_scene_at_twice_the_model_rate(scene):
-    from swordblock_addon.blender.bake import bake
-    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.blender.drive.bake import bake
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene, user_action=False)
     scene.render.fps = 60                                  # the model runs at 30: every 2nd frame
     model = Wobble(layout)
@@ -254,34 +255,25 @@ def test_scene_at_twice_the_model_rate(scene):
                                    atol=1e-4)
 
 
-def test_bake_of_a_model_file_runs_the_exact_exact_blend(scene, tmp_path):
-    from swordblock_addon.blender.bake import bake, bench_model
-    from swordblock_addon.blender.preview import LiveDrive
-    from swordblock_addon.core.cached import ExactBlend
-    from swordblock_addon.core.controller import outputs_read
+def test_bake_of_a_model_file_keys_the_drive_of_that_file(scene, tmp_path):
+    from swordblock_addon.bench import bench_model
+    from swordblock_addon.blender.drive.bake import bake
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene, user_action=False)
     model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
-    runs = {}
-    for blend in ("exact", "onnx"):
-        drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES, blend=blend)
-        runs[blend] = np.array([r.joints for r in drive.simulate()])
-        assert isinstance(drive.model, ExactBlend) == (blend == "exact")
-        if blend == "exact":          # only the columns the controller reads are computed
-            assert list(drive.model.outputs) == list(outputs_read(model.layout))
-            assert drive.model.out_dim < model.layout.out_dim
-        drive.restore()
-    # numpy and onnxruntime compute the same blend
-    np.testing.assert_allclose(runs["exact"], runs["onnx"], atol=1e-5)
-    assert np.abs(runs["exact"][-1] - runs["exact"][0]).max() > 1e-4       # it moved
+    drive = LiveDrive(scene, model, frame_start=1, frame_end=FRAMES)
+    assert drive.model is model                 # the model file's own graph, as it is
+    run = np.array([r.joints for r in drive.simulate()])
+    drive.restore()
+    assert np.abs(run[-1] - run[0]).max() > 1e-4       # it moved
     bake(scene, model, 1, FRAMES, report=lambda *_: None)
     for k in (0, 17, FRAMES - 1):
         scene.frame_set(k + 1)
-        np.testing.assert_allclose(feature_world(ob, layout.joint_names), runs["exact"][k],
-                                   atol=1e-4)
+        np.testing.assert_allclose(feature_world(ob, layout.joint_names), run[k], atol=1e-4)
 
 
 def test_bake_operator_end_to_end(scene, tmp_path):
-    from swordblock_addon.blender.bake import bench_model
+    from swordblock_addon.bench import bench_model
     ob, _ = make_scene(scene)
     bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
     scene.swordblock.model_path = str(tmp_path / "m.onnx")
@@ -322,8 +314,7 @@ def test_cli_bake_leaves_no_stray_files(scene, tmp_path):
 
 
 def test_animation_keys_in_bulk_and_reads_the_assigned_bag(scene):
-    from swordblock_addon.blender.animation import (assigned_channelbag, ensure_channelbag,
-                                                    key_columns, new_action)
+    from swordblock_addon.blender.scene.animation import assigned_channelbag, ensure_channelbag, key_columns, new_action
     obj = bpy.data.objects.new("Keyed", None)
     scene.collection.objects.link(obj)
     assert assigned_channelbag(obj) is None
@@ -350,14 +341,12 @@ def test_bench_live_prints_its_figures(scene, capsys):
     import os
 
     from swordblock_addon import cli
-    from swordblock_addon.core.model import bundled_model_path
+    from swordblock_addon.core.model.file import bundled_model_path
     capsys.readouterr()
     assert cli.main(["bench", "live", "--json", "--repeat", "1"]) == 0
     figures = json.loads(capsys.readouterr().out)
-    keys = ["live_step_ms_p50", "live_step_moving_ms_p50", "live_step_exact_ms_p50",
-            "bake_frames_per_s", "infer_cached_ms_p50", "infer_exact_ms_p50"]
+    keys = ["live_step_ms_p50", "live_step_moving_ms_p50", "bake_frames_per_s"]
     if os.path.isfile(bundled_model_path()):
-        keys += ["bundled_live_step_ms_p50", "bundled_bake_frames_per_s"]
+        keys += ["bundled_" + k for k in keys]
     assert all(figures[k] > 0 for k in keys), figures
-    assert figures["cached_max_rel_dev"] < 1e-3
     assert (figures["joints"], figures["hidden"], figures["sets"]) == (24, 512, 8)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from swordblock_addon.core import features
-from swordblock_addon.core.controller import Controller
+from swordblock_addon.core.motion import features
+from swordblock_addon.core.runtime.controller import Controller
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.skeleton import quaternion_to_matrix
-from swordblock_addon.core.take import Take
+from swordblock_addon.core.motion.skeleton import quaternion_to_matrix
+from swordblock_addon.core.motion.take import Take
 
 # joint: (name, parent, offset in the parent's frame)
 RIG = (("hips", -1, (0.0, 0.0, 1.0)), ("l_thigh", 0, (-0.1, 0.0, 0.0)),
@@ -204,7 +204,7 @@ class RowWise:
 
 
 def test_controllers_stepped_together_equal_each_stepped_alone():
-    from swordblock_addon.core.controller import step_together
+    from swordblock_addon.core.runtime.controller import step_together
     take = rig_take()
     rows = (6, 9, 14)
     model = RowWise(take)
@@ -226,7 +226,7 @@ def test_controllers_stepped_together_equal_each_stepped_alone():
 
 
 def test_world_poses_of_many_results_equal_each_result_and_the_take():
-    from swordblock_addon.core.controller import world_joints, world_swords
+    from swordblock_addon.core.runtime.controller import world_joints, world_swords
     take = rig_take()
     ctl = Controller.from_take(Oracle(take), take, 6)
     results = [ctl.current()] + [ctl.step(*take.attacker[6 + k]) for k in range(8)]
@@ -251,54 +251,3 @@ def test_world_poses_of_many_results_equal_each_result_and_the_take():
     empty = Controller.from_take(Oracle(take), take, 6).run(np.zeros((0, 2, 3)))
     assert empty["joints"].shape == (0, len(RIG), 4, 4) and empty["sword"].shape == (0, 2, 3)
     assert empty["sword_normal"].shape == (0, 3) and empty["held"].shape == (0,)
-
-
-class Columns:
-    """A predictor computing only some output columns (``outputs``), from another's."""
-
-    def __init__(self, model, outputs):
-        self.model, self.layout, self.outputs = model, model.layout, np.asarray(outputs)
-
-    def predict(self, x, direction):
-        return self.model.predict(x, direction)[:, self.outputs]
-
-
-def test_the_outputs_read_are_those_the_pose_depends_on():
-    from swordblock_addon.core.controller import outputs_read
-    take = rig_take()
-    layout = features.Layout.for_take(take)
-    group = {name: np.arange(a, b) for name, a, b in layout.outputs}
-    # by hand: the hips' (the one root's) position, 8 joints' X and Y axes, the blade
-    want = np.r_[group["joint_pos"][:3], group["joint_rot"], group["sword_dir"],
-                 group["sword_normal"]]
-    assert len(want) == 3 + 8 * 6 + 3 + 3
-    np.testing.assert_array_equal(outputs_read(layout), want)
-    # a second way: changing any other column leaves the step's pose as it was, changing
-    # any of these moves it (the axes turned off the coordinate axes first, so that no
-    # change of one component only scales one)
-    y = _target(take, 12).astype(np.float64)
-    axes = np.r_[group["joint_rot"], group["sword_dir"], group["sword_normal"]]
-    y[axes] += np.random.default_rng(3).normal(scale=0.2, size=len(axes))
-    base = Controller.from_take(Constant(layout, y), take, 6).step(*take.attacker[6])
-    for col in range(layout.out_dim):
-        moved = y.copy()
-        moved[col] += 0.05
-        res = Controller.from_take(Constant(layout, moved), take, 6).step(*take.attacker[6])
-        same = np.array_equal(res.joints, base.joints) and np.array_equal(res.sword, base.sword) \
-            and np.array_equal(res.sword_normal, base.sword_normal)
-        assert same == (col not in want), col
-
-
-def test_a_predictor_of_the_outputs_read_steps_as_the_full_one():
-    from swordblock_addon.core.controller import outputs_read
-    take = rig_take()
-    full = Controller.from_take(Oracle(take), take, 6).run(take.attacker[6:30])
-    oracle = Oracle(take)
-    cut = Controller.from_take(Columns(oracle, outputs_read(oracle.layout)), take, 6)
-    out = cut.run(take.attacker[6:30])
-    for key in ("joints", "sword", "sword_normal", "held"):
-        np.testing.assert_array_equal(out[key], full[key])
-    # one that lacks a column the controller reads is refused before it steps
-    lacking = Columns(oracle, outputs_read(oracle.layout)[1:])
-    with pytest.raises(SwordBlockError, match="does not compute"):
-        Controller.from_take(lacking, take, 6)

@@ -7,8 +7,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from swordblock_addon.core import dataset as dsm
-from swordblock_addon.core import features as ft
+from swordblock_addon.core.motion import dataset as dsm
+from swordblock_addon.core.motion import features as ft
 from swordblock_addon.core.errors import SwordBlockError
 from test_features import _tiny_take, make_take
 

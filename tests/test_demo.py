@@ -41,8 +41,8 @@ def test_demo_writes_every_output(demo_dir):
 
 
 def test_demo_evaluation_report(demo_dir):
-    from swordblock_addon.core import evaluate as ev
-    from swordblock_addon.core.model import Model
+    from swordblock_addon.core.evaluation import evaluate as ev
+    from swordblock_addon.core.model.file import Model
 
     report = json.loads((demo_dir / "evaluation.json").read_text())
     assert report["comparison"]["models"] == ["direction", "mlp"]

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import console, features, skeleton
-from swordblock_addon.core import evaluate as ev
-from swordblock_addon.core.dataset import Dataset
-from swordblock_addon.core.take import Take
+from swordblock_addon.core import console
+from swordblock_addon.core.motion import features, skeleton
+from swordblock_addon.core.evaluation import evaluate as ev
+from swordblock_addon.core.motion.dataset import Dataset
+from swordblock_addon.core.motion.take import Take
 
 # (name, parent, head at rest); rest axes are world axes, so basis rotations are world turns.
 RIG = (("pelvis", -1, (0.0, 0.0, 1.0)), ("thigh_l", 0, (-0.1, 0.0, 0.95)),
@@ -122,7 +123,7 @@ def still_take(T=60, tip_from=(0.0, 2.4, 1.35), tip_to=(0.0, -0.6, 1.35), sword=
 
 
 def test_detect_strikes_direction_and_stab():
-    from swordblock_addon.core import metrics
+    from swordblock_addon.core.evaluation import metrics
     centre = np.array([0.0, 0.0, 1.35])
     right = still_take(tip_from=centre + [2.0, 0.6, 0.0], tip_to=centre + [-0.3, 0.0, 0.0])
     over = still_take(tip_from=centre + [0.0, 0.6, 2.0], tip_to=centre + [0.0, 0.0, -0.3])
@@ -141,7 +142,7 @@ def test_detect_strikes_direction_and_stab():
 
 
 def test_strike_blocked_in_front_and_not_behind_or_aside():
-    from swordblock_addon.core import metrics
+    from swordblock_addon.core.evaluation import metrics
     # a blade across the stab's path 60 cm in front of the chest: met long before the body
     front = still_take(sword=[[-0.4, 0.6, 1.35], [0.4, 0.6, 1.35]])
     # the same blade 30 cm behind the chest: the tip is in the body first
@@ -180,7 +181,7 @@ def test_model_that_does_not_fit_is_refused():
 
 
 def test_sequence_block_rate_of_stabs_against_a_blade_in_front_or_aside():
-    from swordblock_addon.core.strikes import StrikeSpec
+    from swordblock_addon.core.generate.strikes import StrikeSpec
     stabs = [(0.5, StrikeSpec(kind="stab", duration=0.5, reach=0.8)),
              (3.0, StrikeSpec(kind="stab", height=-0.1, duration=0.4, reach=0.8))]
     # the character never moves (the still oracle); its blade is across the front or aside
@@ -197,8 +198,8 @@ def bundled_rates():
     """The bundled model on the demo's test strikes (8 directions twice, 4 stabs)."""
     import os
 
-    from swordblock_addon.core.model import Model, bundled_model_path
-    from swordblock_addon.core.session import generate_session
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    from swordblock_addon.core.generate.sparring import generate_session
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model (swordblock_addon/assets/model.onnx)")
     guard, _ = generate_session(0.2, 0)
@@ -218,7 +219,7 @@ def test_bundled_model_blocks_95_percent_of_the_demo_strikes(bundled_rates):
 
 
 def test_fast_strike_met_between_frames_counts_as_blocked():
-    from swordblock_addon.core import body, metrics
+    from swordblock_addon.core.evaluation import body, metrics
     # 27 cm a frame: the tip is 4 cm short of the blade at frame 7 and in the body at frame 8
     take = still_take(T=12, sword=[[0.0, 0.45, 1.0], [0.0, 0.45, 1.6]])
     tip_y = take.attacker[:, 1, 1]

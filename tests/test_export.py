@@ -9,10 +9,12 @@ import pytest
 bpy = pytest.importorskip("bpy")
 from mathutils import Matrix, Vector  # noqa: E402
 
-from swordblock_addon import cli  # noqa: E402
-from swordblock_addon.blender import export, mocap_import, roles  # noqa: E402
-from swordblock_addon.core.dataset import Dataset  # noqa: E402
-from swordblock_addon.core.errors import SwordBlockError  # noqa: E402
+from swordblock_addon import cli
+from swordblock_addon import bench
+from swordblock_addon.blender.data import export
+from swordblock_addon.blender.setup import mocap_import, roles
+from swordblock_addon.core.motion.dataset import Dataset
+from swordblock_addon.core.errors import SwordBlockError
 
 
 def _quiet(*_args):
@@ -23,7 +25,7 @@ def _mocap_scene(scene, path):
     """Import, roles by auto-detection, a sword on the hand, a keyed attacker sword."""
     mocap_import.import_mocap(scene, [path], report=_quiet)
     roles.add_sword_to_hand(scene, report=_quiet)
-    attacker = export.key_attacker(scene, scene.frame_start, scene.frame_end)
+    attacker = bench.key_attacker(scene, scene.frame_start, scene.frame_end)
     scene.swordblock.attacker.kind = 'OBJECT'
     scene.swordblock.attacker.object = attacker
     scene.swordblock.attacker.length = 0.9

@@ -170,7 +170,9 @@ def test_zip_validates_and_holds_package_and_wheels(built):
     with zipfile.ZipFile(path) as archive:
         names = archive.namelist()
         manifest = tomllib.loads(archive.read("blender_manifest.toml").decode())
-    assert "__init__.py" in names and "core/take.py" in names and "blender/props.py" in names
+    assert "__init__.py" in names and "core/motion/take.py" in names
+    assert "blender/setup/props.py" in names
+    assert "assets/model.onnx" in names          # the bundled model, where the add-on looks
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
     wheels = sorted(n for n in names if n.endswith(".whl"))
     assert sorted(w.removeprefix("./") for w in manifest["wheels"]) == wheels

@@ -9,7 +9,7 @@ from swordblock_addon.core.errors import SwordBlockError
 
 bpy = pytest.importorskip("bpy")
 
-from swordblock_addon.blender import mocap_import  # noqa: E402
+from swordblock_addon.blender.setup import mocap_import
 
 TINY = """HIERARCHY
 ROOT hips

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import metrics
+from swordblock_addon.core.evaluation import metrics
 
 
 def rot_z(angle):

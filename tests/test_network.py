@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import network
-from swordblock_addon.core.network import Network, blend_sets, catmull_rom, segments
+from swordblock_addon.core.model import network
+from swordblock_addon.core.model.network import Network, blend_sets, catmull_rom, segments
 
 
 def _net(arch, dtype=np.float64, **kw):

@@ -3,23 +3,24 @@
 import dataclasses
 import math
 import os
+import pathlib
 
 import numpy as np
 import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from swordblock_addon.core import features
+from swordblock_addon.core.motion import features
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.model import Model, bundled_model_path
-from swordblock_addon.core.network import Network
-from swordblock_addon.core.onnx_export import FORMAT_VERSION, build_model, export_onnx
+from swordblock_addon.core.model.file import Model, bundled_model_path
+from swordblock_addon.core.model.network import Network
+from swordblock_addon.core.model.onnx_export import FORMAT_VERSION, build_model, export_onnx
 
 
 
 @pytest.fixture(scope="module")
 def layout():
-    from swordblock_addon.core.session import generate_session
+    from swordblock_addon.core.generate.sparring import generate_session
     return features.Layout.for_take(generate_session(0.1, 0, 30.0)[0])
 
 
@@ -131,9 +132,9 @@ def test_fits_names_what_differs(layout, tmp_path):
         model.fits(dataclasses.replace(layout, fps=60.0))
 
 
-def test_bundled_model_lives_in_the_package():
+def test_bundled_model_lives_in_the_checkouts_assets():
     path = bundled_model_path()
-    package = os.path.dirname(os.path.dirname(os.path.abspath(features.__file__)))
-    assert path == os.path.join(package, "assets", "model.onnx")
+    top = pathlib.Path(features.__file__).resolve().parents[3]
+    assert path == str(top / "assets" / "model.onnx")
     if os.path.exists(path):
         Model.load(path)

@@ -8,7 +8,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Matrix  # noqa: E402
 
-from swordblock_addon.core import skeleton  # noqa: E402
+from swordblock_addon.core.motion import skeleton
 
 CMU_FEATURES = [f"CC_Base_{n}" for n in (
     "Hip", "Waist", "Spine01", "Spine02", "NeckTwist01", "Head",
@@ -42,7 +42,7 @@ def target_pose(ob, feature_names, rng, root_shift):
 
 
 def check_round_trip(ob, feature_names, target, atol_pos):
-    from swordblock_addon.blender.pose import PoseWriter
+    from swordblock_addon.blender.scene.pose import PoseWriter
     rest_lengths = np.array([b.length for b in ob.data.bones])
     PoseWriter(ob, feature_names).write(target)
     bpy.context.view_layer.update()
@@ -112,7 +112,7 @@ def test_round_trip_small_rig(scene):
 
 
 def test_write_world_and_missing_bone(scene):
-    from swordblock_addon.blender.pose import PoseWriter
+    from swordblock_addon.blender.scene.pose import PoseWriter
     from swordblock_addon.core.errors import SwordBlockError
     ob = build_rig(scene)
     features = ["root", "chest", "hand"]

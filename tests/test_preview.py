@@ -18,8 +18,8 @@ def bases(ob):
 
 
 def test_scrubbing_is_deterministic(scene):
-    from swordblock_addon.blender.preview import (LiveDrive, playback_drive, start_playback,
-                                                  stop_playback)
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.drive.handlers import playback_drive, start_playback, stop_playback
     ob, layout = make_scene(scene)
     scene.frame_end = 60
     reference = LiveDrive(scene, Wobble(layout), frame_start=1, frame_end=60)
@@ -58,7 +58,8 @@ def test_scrubbing_is_deterministic(scene):
 
 
 def test_editing_the_attacker_invalidates_the_cache(scene):
-    from swordblock_addon.blender.preview import LiveDrive, start_playback, stop_playback
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.drive.handlers import start_playback, stop_playback
     ob, layout = make_scene(scene, user_action=False)
     start_playback(scene, Wobble(layout))
     scene.frame_set(30)
@@ -83,7 +84,7 @@ def test_editing_the_attacker_invalidates_the_cache(scene):
 
 def test_interactive_steps_follow_the_attacker_and_restore(scene):
     from mathutils import Vector
-    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene)
     scene.frame_set(5)
     before = bases(ob)
@@ -108,7 +109,7 @@ def test_interactive_steps_follow_the_attacker_and_restore(scene):
 
 
 def test_nan_model_holds_the_pose(scene):
-    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene, user_action=False)
     scene.frame_set(1)
     start = feature_world(ob, layout.joint_names)
@@ -121,7 +122,7 @@ def test_nan_model_holds_the_pose(scene):
 
 
 def test_saving_during_playback_keeps_the_user_action(scene, tmp_path):
-    from swordblock_addon.blender.preview import start_playback, stop_playback
+    from swordblock_addon.blender.drive.handlers import start_playback, stop_playback
     ob, layout = make_scene(scene)
     start_playback(scene, Wobble(layout))
     scene.frame_set(15)
@@ -137,7 +138,7 @@ def test_saving_during_playback_keeps_the_user_action(scene, tmp_path):
 
 
 def test_bone_attacker_is_read_from_its_pose(scene):
-    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene, user_action=False)
     foe = bpy.data.objects.new("Foe", bpy.data.armatures.new("Foe"))
     scene.collection.objects.link(foe)
@@ -159,45 +160,40 @@ def test_bone_attacker_is_read_from_its_pose(scene):
     drive.restore()
 
 
-def test_interactive_drive_of_a_model_file_runs_the_cached_blend(scene, tmp_path):
+def test_interactive_drive_of_a_model_file_is_deterministic(scene, tmp_path):
+    """The same attacker moves give the same poses, bit for bit, whatever ran before."""
     from mathutils import Vector
-    from swordblock_addon.blender.bake import bench_model
-    from swordblock_addon.blender.preview import LiveDrive
-    from swordblock_addon.core.cached import CachedBlend
-    from swordblock_addon.core.controller import outputs_read
+    from swordblock_addon.bench import bench_model
+    from swordblock_addon.blender.drive.live import LiveDrive
     make_scene(scene, user_action=False)
     model = bench_model(scene, tmp_path / "m.onnx", hidden=32, sets=4)
     attacker = scene.swordblock.attacker.object
     attacker.animation_data.action = None
-    poses = {}
-    for blend in ("cached", "onnx"):
+    runs = []
+    for moves in (8, 8):
         attacker.location = Vector((0.4, -1.0, 1.2))
         scene.frame_set(5)
-        drive = LiveDrive(scene, model, frame_start=5, frame_end=5, blend=blend)
-        assert isinstance(drive.model, CachedBlend) == (blend == "cached")
-        if blend == "cached":
-            assert list(drive.model.outputs) == list(outputs_read(model.layout))
-        poses[blend] = []
-        for k in range(8):
+        drive = LiveDrive(scene, model, frame_start=5, frame_end=5)
+        assert drive.model is model
+        poses = []
+        for k in range(moves):
             attacker.location = Vector((0.4 - 0.1 * k, -1.0, 1.2 + 0.05 * k))
             bpy.context.view_layer.update()
             res = drive.step()
-            poses[blend].append(res.joints)
+            poses.append(res.joints)
         # the sword object as the one-frame path drew it is the batched (bake) matrix
         np.testing.assert_allclose(np.array(scene.swordblock.sword.object.matrix_world),
                                    drive.sword_matrices([res])[0],
                                    atol=1e-6)
         drive.restore()
-    cached, exact = np.array(poses["cached"]), np.array(poses["onnx"])
-    scale = np.abs(exact - exact[0]).max()
-    assert scale > 1e-4                                                    # it moved
-    assert np.abs(cached - exact).max() < 1e-3 * scale
+        runs.append(np.array(poses))
+    assert np.abs(runs[0] - runs[0][0]).max() > 1e-4                      # it moved
+    assert np.array_equal(runs[0], runs[1])
 
 
 def test_saving_during_interactive_preview_keeps_the_user_action(scene, tmp_path):
     from mathutils import Vector
-    from swordblock_addon.blender.preview import (interactive_drive, start_interactive,
-                                                  stop_interactive)
+    from swordblock_addon.blender.drive.handlers import interactive_drive, start_interactive, stop_interactive
     ob, layout = make_scene(scene)
     scene.frame_set(5)
     drive = start_interactive(scene, Wobble(layout))
@@ -222,7 +218,7 @@ def test_saving_during_interactive_preview_keeps_the_user_action(scene, tmp_path
 
 
 def test_failing_playback_frame_restores_the_character(scene):
-    from swordblock_addon.blender.preview import playback_drive, start_playback
+    from swordblock_addon.blender.drive.handlers import playback_drive, start_playback
     from swordblock_addon.core.errors import SwordBlockError
     ob, layout = make_scene(scene)
     scene.frame_set(1)
@@ -242,7 +238,7 @@ def test_failing_playback_frame_restores_the_character(scene):
 
 
 def test_drive_that_cannot_start_leaves_the_frame(scene):
-    from swordblock_addon.blender.preview import LiveDrive
+    from swordblock_addon.blender.drive.live import LiveDrive
     from swordblock_addon.core.errors import SwordBlockError
     ob, layout = make_scene(scene)
     ob.data.bones["forearm.r"].use_inherit_rotation = False
@@ -254,8 +250,8 @@ def test_drive_that_cannot_start_leaves_the_frame(scene):
 
 
 def test_preview_operators_say_what_is_missing(scene, tmp_path):
-    from swordblock_addon.blender.bake import bench_model
-    from swordblock_addon.core.model import bundled_model_path
+    from swordblock_addon.bench import bench_model
+    from swordblock_addon.core.model.file import bundled_model_path
     assert not bpy.ops.swordblock.preview_playback.poll()
     assert not bpy.ops.swordblock.preview_interactive.poll()
     make_scene(scene, user_action=False)
@@ -265,7 +261,7 @@ def test_preview_operators_say_what_is_missing(scene, tmp_path):
     scene.swordblock.model_path = str(tmp_path / "m.onnx")
     assert bpy.ops.swordblock.preview_playback.poll()
     assert bpy.ops.swordblock.preview_interactive.poll()
-    from swordblock_addon.blender.preview import playback_drive
+    from swordblock_addon.blender.drive.handlers import playback_drive
     assert bpy.ops.swordblock.preview_playback() == {'FINISHED'}       # starts
     assert playback_drive(scene) is not None
     assert bpy.ops.swordblock.preview_playback() == {'FINISHED'}       # stops

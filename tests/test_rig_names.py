@@ -4,7 +4,7 @@ naming convention, plus the two shared BVH skeletons read by a tiny parser."""
 
 import pytest
 
-from swordblock_addon.core import rig_names
+from swordblock_addon.core.motion import rig_names
 from swordblock_addon.core.errors import SwordBlockError
 
 from conftest import BANDAI, CMU, mocap_file

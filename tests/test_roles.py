@@ -12,7 +12,7 @@ bpy = pytest.importorskip("bpy")
 
 from mathutils import Vector  # noqa: E402
 
-from swordblock_addon.blender import mocap_import, roles  # noqa: E402
+from swordblock_addon.blender.setup import mocap_import, roles
 
 BANDAI_PARENTS = {  # written from the file's HIERARCHY, toes and joint_Root left out
     "Hips": None, "Spine": "Hips", "Chest": "Spine", "Neck": "Chest", "Head": "Neck",

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import session
-from swordblock_addon.core.body import Body, inside_body, strike_outcomes
+from swordblock_addon.core.generate import sparring as session
+from swordblock_addon.core.evaluation.body import Body, inside_body, strike_outcomes
 from swordblock_addon.core.errors import SwordBlockError
 
 
@@ -103,9 +103,9 @@ def test_bad_length():
 
 
 def test_build_reproduces_the_take(scene):
-    from swordblock_addon.blender.roles import read_roles
-    from swordblock_addon.blender.session import build_session
-    from swordblock_addon.blender.take import read_take
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.blender.data.sparring import build_session
+    from swordblock_addon.blender.scene.take import read_take
 
     take, info = session.generate_session(0.25, 3)
     arm = build_session(take, scene, info=info, report=lambda *a: None)
@@ -143,7 +143,7 @@ def test_cli_sample_and_bench(addon, tmp_path, capsys):
 
 
 def test_strike_windows_found_from_the_motion(generated):
-    from swordblock_addon.core.body import strike_windows
+    from swordblock_addon.core.evaluation.body import strike_windows
     take, info = generated
     found = strike_windows(take)
     assert len(found) == len(info.strikes)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from swordblock_addon.core import skeleton as sk
+from swordblock_addon.core.motion import skeleton as sk
 
 
 def _random_rotations(n, seed=0):

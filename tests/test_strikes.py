@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import strikes
-from swordblock_addon.core.body import Body, inside_body
+from swordblock_addon.core.generate import strikes
+from swordblock_addon.core.evaluation.body import Body, inside_body
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.features import root_frames
-from swordblock_addon.core.session import generate_session
+from swordblock_addon.core.motion.features import root_frames
+from swordblock_addon.core.generate.sparring import generate_session
 
 DIRECTIONS = [k * math.pi / 4 for k in range(8)]
 
@@ -185,7 +185,7 @@ def test_pose_problem(character):
 
 @pytest.fixture
 def session_scene(scene):
-    from swordblock_addon.blender.session import build_session
+    from swordblock_addon.blender.data.sparring import build_session
     take, info = generate_session(0.2, 1)
     build_session(take, scene, info=info, report=lambda *a: None)
     return scene
@@ -326,7 +326,7 @@ def test_dense_keys_stay_available(session_scene):
 def test_strike_sequence_on_an_unanimated_euler_sword(scene):
     import bpy
     from swordblock_addon.blender import strikes as bl_strikes
-    from swordblock_addon.blender.session import build_session
+    from swordblock_addon.blender.data.sparring import build_session
     take, info = generate_session(0.1, 2)
     build_session(take, scene, info=info, report=lambda *a: None)
     old = scene.swordblock.attacker.object

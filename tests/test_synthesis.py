@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core import synthesis
+from swordblock_addon.core.generate import synthesis
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.features import closest_points
-from swordblock_addon.core.session import generate_session
+from swordblock_addon.core.motion.features import closest_points
+from swordblock_addon.core.generate.sparring import generate_session
 
 
 def _moving_blade(fps=30.0):
@@ -59,16 +59,16 @@ def test_synthesised_strikes_meet_the_blade():
 
 
 def _bandai_scene(scene, path):
-    from swordblock_addon.blender.mocap_import import import_mocap
-    from swordblock_addon.blender.roles import add_sword_to_hand
+    from swordblock_addon.blender.setup.mocap_import import import_mocap
+    from swordblock_addon.blender.setup.roles import add_sword_to_hand
     import_mocap(scene, [path], report=lambda *a: None)
     scene.swordblock.hand = "Hand_R"
     add_sword_to_hand(scene, hand_bone="Hand_R", report=lambda *a: None)
 
 
 def _paired(scene):
-    from swordblock_addon.blender.roles import read_roles
-    from swordblock_addon.blender.take import read_take
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.blender.scene.take import read_take
     fps = scene.render.fps / scene.render.fps_base
     take = read_take(scene, read_roles(scene), fps=fps, report=lambda *a: None)
     dist, _, _ = closest_points(take.sword[:, 0], take.sword[:, 1], take.attacker[:, 0],
@@ -103,7 +103,7 @@ def test_bandai_markers(scene, bandai_bvh):
 
 def test_no_blocks_leaves_the_scene_as_it_was(scene):
     import bpy
-    from swordblock_addon.blender.session import build_session
+    from swordblock_addon.blender.data.sparring import build_session
     from swordblock_addon.blender.strikes import synthesize_attacker
     take, info = generate_session(0.05, 1)   # too short for a strike: the sword only sways
     build_session(take, scene, info=info, report=lambda *a: None)

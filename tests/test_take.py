@@ -8,8 +8,11 @@ bpy = pytest.importorskip("bpy")
 from bpy_extras import anim_utils  # noqa: E402
 from mathutils import Matrix, Vector  # noqa: E402
 
-from swordblock_addon.blender import export, mocap_import, roles, take  # noqa: E402
-from swordblock_addon.core.errors import SwordBlockError  # noqa: E402
+from swordblock_addon import bench
+from swordblock_addon.blender.data import export
+from swordblock_addon.blender.setup import mocap_import, roles
+from swordblock_addon.blender.scene import take
+from swordblock_addon.core.errors import SwordBlockError
 
 KEY_FRAMES = np.array([1, 4, 9, 13, 20, 26, 33], dtype=np.float64)
 SPEC = (  # name, parent, head, tail, rotation mode
@@ -240,7 +243,7 @@ def test_cmu_fast_path_equals_frame_set(scene, cmu_bvh):
     arm = mocap_import.import_mocap(scene, [cmu_bvh], report=lambda *a: None)[0]
     assert scene.swordblock.armature == arm and len(arm.pose.bones) == 100
     roles.add_sword_to_hand(scene, report=lambda *a: None)
-    attacker = export.key_attacker(scene, scene.frame_start, scene.frame_end)
+    attacker = bench.key_attacker(scene, scene.frame_start, scene.frame_end)
     scene.swordblock.attacker.object = attacker
     scene.swordblock.attacker.length = 0.9
     params = roles.read_roles(scene)
@@ -273,7 +276,7 @@ def test_fbx_rig_fast_path_equals_frame_set(scene, bandai_bvh, tmp_path):
     scene = bpy.context.scene
     mocap_import.import_mocap(scene, [fbx], report=lambda *a: None)
     roles.add_sword_to_hand(scene, report=lambda *a: None)
-    attacker = export.key_attacker(scene, scene.frame_start, scene.frame_end)
+    attacker = bench.key_attacker(scene, scene.frame_start, scene.frame_end)
     scene.swordblock.attacker.object = attacker
     scene.swordblock.attacker.length = 0.9
     params = roles.read_roles(scene)

@@ -8,17 +8,16 @@ import os
 import numpy as np
 import pytest
 
-from swordblock_addon.core.dataset import Dataset
+from swordblock_addon.core.motion.dataset import Dataset
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.model import Model
-from swordblock_addon.core.network import mlp_hidden_for
-from swordblock_addon.core.train import (TrainConfig, Trainer, checkpoint_path,
-                                         targets_in_root, time_block_split)
+from swordblock_addon.core.model.file import Model
+from swordblock_addon.core.model.network import mlp_hidden_for
+from swordblock_addon.core.model.train import TrainConfig, Trainer, checkpoint_path, targets_in_root, time_block_split
 
 
 def small_dataset(minutes=1.5):
     """A Dataset of a short generated sparring session."""
-    from swordblock_addon.core.session import generate_session
+    from swordblock_addon.core.generate.sparring import generate_session
     take, _ = generate_session(minutes, 0, 30.0)
     return Dataset.from_takes([take], report=lambda *a: None)
 
@@ -87,8 +86,8 @@ def test_self_rollouts_start_at_recorded_rows(ds, tmp_path):
 
 
 def test_targets_in_a_fixed_root():
-    from swordblock_addon.core import features
-    from swordblock_addon.core.session import generate_session
+    from swordblock_addon.core.motion import features
+    from swordblock_addon.core.generate.sparring import generate_session
     take, _ = generate_session(0.2, 0, 30.0)
     X, Y, _, rows = features.take_features(take)
     layout = features.Layout.for_take(take)

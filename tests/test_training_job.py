@@ -7,9 +7,9 @@ import warnings
 
 import pytest
 
-from swordblock_addon.core.dataset import Dataset
-from swordblock_addon.core.model import Model
-from swordblock_addon.core.train import checkpoint_path
+from swordblock_addon.core.motion.dataset import Dataset
+from swordblock_addon.core.model.file import Model
+from swordblock_addon.core.model.train import checkpoint_path
 
 training = pytest.importorskip("swordblock_addon.blender.training")
 
@@ -17,7 +17,7 @@ training = pytest.importorskip("swordblock_addon.blender.training")
 @pytest.fixture(scope="module")
 def dataset_file(tmp_path_factory):
     """A one-minute generated session as a dataset file."""
-    from swordblock_addon.core.session import generate_session
+    from swordblock_addon.core.generate.sparring import generate_session
     take, _ = generate_session(1.0, 0, 30.0)
     path = tmp_path_factory.mktemp("data") / "session.npz"
     Dataset.from_takes([take], report=lambda *a: None).save(path)

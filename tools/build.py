@@ -26,6 +26,7 @@ import tempfile
 import tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+ASSETS = ROOT / "assets"
 MANIFEST = ROOT / "blender_manifest.toml"
 PACKAGE = ROOT / "swordblock_addon"
 WHEELS = ROOT / "wheels"
@@ -179,8 +180,10 @@ def staged_manifest(text, wheels, platforms):
 
 
 def stage(folder, wheels, platforms):
-    """Copy the package (with its assets/), the wheels and the filled-in manifest into folder."""
+    """Copy the package, the repository's assets/ (into the package, where the add-on finds
+    the bundled model), the wheels and the filled-in manifest into folder."""
     shutil.copytree(PACKAGE, folder, ignore=IGNORE)
+    shutil.copytree(ASSETS, folder / "assets", ignore=IGNORE)
     (folder / "wheels").mkdir()
     for wheel in wheels:
         target = folder / "wheels" / wheel.name

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Remake the bundled model, swordblock_addon/assets/model.onnx, from the project's own
+# Remake the bundled model, assets/model.onnx, from the project's own
 # generated sparring session (15 minutes, seed 0): hidden 256 (K = 8) keeps the file under
 # 8 MB and its four weight sets inside the CPU cache at run time.
 set -euo pipefail
@@ -10,7 +10,7 @@ mkdir -p "$work"
 .venv/bin/python -m swordblock_addon sample --minutes 15 --seed 0 --dataset "$work/session.npz"
 .venv/bin/python -m swordblock_addon train "$work/session.npz" --out "$work/model.onnx" \
     --hidden 256 --sets 8 --seed 0
-mkdir -p swordblock_addon/assets
-cp "$work/model.onnx" swordblock_addon/assets/model.onnx
-cp "$work/model.report.json" swordblock_addon/assets/model.report.json
-echo "bundled model: swordblock_addon/assets/model.onnx"
+mkdir -p assets
+cp "$work/model.onnx" assets/model.onnx
+cp "$work/model.report.json" assets/model.report.json
+echo "bundled model: assets/model.onnx"

@@ -7,12 +7,15 @@ before they are unregistered.
 
 import bpy
 
-from . import (bake, demo, evaluate, export, mocap_import, panel, pose, preview, props, roles,
-               session, strikes, take, training)
+from .drive import bake, handlers, operators, panel as drive_panel
+from . import demo, evaluate, panel, strikes, training
+from .data import export, sparring
+from .setup import mocap_import, props, roles
+from .scene import pose, take
 
 # Order matters: the main panel before the sections, which show in this order.
-MODULES = (props, panel, roles, mocap_import, take, export, strikes, session, training, pose,
-           preview, bake, evaluate, demo)
+MODULES = (props, panel, roles, mocap_import, take, export, strikes, sparring, training, pose,
+           handlers, operators, drive_panel, bake, evaluate, demo)
 
 _cli = []
 

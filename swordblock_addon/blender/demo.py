@@ -25,16 +25,17 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ..core import console
-from ..core import evaluate as core_evaluate
-from ..core import features, metrics
-from ..core import session as core_session
-from ..core.dataset import Dataset
+from ..core.evaluation import evaluate as core_evaluate
+from ..core.motion import features
+from ..core.evaluation import metrics
+from ..core.generate import sparring as core_session
+from ..core.motion.dataset import Dataset
 from ..core.errors import SwordBlockError
 from ..core.files import save_figure, write_text
-from .blendfile import save_blend
-from ..core.model import Model
-from ..core.network import DEFAULT_HIDDEN, mlp_hidden_for
-from ..core.train import Trainer, TrainConfig
+from .scene.blendfile import save_blend
+from ..core.model.file import Model
+from ..core.model.network import DEFAULT_HIDDEN, mlp_hidden_for
+from ..core.model.train import Trainer, TrainConfig
 
 CLASSES = ()
 
@@ -190,8 +191,8 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_report):
     """The character at guard (``guard``, a short session take), the test strikes keyed on
     the attacker sword, the reactions baked with ``model``. Returns (root (4, 4), last
     frame)."""
-    from .bake import bake
-    from .session import build_session
+    from .drive.bake import bake
+    from .data.sparring import build_session
     from .strikes import key_sequence
 
     build_session(guard, scene, name="SwordBlock", report=console.quiet)
@@ -208,8 +209,8 @@ def bake_block_rate(scene, sequence):
     """Read the baked scene back (blender/take) and judge the keyed ``sequence``'s strikes:
     (``metrics.block_rates`` dict, one moment per strike: the frame where the blades met, or
     where the tip entered the body, or the strike's middle when neither happened)."""
-    from .roles import read_roles
-    from .take import read_take
+    from .setup.roles import read_roles
+    from .scene.take import read_take
 
     take = read_take(scene, read_roles(scene), report=console.quiet)
     found = metrics.sequence_strikes(sequence, take.fps)
@@ -225,9 +226,6 @@ def bake_block_rate(scene, sequence):
     return rates, moments
 
 
-def cli_demo(args):
-    """``demo --out DIR [--quick] [--seed S]``: the whole pipeline; see the module doc."""
-    return run_demo(args.out, QUICK if args.quick else FULL, seed=int(args.seed))
 
 
 def run_demo(out, settings, *, seed=0):

@@ -3,7 +3,7 @@ sections (the other sections are drawn by their own modules, as sub-panels of th
 
 import bpy
 
-from . import roles
+from .setup import roles
 
 
 class Tab:

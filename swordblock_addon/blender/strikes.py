@@ -11,14 +11,14 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
-from ..core import strikes as core_strikes
+from ..core.generate import strikes as core_strikes
 from ..core.errors import SwordBlockError
-from ..core.features import root_frame
-from ..core.skeleton import rotation_channels
-from .animation import assigned_channelbag, ensure_channelbag
-from .blendfile import save_blend
+from ..core.motion.features import root_frame
+from ..core.motion.skeleton import rotation_channels
+from .scene.animation import assigned_channelbag, ensure_channelbag
+from .scene.blendfile import save_blend
 from .panel import Section
-from .roles import read_roles
+from .setup.roles import read_roles
 from ..core import console
 
 GROUP = "Object Transforms"
@@ -299,9 +299,9 @@ def synthesize_attacker(scene, roles=None, report=console.report):
     at each block (timeline markers named 'block' when there are any, else the blade's fast
     moves that settle). Creates and assigns an attacker sword object if none is set. Returns
     the attacker object; SwordBlockError when no block is found (nothing is changed then)."""
-    from ..core import synthesis
-    from .roles import add_attacker_sword
-    from .take import read_take
+    from ..core.generate import synthesis
+    from .setup.roles import add_attacker_sword
+    from .scene.take import read_take
 
     created = None
     if scene.swordblock.attacker.object is None:
@@ -506,19 +506,19 @@ def unregister():
 
 # ---------------------------------------------------------------- command line
 
-def cli_strikes(args):
-    """``strikes``: key a random sequence on a blend's attacker sword and save --out."""
+def strikes_file(blend, out, *, count, seed, start=None, tolerance):
+    """Key ``count`` random strikes on the attacker sword of the scene file ``blend`` and save
+    it as ``out`` (the command line's ``strikes``)."""
     import os
-    if not os.path.isfile(args.blend):
-        raise SwordBlockError(f"no such file: {args.blend}")
-    if args.count < 1:
+    if not os.path.isfile(blend):
+        raise SwordBlockError(f"no such file: {blend}")
+    if count < 1:
         raise SwordBlockError("--count must be at least 1")
-    bpy.ops.wm.open_mainfile(filepath=args.blend)
+    bpy.ops.wm.open_mainfile(filepath=blend)
     scene = bpy.context.scene
-    start = scene.frame_start if args.start is None else args.start
-    first, last = strike_sequence(scene, args.count, args.seed, start, tolerance=args.tolerance)
+    start = scene.frame_start if start is None else start
+    first, last = strike_sequence(scene, count, seed, start, tolerance=tolerance)
     if last > scene.frame_end:
         scene.frame_end = last
-    save_blend(args.out)
-    print(f"SwordBlock: keyed {args.count} strikes, frames {first}-{last}; wrote {args.out}")
-    return 0
+    save_blend(out)
+    print(f"SwordBlock: keyed {count} strikes, frames {first}-{last}; wrote {out}")

@@ -1,0 +1,1 @@
+"""Datasets: exporting a scene's features and generating the sparring session."""

@@ -1,0 +1,1 @@
+"""The character driven by a model: live preview and the bake."""

@@ -1,0 +1,328 @@
+"""The live drive: the character driven by a model from the attacker sword.
+
+``LiveDrive`` is the one stepping class (tests drive it headless; playback, the interactive
+preview and the bake wrap it): it reads the scene's roles and start pose, checks that the
+model fits, detaches the character's own actions while it drives (keyed channels would
+overwrite the written pose) and puts everything back in ``restore``. It steps the model
+file's own graph (core/model/file.Model, one onnxruntime thread), so a step depends only on
+the pose and the attacker sword: the interactive drive, playback and the bake agree.
+"""
+
+import hashlib
+import os
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+from mathutils import Matrix, Vector
+
+from ...core import console
+from ...core.motion import features
+from ...core.runtime.controller import Controller, world_swords
+from ...core.errors import SwordBlockError
+from ...core.model.file import Model, bundled_model_path
+from ...core.motion.skeleton import orthonormal_frame
+from ...core.motion.take import MIN_FRAMES
+from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
+from ..scene.pose import PoseWriter
+from ..setup.roles import read_roles
+from ..scene.take import read_take, read_track, sample_frames, sword_reader
+
+
+def _matrix(m):
+    return np.array(m, dtype=np.float64)
+
+
+def _channelbag_keys(id_data, bones=None):
+    """Bytes of every key of ``id_data``'s assigned action slot (for change detection);
+    with ``bones``, of its pose-bone channels only those of these bones."""
+    bag = assigned_channelbag(id_data)
+    if bag is None:
+        return b""
+    prefixes = None if bones is None else tuple(
+        f'pose.bones["{bpy.utils.escape_identifier(b)}"]' for b in bones)
+    out = []
+    for fc in bag.fcurves:
+        path = fc.data_path
+        if prefixes is not None and path.startswith("pose.bones[") \
+                and not path.startswith(prefixes):
+            continue
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out.append(f"{path}[{fc.array_index}]{fc.mute}".encode())
+        out.append(co.tobytes())
+    return b"".join(out)
+
+
+class _Saved:
+    """What a drive changes on an object, to put back exactly: its transform channels and
+    its pose bones' (an armature), its active action and slot."""
+
+    def __init__(self, obj):
+        self.obj = obj
+        self.channels = {name: tuple(getattr(obj, name)) for name in TRANSFORM_CHANNELS}
+        anim = obj.animation_data
+        self.action = anim.action if anim else None
+        self.slot = anim.action_slot if anim and anim.action else None
+        self.bones = {}
+        if obj.type == 'ARMATURE':
+            for name, size in TRANSFORM_CHANNELS.items():
+                values = np.empty(len(obj.pose.bones) * size, dtype=np.float32)
+                obj.pose.bones.foreach_get(name, values)
+                self.bones[name] = values
+
+    def detach(self):
+        """Unassign the active action (keys would overwrite the driven transform)."""
+        if self.action is not None:
+            self.obj.animation_data.action = None
+
+    def restore(self):
+        if self.action is not None:
+            anim = self.obj.animation_data_create()
+            anim.action = self.action
+            if self.slot is not None:
+                anim.action_slot = self.slot
+        for name, values in self.bones.items():
+            self.obj.pose.bones.foreach_set(name, values)
+        for name, values in self.channels.items():
+            setattr(self.obj, name, values)
+        self.obj.update_tag()
+
+
+def _hand_subtree(arm, hand, feature):
+    """Bones that move rigidly with the hand: the hand and the bones whose nearest feature
+    ancestor is the hand."""
+    out = set()
+    for bone in arm.data.bones:
+        b = bone
+        while b is not None and b.name not in feature:
+            b = b.parent
+        if b is not None and b.name == hand:
+            out.add(bone.name)
+    return out
+
+
+class LiveDrive:
+    """Drives the scene's character from its attacker sword with ``model``.
+
+    ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
+    the frame whose pose the drive starts from. The scene is sampled at its Model fps
+    setting. Raises SwordBlockError, before changing anything, when the roles are
+    incomplete or the model does not fit the character (joints, parents, roles, fps, layout
+    version).
+    """
+
+    def __init__(self, scene, model, *, frame_start=None, frame_end=None,
+                 report=console.report):
+        self.scene, self.report = scene, report
+        self.roles = roles = read_roles(scene)
+        fps = roles.fps                 # the scene's model rate: a model at another is refused
+        start = scene.frame_start if frame_start is None else int(frame_start)
+        end = scene.frame_end if frame_end is None else int(frame_end)
+        scene_fps = scene.render.fps / scene.render.fps_base
+        self.step_frames = scene_fps / fps
+        # the start state from the fewest frames a take has; the attacker over the range
+        take = read_take(scene, roles, frame_start=start, frame_end=start + int(
+            np.ceil((MIN_FRAMES - 1) * self.step_frames)), fps=fps, report=report)
+        model.fits(features.Layout.for_take(take))
+        self.model = model
+        self.frame_start, self.frame_end = start, end
+        frames = sample_frames(scene, fps, start, end)
+        self.frames = frames if len(frames) else take.frames[:1]
+        self.attacker = read_track(scene, roles.attacker, self.frames, report=report)
+        self.arm = scene.objects[roles.armature]
+        constrained = [n for n in roles.joints
+                       if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
+        if constrained:
+            report({'WARNING'}, f"SwordBlock: constraints on {', '.join(constrained[:4])} act "
+                   "on top of the driven pose")
+        self._take0 = take.slice(0, 1)
+        self._root = features.root_frames(self._take0)[0]
+        # a result's local pose is in the drive's root frame: this in armature space
+        self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
+        self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
+        self._sword_setup(scene, roles)
+        self._attacker_hash = self._hash_attacker()
+
+        self._saved = [_Saved(self.arm)] + ([_Saved(self.sword_obj)] if self.sword_obj else [])
+        self.last = None
+        current, sub = scene.frame_current, scene.frame_subframe
+        scene.frame_set(start)
+        try:
+            self.writer = PoseWriter(self.arm, roles.joints)  # other bones keep the start pose
+            if self.sword_obj is not None:      # start blade frame -> the object's rotation
+                t = self._take0
+                f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
+                self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
+                # for show, in mathutils: a result's pose is in the drive's root frame
+                self._root_m = Matrix(self._root.tolist())
+                self._root_rot_m = self._root_m.to_3x3()
+                self._sword_turn_m = Matrix(self._sword_turn.tolist())
+            self.detach()
+        finally:
+            scene.frame_set(current, subframe=sub)
+        self.reset()
+
+    def _sword_setup(self, scene, roles):
+        """Whether the character sword follows the hand (then Blender moves it) or is a free
+        object that the drive writes."""
+        sword = roles.sword
+        obj = scene.objects[sword.object]
+        hand = roles.joints[roles.roles["hand"]]
+        subtree = _hand_subtree(self.arm, hand, set(roles.joints))
+        if sword.kind == 'BONE':
+            if obj != self.arm or sword.bone not in subtree:
+                raise SwordBlockError(
+                    f"the character sword bone '{sword.bone}' must be a bone of '{self.arm.name}' "
+                    f"under the sword hand '{hand}' (or use a sword object)")
+            self.rigid, self.sword_obj = True, None
+        elif obj.parent == self.arm and obj.parent_type == 'BONE':
+            if obj.parent_bone not in subtree:
+                raise SwordBlockError(
+                    f"the character sword '{obj.name}' is parented to bone '{obj.parent_bone}', "
+                    f"not to the sword hand '{hand}'")
+            self.rigid, self.sword_obj = True, None
+        else:
+            self.rigid, self.sword_obj = False, obj
+
+    def _hash_attacker(self):
+        """A digest of what moves the attacker sword: the keys of it and its parents (of a
+        bone sword: of the bone and its ancestors), or the transform of any that is not
+        animated (an animated one's changes every frame)."""
+        h = hashlib.blake2b(digest_size=16)
+        role = self.roles.attacker
+        obj = self.scene.objects[role.object]
+        bones = None
+        if role.kind == 'BONE':
+            bone = obj.data.bones[role.bone]
+            bones = [bone.name] + [b.name for b in bone.parent_recursive]
+        while obj is not None:
+            keys = _channelbag_keys(obj, bones)
+            h.update(keys or np.array(obj.matrix_basis, dtype=np.float64).tobytes())
+            obj, bones = obj.parent, None
+        return h.digest()
+
+    # ------------------------------------------------------------------ stepping
+
+    def reset(self):
+        """Start again from the start pose; clears the cache."""
+        t = self._take0
+        self.controller = Controller(self.model, t.joints[0], self._root, t.sword[0],
+                                     t.sword_normal[0], attacker=t.attacker[0],
+                                     rigid_sword=self.rigid)
+        self.cache = [self.controller.current()]
+        self.messages = []
+
+    def index(self, frame):
+        """The model step shown at scene ``frame`` (clamped to the range)."""
+        k = int(round((frame - self.frame_start) / self.step_frames))
+        return min(max(k, 0), len(self.frames) - 1)
+
+    def pose_at(self, k):
+        """The PoseResult of model step ``k`` of the attacker's track (cached)."""
+        while len(self.cache) <= k:
+            res = self.controller.step(*self.attacker[len(self.cache) - 1])
+            if res.held:
+                self.messages.append(res.message)
+            self.cache.append(res)
+        return self.cache[k]
+
+    def simulate(self):
+        """Every step of the range: the list of PoseResults, one per model frame."""
+        self.pose_at(len(self.frames) - 1)
+        return self.cache[:len(self.frames)]
+
+    def refresh_track(self):
+        """Re-read the attacker's track if its keys or transform changed; True if it did."""
+        digest = self._hash_attacker()
+        if digest == self._attacker_hash:
+            return False
+        self.attacker = read_track(self.scene, self.roles.attacker, self.frames,
+                                   method="fast", report=self.report)
+        self._attacker_hash = digest
+        self.reset()
+        return True
+
+    def show(self, result):
+        """Pose the character (and a free character sword) as ``result``."""
+        self.last = result
+        if self.sword_obj is not None:      # one matrix: mathutils costs less than numpy
+            sword = (self._root_rot_m @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
+                     ).to_4x4()
+            sword.translation = self._root_m @ Vector(result.sword_local[0])
+        self.writer.write(result.local, self.arm_root)
+        if self.sword_obj is not None:
+            self.sword_obj.matrix_world = sword
+
+    def sword_matrices(self, results):
+        """World matrices (N, 4, 4) of the free sword object for PoseResults: the object's
+        start rotation turned as the blade's frame turned (its scale kept), at the hilt."""
+        out = np.zeros((len(results), 4, 4))
+        out[:, :3, :3] = np.array([r.root[:3, :3] for r in results]) \
+            @ np.array([r.sword_frame for r in results]) @ self._sword_turn
+        out[:, :3, 3] = world_swords(results)[0][:, 0]
+        out[:, 3, 3] = 1.0
+        return out
+
+    def frame(self, frame):
+        """Playback: show the pose of scene ``frame``; returns its PoseResult."""
+        self.refresh_track()
+        res = self.pose_at(self.index(frame))
+        self.show(res)
+        return res
+
+    def read_attacker(self):
+        """The attacker sword's current hilt and tip (world, mathutils Vectors), from its
+        world matrix."""
+        return self._attacker_sword.current()
+
+    def step(self, attacker_hilt=None, attacker_tip=None):
+        """Interactive: one model step from the attacker's current position (or the given
+        hilt and tip), shown at once; returns the PoseResult."""
+        if attacker_hilt is None:
+            attacker_hilt, attacker_tip = self.read_attacker()
+        res = self.controller.step(attacker_hilt, attacker_tip)
+        if res.held:
+            self.messages.append(res.message)
+        self.show(res)
+        return res
+
+    def detach(self):
+        """Unassign the character's (and a free sword's) actions while driving."""
+        for saved in self._saved:
+            saved.detach()
+
+    def restore(self):
+        """Put the character and its sword back as they were before the drive."""
+        for saved in self._saved:
+            saved.restore()
+
+
+# ---------------------------------------------------------------------- the model file
+
+_MODELS = {}
+
+
+def scene_model_path(scene):
+    """The model file the Preview section names (absolute), or the bundled model."""
+    path = scene.swordblock.model_path
+    if path:
+        return bpy.path.abspath(path)
+    bundled = bundled_model_path()
+    if os.path.isfile(bundled):
+        return bundled
+    raise SwordBlockError("no model file is set (SwordBlock > Preview: Model)")
+
+
+def load_model(path):
+    """Model.load, cached by path and modification time."""
+    key = (os.path.abspath(path), os.path.getmtime(path) if os.path.exists(path) else 0)
+    if key not in _MODELS:
+        _MODELS.clear()
+        _MODELS[key] = Model.load(path)
+    return _MODELS[key]
+
+
+def forget_models():
+    """Drop the loaded models (a file load)."""
+    _MODELS.clear()

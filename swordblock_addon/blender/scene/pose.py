@@ -1,0 +1,172 @@
+"""The pose writer: armature-space matrices of the feature joints -> every bone's
+``matrix_basis``, computed in numpy and written with one ``foreach_set``.
+
+Bones outside the feature set keep their own local transform (their ``matrix_basis`` when
+the writer was made). A feature bone's armature matrix is
+
+    pose[j] = pose[a] @ C[j] @ basis[j]        (a = nearest feature ancestor)
+    pose[j] = C[j] @ basis[j]                  (no feature ancestor: a feature root)
+
+where ``C[j]`` chains the rest offsets and the fixed bases of the bones between ``a`` and
+``j`` (skeleton.py's formula, default inheritance), so the whole pose inverts in one
+batched step. Only feature roots take a location; every other bone keeps its basis
+translation, so bone lengths never change.
+"""
+
+import numpy as np
+
+from ...core.motion import skeleton
+from ...core.errors import SwordBlockError
+
+CLASSES = ()
+
+
+def _cofactor_rows():
+    """Rows a, b, c, d (9 each) of a flat row-major 4x4 such that the inverse of its 3x3
+    block times its determinant is ``f[a] * f[b] - f[c] * f[d]`` (row-major 3x3), then the
+    block's first row (for the determinant): 39 indices."""
+    idx = [[], [], [], []]
+    for i in range(3):
+        for j in range(3):          # inv[i, j] = cofactor[j, i] / det
+            r1, r2, c1, c2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
+            for k, v in enumerate((4 * r1 + c1, 4 * r2 + c2, 4 * r1 + c2, 4 * r2 + c1)):
+                idx[k].append(v)
+    return np.array(sum(idx, []) + [0, 1, 2])
+
+
+_COF = _cofactor_rows()
+_EYE = np.eye(4)
+
+
+def _linear_inverse(m):
+    """(..., 4, 4) matrices whose 3x3 block is the inverse of ``m``'s and whose translation
+    is zero (a basis needs only its parent's inverse rotation and scale: the translation
+    of a child's basis is fixed), by the adjugate on rows of 9 contiguous values: exact, and
+    several times faster than np.linalg.inv on small batches."""
+    f = m.reshape(-1, 16)
+    g = f.T.take(_COF, axis=0)                                  # (39, n)
+    adj = g[:9] * g[9:18] - g[18:27] * g[27:36]
+    det = np.add.reduce(g[36:] * adj[::3], axis=0)
+    inv = np.zeros((len(f), 4, 4))
+    np.divide(adj.reshape(3, 3, -1), det, out=inv[:, :3, :3].transpose(1, 2, 0))
+    inv[:, 3, 3] = 1.0
+    return inv.reshape(m.shape)
+
+
+def _get_matrices(collection, attr):
+    flat = np.empty(len(collection) * 16, dtype=np.float32)
+    collection.foreach_get(attr, flat)
+    return flat.reshape(-1, 4, 4).transpose(0, 2, 1).astype(np.float64)
+
+
+class PoseWriter:
+    """Writes feature-joint poses to an armature object in one call.
+
+    Args:
+        armature_object: the character's armature object.
+        feature_joint_names: the feature bones, in the layout's order.
+    """
+
+    def __init__(self, armature_object, feature_joint_names):
+        self.object = armature_object
+        pbones = armature_object.pose.bones
+        names = [pb.name for pb in pbones]
+        index = {n: i for i, n in enumerate(names)}
+        missing = [n for n in feature_joint_names if n not in index]
+        if missing:
+            raise SwordBlockError(
+                f"Armature '{armature_object.name}' has no bone {', '.join(missing)}")
+        parents = [index[pb.parent.name] if pb.parent else -1 for pb in pbones]
+        if any(p >= b for b, p in enumerate(parents)):
+            raise SwordBlockError(f"Armature '{armature_object.name}': bones are not ordered "
+                                  "parents first")
+        self.names = tuple(names)
+        self.parents = np.array(parents)
+        self.feature = np.array([index[n] for n in feature_joint_names])
+        self.rest = _get_matrices(armature_object.data.bones, "matrix_local")
+        self._check_inheritance(pbones)
+        self.refresh()
+
+    def _check_inheritance(self, pbones):
+        needed = set()
+        for b in self.feature:
+            while b >= 0 and b not in needed:
+                needed.add(b)
+                b = self.parents[b]
+        for b in sorted(needed):
+            bone = pbones[b].bone
+            if not bone.use_inherit_rotation or bone.inherit_scale != 'FULL' \
+                    or not bone.use_local_location:
+                raise SwordBlockError(
+                    f"Bone '{bone.name}' does not use the default inheritance (inherit rotation, "
+                    "full scale, local location); SwordBlock cannot pose it")
+
+    def refresh(self):
+        """Re-read the bases of the bones outside the feature set (call after the user
+        changed them)."""
+        basis = _get_matrices(self.object.pose.bones, "matrix_basis")
+        self.basis = basis
+        self._buffer = np.ascontiguousarray(basis.transpose(0, 2, 1), dtype=np.float32)
+        offsets = skeleton.rest_offsets(self.rest, self.parents)
+        is_feature = np.zeros(len(self.names), dtype=bool)
+        is_feature[self.feature] = True
+        slot = {int(b): j for j, b in enumerate(self.feature)}
+        chain = np.empty((len(self.feature), 4, 4))
+        fparent = np.empty(len(self.feature), dtype=int)
+        for j, b in enumerate(self.feature):
+            m = offsets[b]
+            a = self.parents[b]
+            while a >= 0 and not is_feature[a]:
+                m = offsets[a] @ basis[a] @ m
+                a = self.parents[a]
+            chain[j] = m
+            fparent[j] = slot[a] if a >= 0 else -1
+        self.feature_parents = fparent
+        self._inv_chain = np.linalg.inv(chain)
+        self._translation = basis[self.feature, :3, 3].copy()
+        self._is_root = fparent < 0
+        self._parent_index = np.maximum(fparent, 0)
+        self._root_slots = np.flatnonzero(self._is_root)
+        self._child_slots = np.flatnonzero(~self._is_root)
+        self._child_translation = self._translation[self._child_slots]
+        self._frame = self._frame_chains = None
+
+    def bases(self, matrices, frame=None):
+        """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``, or
+        for ``matrices`` in the frame ``frame`` (4, 4): armature space = frame @ matrices.
+        A child's basis does not depend on the frame (it cancels), so only the feature roots'
+        chains take it (those of the last frame are kept, the frame known by identity: do
+        not change its values in place)."""
+        m = np.asarray(matrices, dtype=np.float64)
+        parent_inv = _linear_inverse(m.take(self._parent_index, axis=-3))
+        parent_inv[..., self._root_slots, :, :] = _EYE
+        out = self._chains_in(frame) @ parent_inv @ m
+        heads = out[..., :3, 3]                 # a view: (..., J, 3)
+        heads[..., self._child_slots, :] = self._child_translation
+        return out
+
+    def _chains_in(self, frame):
+        if frame is None:
+            return self._inv_chain
+        if frame is not self._frame:
+            chains = self._inv_chain.copy()
+            chains[self._root_slots] = chains[self._root_slots] @ frame
+            self._frame, self._frame_chains = frame, chains
+        return self._frame_chains
+
+    def write(self, matrices, frame=None):
+        """Pose the armature so that the feature bones' armature-space matrices are
+        ``matrices`` (J, 4, 4) (or these in ``frame``, as ``bases``); all bones in one
+        ``foreach_set``."""
+        self._buffer[self.feature] = np.swapaxes(self.bases(matrices, frame), -1, -2)
+        self.object.pose.bones.foreach_set("matrix_basis", self._buffer.ravel())
+        self.object.update_tag()    # foreach_set does not tag the depsgraph itself
+
+    def write_world(self, world):
+        """Like ``write`` from world matrices (J, 4, 4)."""
+        inv = np.linalg.inv(np.array(self.object.matrix_world, dtype=np.float64))
+        self.write(inv @ np.asarray(world, dtype=np.float64))
+
+    def read(self):
+        """The feature bones' current armature-space matrices (J, 4, 4) (evaluated pose)."""
+        return _get_matrices(self.object.pose.bones, "matrix")[self.feature]

@@ -1,0 +1,1 @@
+"""Getting a character ready: importing mocap, the scene's settings and the roles."""

@@ -1,0 +1,1 @@
+"""How well a model blocks: the body volume, the figures and the evaluation."""

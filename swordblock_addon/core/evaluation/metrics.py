@@ -1,0 +1,303 @@
+"""Evaluation figures on plain arrays: how close a model's motion is to the mocap, and how
+often the character blocks. No bpy.
+
+Units: positions in metres in, errors out in cm (joints, sword tip) or mm (sword in hand);
+angles out in degrees; accelerations in m/s^2. Every figure is a plain float (or a list of
+floats, None where a bin is empty), so the dicts are JSON-serialisable.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .body import CONTACT, Body, strike_outcomes, strike_windows
+from ..motion.features import decode_output, root_frames, strike_direction, take_features, to_root_dirs
+from ..motion.skeleton import orthonormal_frame
+
+DIRECTION_BINS = 8  # strike direction bins of 45 degrees, bin k centred at k * 45 degrees
+
+
+def _mean(values):
+    values = np.asarray(values, dtype=np.float64)
+    return float(values.mean()) if values.size else None
+
+
+def distances(pred, true):
+    """(...,) Euclidean distances between points (..., 3)."""
+    return np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(true, np.float64), axis=-1)
+
+
+def rotation_angles(pred_rot, true_rot):
+    """(...,) angle in radians of the rotation taking ``true_rot`` to ``pred_rot`` (..., 3, 3).
+
+    atan2 of the sine (from the skew part) and cosine (from the trace) of R = P^T T, which
+    stays accurate near zero and near pi where arccos of the trace alone does not.
+    """
+    p = np.asarray(pred_rot, np.float64)[..., :3, :3]
+    t = np.asarray(true_rot, np.float64)[..., :3, :3]
+    r = np.swapaxes(p, -1, -2) @ t
+    cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
+    skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
+                     r[..., 1, 0] - r[..., 0, 1]], -1)
+    sin = np.linalg.norm(skew, axis=-1) / 2.0
+    return np.arctan2(sin, cos)
+
+
+def axes_angles(pred_x, pred_y, true_x, true_y):
+    """(...,) angle in radians between two orientations given as X and Y bone axes (..., 3)."""
+    return rotation_angles(orthonormal_frame(pred_x, pred_y), orthonormal_frame(true_x, true_y))
+
+
+def accelerations(positions, fps):
+    """(T-2, ..., 3) second differences of ``positions`` (T, ..., 3) in m/s^2."""
+    p = np.asarray(positions, np.float64)
+    return (p[2:] - 2.0 * p[1:-1] + p[:-2]) * float(fps) ** 2
+
+
+def jitter(positions, fps):
+    """Mean joint acceleration magnitude (m/s^2) of a (T, J, 3) motion; None under 3 frames."""
+    if len(positions) < 3:
+        return None
+    return _mean(np.linalg.norm(accelerations(positions, fps), axis=-1))
+
+
+def direction_bins(theta, bins=DIRECTION_BINS):
+    """(N,) int bin of each strike direction theta (radians); bin k is centred on k*2pi/bins."""
+    width = 2.0 * math.pi / bins
+    return (np.floor(np.mod(np.asarray(theta, np.float64) + width / 2, 2 * math.pi) / width)
+            .astype(int) % bins)
+
+
+def block_rates(theta, blocked, stab=None, bins=DIRECTION_BINS):
+    """Block rate overall, of the stabs, and of the cuts per direction bin.
+
+    ``stab``: (N,) bool, strikes that are stabs (not binned by direction; default none).
+    Returns {"block_rate", "strikes", "block_rate_stab", "stabs", "block_rate_by_direction"
+    (list, None for empty bins), "strikes_by_direction", "direction_bin_degrees" (centres)}.
+    """
+    blocked = np.asarray(blocked, dtype=bool)
+    stab = np.zeros(blocked.shape, bool) if stab is None else np.asarray(stab, dtype=bool)
+    cut = ~stab
+    which = direction_bins(np.asarray(theta)[cut], bins) if blocked.size else np.zeros(0, int)
+    counts = np.bincount(which, minlength=bins)
+    hits = np.bincount(which, weights=blocked[cut].astype(np.float64), minlength=bins)
+    return {
+        "block_rate": _mean(blocked),
+        "strikes": int(blocked.size),
+        "block_rate_stab": _mean(blocked[stab]),
+        "stabs": int(stab.sum()),
+        "block_rate_by_direction": [float(h / c) if c else None for h, c in zip(hits, counts)],
+        "strikes_by_direction": [int(c) for c in counts],
+        "direction_bin_degrees": [360.0 * k / bins for k in range(bins)],
+    }
+
+
+def detect_strikes(take, *, near=0.9, stab_offset=0.3):
+    """Strikes of a take that carries no strike events, from its attacker tip's motion:
+    core/body's ``strike_windows``, each with its direction.
+
+    Returns a list of dicts {"start", "stop" (rows, stop exclusive), "theta" (strike
+    direction, radians, where the tip first comes nearer than ``near`` metres to the centre
+    joint, or nearest), "stab" (the tip then less than ``stab_offset`` off the forward axis:
+    coming straight at the centre)}.
+    """
+    root = root_frames(take)
+    centre = take.joints[:, take.roles["centre"], :3, 3]
+    local = to_root_dirs(root, (np.asarray(take.attacker[:, 1], np.float64) - centre)[:, None])[:, 0]
+    d = np.linalg.norm(local, axis=-1)
+    out = []
+    for start, stop in strike_windows(take):
+        close = np.flatnonzero(d[start:stop] < near)
+        k = start + (close[0] if close.size else int(np.argmin(d[start:stop])))
+        out.append({"start": int(start), "stop": int(stop),
+                    "theta": float(strike_direction(local[k])),
+                    "stab": bool(np.hypot(local[k, 0], local[k, 2]) < stab_offset)})
+    return out
+
+
+def sequence_strikes(sequence, fps, *, row=0):
+    """``detect_strikes``-style dicts of a keyed strike sequence [(start s, StrikeSpec)] whose
+    time 0 is ``row``: each strike's rows from its wind-up to the end of its recovery, its
+    direction and kind from its spec."""
+    return [{"start": row + int(math.floor(t * fps)),
+             "stop": row + int(math.ceil((t + spec.total) * fps)) + 1,
+             "theta": float(spec.theta), "stab": spec.kind == "stab"} for t, spec in sequence]
+
+
+SUBSTEPS = 10  # strike outcomes are judged at this many samples a frame (fast blades)
+
+
+def upsample(take, substeps=SUBSTEPS):
+    """``take`` with ``substeps`` rows per row, linearly interpolated (joint matrices, both
+    sword segments), so that contact and hit tests see blades that cross between frames."""
+    T = take.num_frames
+    u = np.arange((T - 1) * substeps + 1) / substeps
+    i = np.minimum(u.astype(int), T - 2) if T > 1 else np.zeros(len(u), int)
+    f = (u - i)
+
+    def lerp(a):
+        a = np.asarray(a, np.float64)
+        w = f.reshape((-1,) + (1,) * (a.ndim - 1))
+        return a[i] * (1.0 - w) + a[np.minimum(i + 1, T - 1)] * w
+
+    return dataclasses.replace(
+        take, joints=lerp(take.joints), armature=lerp(take.armature), sword=lerp(take.sword),
+        sword_normal=lerp(take.sword_normal), attacker=lerp(take.attacker),
+        frames=lerp(take.frames), fps=take.fps * substeps)
+
+
+def strike_results(take, windows, *, contact=CONTACT, substeps=SUBSTEPS):
+    """core/body's ``strike_outcomes`` judged ``substeps`` times a frame: [(blocked,
+    contact_row, hit_row)] per window (start, stop) of rows; the rows (floats) are where the
+    blades first touch and the tip first enters the body (None when never)."""
+    body = Body.for_take(take)
+    out = []
+    for start, stop in windows:
+        start, stop = max(int(start), 0), min(int(stop), take.num_frames)
+        fine = upsample(take.slice(start, stop), substeps)
+        (blocked, c, h), = strike_outcomes(fine, [(0, fine.num_frames)], contact=contact,
+                                           body=body)
+        out.append((blocked, None if c is None else start + c / substeps,
+                    None if h is None else start + h / substeps))
+    return out
+
+
+def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
+    """Blocked (S,) bool of each strike of a recorded take when the character moves as
+    ``joints`` (T, J, 4, 4) / ``sword`` (T, 2, 3) instead (a rollout; same rows): the
+    blades met before the attacker tip entered the body volume (``strike_results``).
+    ``strikes``: ``detect_strikes`` dicts (default: detected on the take)."""
+    strikes = detect_strikes(take) if strikes is None else strikes
+    moved = dataclasses.replace(take, joints=np.asarray(joints), sword=np.asarray(sword))
+    outcomes = strike_results(moved, [(s["start"], s["stop"]) for s in strikes],
+                              contact=contact)
+    return np.array([o[0] for o in outcomes], dtype=bool)
+
+
+def polar_plot(rates, path, *, title="Block rate by strike direction", labels=None):
+    """Write a polar bar plot (PNG, atomically) of block rates per direction bin.
+
+    ``rates``: {label: list of per-bin rates (None = no strikes)}, one bar set per label, or a
+    single list. Direction 0 is the character's right, 90 degrees overhead.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..files import save_figure
+
+    if not isinstance(rates, dict):
+        rates = {labels or "block rate": rates}
+    fig = plt.figure(figsize=(5, 5), dpi=100)
+    try:
+        ax = fig.add_subplot(projection="polar")
+        n_sets = len(rates)
+        for i, (label, values) in enumerate(rates.items()):
+            bins = len(values)
+            width = 2 * math.pi / bins
+            centres = np.arange(bins) * width + (i - (n_sets - 1) / 2) * width / max(n_sets, 1)
+            heights = [0.0 if v is None else v for v in values]
+            ax.bar(centres, heights, width=width / max(n_sets, 1) * 0.9, alpha=0.7, label=label)
+        ax.set_ylim(0, 1.08)
+        ax.set_yticks([0.25, 0.5, 0.75, 1.0])
+        ax.set_xticks(np.radians([0, 45, 90, 135, 180, 225, 270, 315]))
+        ax.set_xticklabels(["right", "", "overhead", "", "left", "", "low", ""])
+        ax.set_title(title)
+        if n_sets > 1:
+            ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.12), fontsize="small")
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
+
+
+def summary(values, scale=1.0):
+    """{"mean", "p95", "max"} of an array of errors times ``scale`` (None when empty)."""
+    v = np.asarray(values, dtype=np.float64).ravel() * scale
+    if not v.size:
+        return {"mean": None, "p95": None, "max": None}
+    return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def predict(predictor, X, direction, batch=4096):
+    """``predictor.predict`` over (N, Din) in batches; (N, Dout) float64."""
+    out = [np.asarray(predictor.predict(X[i:i + batch], direction[i:i + batch]), np.float64)
+           for i in range(0, len(X), batch)]
+    return np.concatenate(out) if out else np.zeros((0, predictor.layout.out_dim))
+
+
+def output_errors(layout, pred, true):
+    """Per-example errors between output vectors (N, Dout): joint_pos_m (N, J), joint_angle_rad
+    (N, J), sword_tip_m (N,)."""
+    p, t = decode_output(layout, pred), decode_output(layout, true)
+    return {"joint_pos_m": distances(p["pos"], t["pos"]),
+            "joint_angle_rad": axes_angles(p["x_axis"], p["y_axis"], t["x_axis"], t["y_axis"]),
+            "sword_tip_m": distances(p["sword_tip"], t["sword_tip"])}
+
+
+def one_step_errors(predictor, take):
+    """Errors of predicting row t+1 from the true row t over every example of ``take``
+    (see ``output_errors``), and ``raw_sword_in_hand_m`` (N,): how far the network's own
+    sword hilt (predicted tip minus the blade along the predicted direction) is from its
+    predicted hand's grip point, before the controller puts the hilt back in the hand."""
+    X, Y, direction, rows = take_features(take)
+    pred = predict(predictor, X, direction)
+    out = output_errors(predictor.layout, pred, Y)
+    hand = take.roles["hand"]
+    offset = grip_offset(take.joints[rows[0]], take.sword[rows[0]], hand, rigid=True)
+    length = float(np.linalg.norm(take.sword[rows[0], 1] - take.sword[rows[0], 0]))
+    d = decode_output(predictor.layout, pred)
+    hilt = d["sword_tip"] - length * d["sword_dir"] / np.maximum(
+        np.linalg.norm(d["sword_dir"], axis=-1, keepdims=True), 1e-12)
+    grip = d["pos"][:, hand] + orthonormal_frame(d["x_axis"][:, hand], d["y_axis"][:, hand]) @ offset
+    out["raw_sword_in_hand_m"] = distances(hilt, grip)
+    return out
+
+
+def pose_errors(joints, sword, true_joints, true_sword):
+    """Per-frame errors of world poses against the recorded ones: joint_pos_m (T, J) between
+    joint heads, joint_angle_rad (T, J) between bone orientations (scale removed),
+    sword_tip_m (T,)."""
+    joints = np.asarray(joints, np.float64)
+    true_joints = np.asarray(true_joints, np.float64)
+    return {"joint_pos_m": distances(joints[..., :3, 3], true_joints[..., :3, 3]),
+            "joint_angle_rad": axes_angles(joints[..., :3, 0], joints[..., :3, 1],
+                                           true_joints[..., :3, 0], true_joints[..., :3, 1]),
+            "sword_tip_m": distances(np.asarray(sword)[..., 1, :], np.asarray(true_sword)[..., 1, :])}
+
+
+def error_figures(errors, prefix):
+    """Flat figures {prefix_joint_pos_cm, prefix_joint_angle_deg, prefix_sword_tip_cm} (means)
+    and their p95 from a list of error dicts (``output_errors`` / ``pose_errors``)."""
+    def cat(key):
+        parts = [np.ravel(e[key]) for e in errors]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    out = {}
+    for key, name, scale in (("joint_pos_m", "joint_pos_cm", 100.0),
+                             ("joint_angle_rad", "joint_angle_deg", 180.0 / math.pi),
+                             ("sword_tip_m", "sword_tip_cm", 100.0)):
+        s = summary(cat(key), scale)
+        out[f"{prefix}_{name}"] = s["mean"]
+        out[f"{prefix}_{name}_p95"] = s["p95"]
+    return out
+
+
+def grip_offset(joints, sword, hand, *, rigid=False):
+    """The sword hilt in the hand joint's local frame (3,), from one frame's world matrices
+    (J, 4, 4) and sword segment (2, 3). ``rigid``: in the hand's orthonormal frame (from its
+    X and Y axes, scale removed), as a prediction's decoded axes give it; else in the full
+    matrix's (what ``sword_in_hand`` applies)."""
+    m = np.asarray(joints, np.float64)[hand]
+    hilt = np.asarray(sword, np.float64)[0]
+    if rigid:
+        return orthonormal_frame(m[:3, 0], m[:3, 1]).T @ (hilt - m[:3, 3])
+    return (np.linalg.inv(m) @ np.append(hilt, 1.0))[:3]
+
+
+def sword_in_hand(joints, sword, hand, offset):
+    """(T,) distance in metres of each frame's sword hilt from the hand's grip point (the hand
+    joint's world matrix applied to the local ``offset``)."""
+    m = np.asarray(joints, np.float64)[:, hand]
+    grip = m[:, :3, :3] @ np.asarray(offset, np.float64) + m[:, :3, 3]
+    return distances(np.asarray(sword)[:, 0], grip)

@@ -1,0 +1,1 @@
+"""Generated data: the sparring session, attacker strikes and attacks synthesised for mocap."""

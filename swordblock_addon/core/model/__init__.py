@@ -1,0 +1,1 @@
+"""The network, its trainer and the model file."""

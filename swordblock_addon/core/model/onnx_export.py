@@ -1,0 +1,142 @@
+"""Export a trained network as one self-contained ONNX graph (opset 17).
+
+Inputs ``features`` [N, in_dim] float32 (raw) and ``direction`` [N] float32 (radians, any
+real value); output ``prediction`` [N, out_dim] float32 (raw). Everything is in the graph:
+z-scoring, the direction spline, the three layers and de-normalisation, so a game engine
+needs nothing else. ``metadata_props`` carry the layout JSON and the model's description.
+
+The spline in the graph: wrapped = d - 2 pi floor(d / 2 pi), p = wrapped K / (2 pi),
+k = floor(p), t = p - k; the Catmull-Rom coefficients are [1, t, t^2, t^3] @ M; a OneHot
+spreads them over the K sets, giving a sparse (N, K) coefficient matrix C (a segment index
+of K, from float rounding just below 2 pi, wraps to 0 where t is 0: the same weights).
+
+Each layer then multiplies the coefficient-scaled input copies side by side, (N, K din),
+with all K sets stacked, (K din, dout): one MatMul, exact (the zero coefficients add exact
+zeros), whatever N is. Variants measured at batch 1 on one thread (onnxruntime 1.32, 8 MB
+L3 cache): K set outputs in one wide MatMul then a weighted ReduceSum, 1.34 ms; this stacked
+form, 1.32 ms; a Gather of each sample's four sets, 1.33 ms (and N times the memory for a
+batch). All are bound by reading the weights: four sets of a 315-512-512-297 network are
+9.2 MB, more than the cache, so an exact blend cannot come near a plain network's 0.07 ms;
+the stacked form is kept because it is the simplest and scales with N. One more exact variant
+reads only the four sets used at batch 1: an ``If`` per set and layer that skips the set's
+MatMul when its coefficients are all zero, 1.05 ms against 1.45 ms for the stacked form in
+the same run; it is not used because game-engine runtimes (Unity Sentis) lack ``If``.
+"""
+
+import json
+import math
+
+import numpy as np
+
+from ..files import write_bytes
+from .network import LAYERS
+
+FORMAT = "swordblock-model"
+FORMAT_VERSION = 1
+OPSET = 17
+INPUT, DIRECTION, OUTPUT = "features", "direction", "prediction"
+
+# Rows: powers 1, t, t^2, t^3; columns: sets k-1, k, k+1, k+2 (see network.catmull_rom).
+SPLINE = np.array([[0.0, 1.0, 0.0, 0.0],
+                   [-0.5, 0.0, 0.5, 0.0],
+                   [1.0, -2.5, 2.0, -0.5],
+                   [-0.5, 1.5, -1.5, 0.5]], np.float32)
+
+
+class _Graph:
+    """A small builder: nodes and initializers with generated names."""
+
+    def __init__(self):
+        from onnx import numpy_helper
+        self._numpy_helper = numpy_helper
+        self.nodes, self.inits = [], []
+
+    def const(self, name, value):
+        self.inits.append(self._numpy_helper.from_array(np.asarray(value), name))
+        return name
+
+    def axes(self, *axes):
+        return self.const(f"axes_{len(self.inits)}", np.array(axes, np.int64))
+
+    def op(self, op_type, *inputs, out=None, **attrs):
+        from onnx import helper
+        out = out or f"{op_type.lower()}_{len(self.nodes)}"
+        self.nodes.append(helper.make_node(op_type, list(inputs), [out], **attrs))
+        return out
+
+
+def build_model(net, layout_json, meta=None):
+    """The onnx.ModelProto of ``net`` (a network.Network) with its metadata."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    g = _Graph()
+    x = g.op("Div", g.op("Sub", INPUT, g.const("x_mean", net.x_mean)), g.const("x_std", net.x_std))
+    d = g.op("Unsqueeze", DIRECTION, g.axes(1))                                  # (N, 1)
+    if net.arch == "mlp":
+        x = g.op("Concat", x, g.op("Cos", d), g.op("Sin", d), axis=1)
+    else:
+        K = net.K
+        two_pi = g.const("two_pi", np.float32(2.0 * math.pi))
+        wrapped = g.op("Sub", d, g.op("Mul", two_pi, g.op("Floor", g.op("Div", d, two_pi))))
+        p = g.op("Mul", wrapped, g.const("sets_per_radian", np.float32(K / (2.0 * math.pi))))
+        k = g.op("Floor", p)
+        t = g.op("Sub", p, k)
+        t2 = g.op("Mul", t, t)
+        t3 = g.op("Mul", t2, t)
+        ones = g.op("Add", g.op("Mul", t, g.const("zero", np.float32(0))), g.const("one", np.float32(1)))
+        powers = g.op("Concat", ones, t, t2, t3, axis=1)                         # (N, 4)
+        coef = g.op("MatMul", powers, g.const("spline", SPLINE))                 # (N, 4)
+        taps = g.const("taps", np.array([K - 1, K, K + 1, K + 2], np.int64))     # k-1 .. k+2, >= 0
+        idx = g.op("Mod", g.op("Add", g.op("Cast", k, to=TensorProto.INT64), taps),
+                   g.const("sets", np.array(K, np.int64)))                       # (N, 4)
+        onehot = g.op("OneHot", idx, g.const("depth", np.array(K, np.int64)),
+                      g.const("onehot_values", np.array([0.0, 1.0], np.float32)), axis=-1)
+        C = g.op("ReduceSum", g.op("Mul", onehot, g.op("Unsqueeze", coef, g.axes(2))),
+                 g.axes(1), keepdims=0)                                          # (N, K)
+        C3 = g.op("Unsqueeze", C, g.axes(2))                                     # (N, K, 1)
+    h = x
+    for l in range(LAYERS):
+        W, b = net.sets(l)
+        din, dout = W.shape[1:]
+        if net.arch == "mlp":
+            z = g.op("Add", g.op("MatMul", h, g.const(f"W{l}", W[0].astype(np.float32))),
+                     g.const(f"b{l}", b[0].astype(np.float32)))
+        else:
+            xs = g.op("Mul", C3, g.op("Unsqueeze", h, g.axes(1)))                # (N, K, din)
+            xs = g.op("Reshape", xs, g.const(f"shape{l}", np.array([-1, K * din], np.int64)))
+            stacked = np.ascontiguousarray(W.reshape(K * din, dout), np.float32)
+            z = g.op("Add", g.op("MatMul", xs, g.const(f"W{l}", stacked)),
+                     g.op("MatMul", C, g.const(f"b{l}", b.astype(np.float32))))
+        h = g.op("Elu", z, alpha=1.0) if l < LAYERS - 1 else z
+    g.op("Add", g.op("Mul", h, g.const("y_std", net.y_std)), g.const("y_mean", net.y_mean),
+         out=OUTPUT)
+
+    graph = helper.make_graph(
+        g.nodes, "swordblock",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["N", net.in_dim]),
+         helper.make_tensor_value_info(DIRECTION, TensorProto.FLOAT, ["N"])],
+        [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["N", net.out_dim])],
+        g.inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
+                              producer_name="swordblock", ir_version=8)
+    props = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "layout": layout_json,
+             "arch": net.arch, "sets": str(net.K), "hidden": str(net.hidden),
+             "in_dim": str(net.in_dim), "out_dim": str(net.out_dim),
+             "fps": str(json.loads(layout_json).get("fps", "")),
+             "training": json.dumps(meta or {}, sort_keys=True)}
+    helper.set_model_props(model, props)
+    onnx.checker.check_model(model)
+    return model
+
+
+def export_onnx(net, layout, path, meta=None):
+    """Write ``net`` as a self-contained model file at ``path`` (atomically).
+
+    ``layout``: a features.Layout (or its JSON); ``meta``: a JSON-able dict of training
+    figures stored under the ``training`` metadata key.
+    """
+    layout_json = layout if isinstance(layout, str) else layout.to_json()
+    model = build_model(net, layout_json, meta)
+    write_bytes(path, model.SerializeToString())
+    return path

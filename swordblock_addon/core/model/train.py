@@ -1,0 +1,573 @@
+"""The trainer: mini-batch Adam on a dataset, early stopping, checkpoints, ONNX export.
+
+Defaults for about 26,000 frames (15 minutes at 30 fps): batch 256 (about 90 steps an epoch,
+large enough for efficient GEMMs, small enough to keep Adam's noise useful), learning rate
+2e-3 halved when the validation loss has not improved for 3 epochs, dropout 0.05 on each
+layer's input, no weight decay (dropout and early stopping regularise; the sets start equal,
+see network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the
+MSE in normalised (z-scored) space. Chosen on a 5-minute generated session, 12 epochs, best
+validation loss: dropout 0.2 / lr 1e-3: 0.093; dropout 0.05 / lr 1e-3: 0.057; dropout 0.05 /
+lr 2e-3: 0.049 (batch 512 was faster per epoch but no better per second).
+
+Self-rollouts (against exposure bias): trained on recorded frames only, the network never
+sees its own slightly wrong poses, and its autoregressive rollouts left the data within a
+second or two. From epoch ``rollout_from`` on, each epoch first drives the runtime
+controller (core/controller, the code the add-on runs) with the current weights from
+``rollouts`` random training rows for ``rollout_steps`` frames against the recorded attacker
+sword, and adds every input it built, paired with the recorded next frame as the target, to
+that epoch's examples (DAgger-style, the recording as the expert): the network learns to
+pull its own drift back to the data. The targets are expressed in the controller's root
+frame, which stays where the drive started (``targets_in_root``), not in each row's root(t):
+the recorded hips turn the root(t) by up to 6 degrees, and a perfect predictor replayed
+through the controller with root(t) targets misses 16% of the recorded strikes. Targets come
+from training rows only; validation stays one-step on recorded frames. An epoch's rollouts
+cost about 6,000 controller steps, all rollouts stepping together with one batched
+prediction a frame (``controller.step_together``). Bundled configuration (15-minute
+session, seed 0, H 256, K 8, 30 epochs), without -> with self-rollouts: rollout joint
+error 28.8 -> 1.0 cm, sword tip 92 -> 8 cm, jitter 49 -> 5.2 times the mocap's, held-out
+block rate 10% -> 91%, demo test strikes 5% -> 90% (every cut blocked). Chosen by those
+closed-loop figures, not the one-step loss (which rises a little); rejected on them: Gaussian
+noise on the pose inputs (std 0.3: rollouts still diverged), dropout 0.2, the targets in
+each row's own root(t) (held-out block rate 67%), half the rollouts started near strikes
+(81%).
+
+Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
+take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
+their t-6 history and t+1 target, so a random frame split would leak.
+
+Every epoch writes a checkpoint beside the model (``MODEL.onnx.ckpt.npz``, atomic) that
+``resume`` continues from, exactly (weights, Adam state and random generator state); every
+improvement exports the best model (atomic), so a cancel or crash leaves the last good model.
+A finished run removes its checkpoint and writes the report (report.py).
+
+Progress: one JSON object per line on stdout (``emit``): ``epoch, epochs, train_loss,
+val_loss, best_val_loss, samples_per_s, eta_s``; at the end ``{"done": true, ...}``.
+"""
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+from .. import console
+from ..errors import SwordBlockError
+from ..files import atomic_path
+from .network import Network
+from .onnx_export import export_onnx
+
+CHECKPOINT_SUFFIX = ".ckpt.npz"
+CHECKPOINT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Training settings; None for ``hidden`` / ``sets`` takes the architecture's default.
+
+    ``rollouts``, ``rollout_steps``, ``rollout_from``: self-rollouts per epoch (0: none; a
+    dataset without ``takes`` gets none), their length in frames, and the first epoch (1 is
+    the first) that adds them (see the module docstring).
+    """
+
+    arch: str = "direction"
+    hidden: int = None
+    sets: int = None
+    epochs: int = 30
+    batch: int = 256
+    lr: float = 2e-3
+    dropout: float = 0.05
+    patience: int = 6
+    lr_patience: int = 3
+    val_every: int = 7       # every seventh time block is validation
+    block: int = 240         # rows per time block
+    gap: int = 8             # rows left out of training on each side of a validation block
+    seed: int = 0
+    rollouts: int = 200
+    rollout_steps: int = 30
+    rollout_from: int = 2
+
+
+def checkpoint_path(model_path):
+    """Where the checkpoint of a training run that writes ``model_path`` lives."""
+    return os.fspath(model_path) + CHECKPOINT_SUFFIX
+
+
+def time_block_split(take, row, block=240, every=7, gap=8):
+    """(train indices, validation indices) of examples, by contiguous time blocks per take.
+
+    Block b of the whole dataset (counted over takes in order) is validation when
+    b % every == every // 2; training leaves out rows within ``gap`` of a validation row.
+    Short datasets get shorter blocks (at least two validation blocks in all).
+    """
+    take = np.asarray(take)
+    row = np.asarray(row)
+    block = max(1, min(int(block), len(row) // (2 * every)))
+    val = np.zeros(len(row), bool)
+    near = np.zeros(len(row), bool)
+    base = 0
+    takes = np.unique(take)
+    blocks_of = {}
+    for t in takes:
+        sel = np.flatnonzero(take == t)
+        r = row[sel] - row[sel].min()
+        blocks_of[t] = (sel, r, r // block)
+    total = sum(int(b.max()) + 1 for _, _, b in blocks_of.values())
+    every = max(2, min(every, total))
+    for t in takes:
+        sel, r, b = blocks_of[t]
+        is_val = (b + base) % every == every // 2
+        base += int(b.max()) + 1
+        val[sel] = is_val
+        vr = r[is_val]
+        if len(vr):
+            # Distance from each row to the nearest validation row of the same take.
+            vs = np.sort(vr)
+            pos = np.clip(np.searchsorted(vs, r), 1, len(vs)) - 1
+            dist = np.minimum(np.abs(r - vs[pos]), np.abs(r - vs[np.minimum(pos + 1, len(vs) - 1)]))
+            near[sel] = dist <= gap
+    if not val.any():
+        raise SwordBlockError("the dataset is too small to hold out a validation block")
+    train = np.flatnonzero(~val & ~near)
+    if len(train) == 0:
+        raise SwordBlockError("the dataset is too small to train on after holding out validation")
+    return train, np.flatnonzero(val)
+
+
+class _Adam:
+    """Adam over a network's canonical parameter views, in place, float32.
+
+    The update runs in chunks that stay in the CPU cache, so each parameter, gradient and
+    moment is read and written once per step (about twice as fast as whole-array ops)."""
+
+    CHUNK = 1 << 17
+
+    def __init__(self, pairs, lr, b1=0.9, b2=0.999, eps=1e-8):
+        self.flat = [(p.reshape(-1), g.reshape(-1)) for p, g in pairs]
+        self.lr, self.b1, self.b2, self.eps = lr, b1, b2, eps
+        self.m = [np.zeros_like(p) for p, _ in self.flat]
+        self.v = [np.zeros_like(p) for p, _ in self.flat]
+        self.tmp = np.empty(self.CHUNK, self.flat[0][0].dtype)
+        self.t = 0
+
+    def step(self):
+        self.t += 1
+        b1, b2 = self.b1, self.b2
+        scale = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
+        for (p, g), m, v in zip(self.flat, self.m, self.v):
+            for s in range(0, p.shape[0], self.CHUNK):
+                e = min(s + self.CHUNK, p.shape[0])
+                pc, gc, mc, vc, tmp = p[s:e], g[s:e], m[s:e], v[s:e], self.tmp[:e - s]
+                np.subtract(gc, mc, out=tmp)          # m += (1 - b1) (g - m)
+                tmp *= 1 - b1
+                mc += tmp
+                np.multiply(gc, gc, out=tmp)          # v += (1 - b2) (g^2 - v)
+                tmp -= vc
+                tmp *= 1 - b2
+                vc += tmp
+                np.sqrt(vc, out=tmp)
+                tmp += self.eps
+                np.divide(mc, tmp, out=tmp)
+                tmp *= scale
+                pc -= tmp
+
+
+class Trainer:
+    """One training run of a dataset into a model file, an epoch per ``step()``.
+
+    ``dataset``: anything with ``X, Y, direction, take, row, x_mean, x_std, y_mean, y_std,
+    layout`` (a dataset.Dataset). ``emit(dict)`` receives the progress records.
+    """
+
+    def __init__(self, dataset, out, config=TrainConfig(), *, resume=False, emit=None,
+                 source=None):
+        self.out = os.fspath(out)
+        if not self.out.lower().endswith(".onnx"):
+            raise SwordBlockError(f"model file {self.out} must end in .onnx")
+        self.config = config
+        self.layout = dataset.layout
+        self.emit = emit or (lambda record: None)
+        self.source = source
+        self._cancel = threading.Event()
+        cfg = config
+        X = np.asarray(dataset.X, np.float32)
+        Y = np.asarray(dataset.Y, np.float32)
+        if len(X) < 2:
+            raise SwordBlockError("the dataset has too few examples to train on")
+        self.net = Network(cfg.arch, X.shape[1], Y.shape[1], hidden=cfg.hidden, sets=cfg.sets,
+                           x_mean=dataset.x_mean, x_std=dataset.x_std, y_mean=dataset.y_mean,
+                           y_std=dataset.y_std, seed=cfg.seed)
+        direction = np.asarray(dataset.direction, np.float32)
+        self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
+        self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
+        self.seg, self.coef = self.net.blend_of(direction)
+        self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
+                                                        cfg.val_every, cfg.gap)
+        self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
+                                     float(Y[:, 0].sum())], np.float64)
+        self.takes = getattr(dataset, "takes", None)
+        self.ex_take = np.asarray(dataset.take)
+        self.ex_row = np.asarray(dataset.row)
+        self.rollout_starts = self._rollout_starts(cfg.rollout_steps)
+        mean = self.Yn[self.train_idx].mean(axis=0)
+        self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
+        self.adam = _Adam(self.net.parameters(), cfg.lr)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.epoch = 0
+        self.best_val = math.inf
+        self.best_epoch = 0
+        self.best_state = None
+        self.bad_epochs = 0
+        self.since_lr = 0
+        self.history = []
+        self.epoch_times = []
+        self.done = False
+        self.cancelled = False
+        self.final = None
+        if resume:
+            self._load_checkpoint()
+
+    def _rollout_starts(self, steps):
+        """Training examples i whose next ``steps`` examples i .. i+steps-1 are the
+        consecutive training rows of the same take (a self-rollout's targets)."""
+        train = np.zeros(len(self.ex_row), bool)
+        train[self.train_idx] = True
+        ok = train.copy()
+        for k in range(1, steps):
+            nxt = np.zeros_like(ok)
+            nxt[:-k] = (train[k:] & (self.ex_take[k:] == self.ex_take[:-k])
+                        & (self.ex_row[k:] == self.ex_row[:-k] + k))
+            ok &= nxt
+        return np.flatnonzero(ok)
+
+    # ---- control ----
+    def cancel(self):
+        """Stop at the next mini-batch; the best model so far stays on disk. Thread-safe."""
+        self._cancel.set()
+
+    @property
+    def checkpoint(self):
+        return checkpoint_path(self.out)
+
+    # ---- one epoch ----
+    def step(self):
+        """Train one epoch, validate, checkpoint, export on improvement; return the record,
+        or None when the run is over (finished, stopped early or cancelled)."""
+        if self.done:
+            return None
+        cfg, net = self.config, self.net
+        t0 = time.perf_counter()
+        Xn, Yn, seg, coef, pool = self.Xn, self.Yn, self.seg, self.coef, self.train_idx
+        extra = self._self_rollouts()
+        if extra is not None:
+            Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
+            seg, coef = np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]])
+            pool = np.concatenate([pool, len(self.Xn) + np.arange(len(extra[0]))])
+        order = self.rng.permutation(pool)
+        total, seen = 0.0, 0
+        for start in range(0, len(order), cfg.batch):
+            if self._cancel.is_set():
+                return self._stop(cancelled=True)
+            idx = order[start:start + cfg.batch]
+            idx = idx[np.argsort(seg[idx], kind="stable")]
+            y = net.forward(Xn[idx], seg[idx], coef[idx], dropout=cfg.dropout,
+                            rng=self.rng, keep=True)
+            err = y - Yn[idx]
+            n = len(idx)
+            total += float(np.dot(err.ravel(), err.ravel()))
+            seen += n
+            err *= np.float32(2.0 / (n * err.shape[1]))
+            net.backward(err)
+            self.adam.step()
+            net.sync()
+        train_time = time.perf_counter() - t0
+        train_loss = total / (seen * self.Yn.shape[1])
+        val_loss = self.validation_loss()
+        self.epoch += 1
+        improved = val_loss < self.best_val
+        if improved:
+            self.best_val, self.best_epoch, self.bad_epochs, self.since_lr = val_loss, self.epoch, 0, 0
+            self.best_state = net.state()
+            self._export()
+        else:
+            self.bad_epochs += 1
+            self.since_lr += 1
+            if self.since_lr >= cfg.lr_patience:
+                self.adam.lr *= 0.5
+                self.since_lr = 0
+        self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
+                             "lr": self.adam.lr})
+        self.epoch_times.append(time.perf_counter() - t0)
+        if self.epoch >= cfg.epochs or self.bad_epochs >= cfg.patience:
+            self.done = True
+        self._save_checkpoint()
+        record = {"epoch": self.epoch, "epochs": cfg.epochs, "train_loss": train_loss,
+                  "val_loss": val_loss, "best_val_loss": self.best_val, "improved": improved,
+                  "samples_per_s": seen / train_time,
+                  "eta_s": 0.0 if self.done else float(np.median(self.epoch_times))
+                  * (cfg.epochs - self.epoch)}
+        self.emit(record)
+        if self.done:
+            self._stop(cancelled=False)
+        return record
+
+    def _self_rollouts(self):
+        """(Xn, Yn, seg, coef) of this epoch's self-rollouts, or None: the runtime controller
+        driven by the current weights from random training rows with the recorded attacker,
+        each input it builds paired with the recorded next frame as the target, expressed in
+        the controller's root frame (fixed at the rollout's start, see core/controller)."""
+        cfg = self.config
+        if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
+            return None
+        from ..runtime.controller import Controller, step_together
+        from ..motion.features import root_frames
+        steps = cfg.rollout_steps
+        starts = self.rollout_starts
+        if not len(starts):
+            return None
+        predictor = _Predictor(self.net, self.layout)
+        runs = []                                   # (take, row, controller, inputs)
+        for i in self.rng.choice(starts, size=cfg.rollouts):
+            take, row = self.takes[int(self.ex_take[i])], int(self.ex_row[i])
+            runs.append((take, row, Controller.from_take(
+                predictor, take, row, max_feature_z=ROLLOUT_FEATURE_Z), []))
+        active = runs
+        for k in range(steps):              # all rollouts step together: one batch a frame
+            if not active:
+                break
+            out = step_together(predictor, [r[2] for r in active],
+                                [r[0].attacker[r[1] + k] for r in active])
+            still = []
+            for run, (res, x, theta) in zip(active, out):
+                if x is not None and not res.held:   # a refused or held step ends it
+                    run[3].append((x, theta))
+                    still.append(run)
+            active = still
+        xs, ys = [], []
+        for take, row, _, inputs in runs:
+            if inputs:
+                root = root_frames(take.slice(row, row + 1))[0]   # the controller's root
+                xs += inputs
+                ys.append(targets_in_root(self.layout, take, root,
+                                          np.arange(row, row + len(inputs))))
+        if not xs:
+            return None
+        X = np.array([x for x, _ in xs], np.float32)
+        d = np.array([d for _, d in xs], np.float32)
+        Y = np.concatenate(ys)
+        seg, coef = self.net.blend_of(d)
+        return (self.net.normalise(X, d), (Y - self.net.y_mean) / self.net.y_std, seg, coef)
+
+    def run(self):
+        """Train to the end (or a cancel); return the final record."""
+        while self.step() is not None:
+            pass
+        if self.final is None:      # resumed a run that had already reached its end
+            self._stop(cancelled=False)
+        return self.final
+
+    def validation_loss(self, state=None):
+        """MSE (normalised) of the current (or ``state``'s) weights on the validation rows."""
+        return float(np.mean(self.validation_errors(state) ** 2))
+
+    def validation_errors(self, state=None):
+        """Normalised errors (n_val, out) on the validation rows."""
+        net = self.net
+        if state is not None:
+            net = Network.from_state(state)
+        idx = self.val_idx
+        idx = idx[np.argsort(self.seg[idx], kind="stable")]
+        out = np.empty((len(idx), self.Yn.shape[1]), np.float32)
+        for s in range(0, len(idx), 4096):
+            part = idx[s:s + 4096]
+            out[s:s + len(part)] = net.forward(self.Xn[part], self.seg[part], self.coef[part])
+            out[s:s + len(part)] -= self.Yn[part]
+        return out
+
+    # ---- files ----
+    def figures(self):
+        """The final figures (JSON-able): losses, per output group errors of the best epoch."""
+        from .report import group_errors
+        figures = {"arch": self.net.arch, "sets": self.net.K, "hidden": self.net.hidden,
+                   "parameters": self.net.num_parameters(), "epochs_run": self.epoch,
+                   "best_epoch": self.best_epoch, "best_val_loss": self.best_val,
+                   "mean_predictor_val_loss": self.mean_val_loss,
+                   "train_examples": int(len(self.train_idx)),
+                   "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
+                   "dataset": self.source, "cancelled": self.cancelled}
+        if self.best_state is not None:
+            errors = self.validation_errors(self.best_state)
+            figures["val_groups"] = group_errors(errors, self.net.y_std, self.layout.outputs)
+        return figures
+
+    def _export(self):
+        meta = {"epoch": self.best_epoch, "val_loss": self.best_val,
+                "mean_predictor_val_loss": self.mean_val_loss,
+                "train_loss": self.history[-1]["train_loss"] if self.history else None,
+                "train_examples": int(len(self.train_idx)),
+                "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
+                "dataset": self.source, "config": dataclasses.asdict(self.config)}
+        try:
+            export_onnx(Network.from_state(self.best_state), self.layout, self.out, meta)
+        except OSError as err:
+            raise SwordBlockError(f"could not write model {self.out}: {err.strerror or err}") from None
+
+    def _stop(self, cancelled):
+        from .report import write_report
+        self.done = True
+        self.cancelled = cancelled
+        figures = self.figures()
+        paths = write_report(self.out, self.history, figures) if self.history else {}
+        if not cancelled and os.path.exists(self.checkpoint):
+            os.remove(self.checkpoint)
+        self.final = {"done": True, "cancelled": cancelled, "model": self.out
+                      if self.best_state is not None else None, "epochs_run": self.epoch,
+                      "best_epoch": self.best_epoch, "best_val_loss": self.best_val,
+                      "mean_predictor_val_loss": self.mean_val_loss, **paths}
+        self.emit(self.final)
+        return None
+
+    def _save_checkpoint(self):
+        arrays = {"version": np.array(CHECKPOINT_VERSION), "fingerprint": self.fingerprint,
+                  "config": np.array(json.dumps(dataclasses.asdict(self.config))),
+                  "progress": np.array(json.dumps({
+                      "epoch": self.epoch, "best_val": self.best_val, "best_epoch": self.best_epoch,
+                      "bad_epochs": self.bad_epochs, "since_lr": self.since_lr,
+                      "history": self.history, "epoch_times": self.epoch_times,
+                      "adam_t": self.adam.t, "lr": self.adam.lr, "done": self.done,
+                      "rng": self.rng.bit_generator.state}))}
+        for k, v in self.net.state().items():
+            arrays[f"net/{k}"] = v
+        for k, v in (self.best_state or {}).items():
+            arrays[f"best/{k}"] = v
+        for i, (m, v) in enumerate(zip(self.adam.m, self.adam.v)):
+            arrays[f"adam/m{i}"], arrays[f"adam/v{i}"] = m, v
+        try:
+            with atomic_path(self.checkpoint) as tmp:
+                np.savez(tmp, **arrays)
+        except OSError as err:
+            raise SwordBlockError(f"could not write checkpoint {self.checkpoint}: "
+                                  f"{err.strerror or err}") from None
+
+    def _load_checkpoint(self):
+        path = self.checkpoint
+        if not os.path.isfile(path):
+            raise SwordBlockError(f"no checkpoint {path} to resume from")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                if int(npz["version"]) > CHECKPOINT_VERSION:
+                    raise SwordBlockError(f"checkpoint {path} is newer than this SwordBlock")
+                config = json.loads(str(npz["config"]))
+                progress = json.loads(str(npz["progress"]))
+                fingerprint = npz["fingerprint"]
+                net = {k[4:]: npz[k] for k in npz.files if k.startswith("net/")}
+                best = {k[5:]: npz[k] for k in npz.files if k.startswith("best/")}
+                adam = {k[5:]: npz[k] for k in npz.files if k.startswith("adam/")}
+        except SwordBlockError:
+            raise
+        except Exception as err:
+            raise SwordBlockError(f"checkpoint {path} is damaged ({err})") from None
+        mine = dataclasses.asdict(self.config)
+        shape_keys = ("arch", "hidden", "sets")
+        if any(config[k] != mine[k] for k in shape_keys):
+            raise SwordBlockError(
+                f"checkpoint {path} is of another network ("
+                + ", ".join(f"{k} {config[k]}" for k in shape_keys) + "); train without resume")
+        if not np.array_equal(fingerprint, self.fingerprint):
+            raise SwordBlockError(f"checkpoint {path} was trained on another dataset")
+        self.net.load_weights(net)
+        self.best_state = best or None
+        for i in range(len(self.adam.m)):
+            self.adam.m[i][...] = adam[f"m{i}"]
+            self.adam.v[i][...] = adam[f"v{i}"]
+        self.adam.t, self.adam.lr = progress["adam_t"], progress["lr"]
+        self.epoch, self.best_val = progress["epoch"], progress["best_val"]
+        self.best_epoch, self.bad_epochs = progress["best_epoch"], progress["bad_epochs"]
+        self.since_lr, self.history = progress["since_lr"], progress["history"]
+        self.epoch_times = progress["epoch_times"]
+        self.rng.bit_generator.state = progress["rng"]
+        if self.epoch >= self.config.epochs or self.bad_epochs >= self.config.patience:
+            self.done = True
+
+
+def targets_in_root(layout, take, root, rows):
+    """Output vectors (N, Dout) float32 of rows t of ``take`` (frame t+1, as features'
+    outputs) expressed in one fixed root frame ``root`` (4, 4) instead of each row's root(t):
+    the targets of a controller that keeps its root frame. Equals ``take_features``' Y where
+    ``root`` is root(t)."""
+    from ..motion.features import to_root, to_root_dirs
+
+    rows = np.asarray(rows)
+    joints = np.asarray(take.joints, np.float64)
+    sword = np.asarray(take.sword, np.float64)
+    pos = to_root(root, joints[rows + 1, :, :3, 3])
+    axes = np.swapaxes(joints[rows + 1, :, :3, :2], -1, -2).reshape(len(rows), -1, 3)
+    dirs = to_root_dirs(root, np.concatenate(
+        [axes, (sword[rows + 1, 1] - sword[rows + 1, 0])[:, None],
+         np.asarray(take.sword_normal, np.float64)[rows + 1][:, None]], axis=1))
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=-1, keepdims=True), 1e-12)
+    parts = {"joint_pos": pos, "joint_vel": pos - to_root(root, joints[rows, :, :3, 3]),
+             "joint_rot": dirs[:, :-2], "sword_tip": to_root(root, sword[rows + 1, 1:])[:, 0],
+             "sword_dir": dirs[:, -2], "sword_normal": dirs[:, -1]}
+    out = np.empty((len(rows), layout.out_dim), np.float32)
+    for name, a, b in layout.outputs:
+        out[:, a:b] = parts[name].reshape(len(rows), b - a)
+    return out
+
+
+# A self-rollout ends where its inputs lie this many (group-averaged) stds from the data:
+# what follows would teach nothing the data can correct.
+ROLLOUT_FEATURE_Z = 60.0
+
+
+class _Predictor:
+    """A Network as the controller's predictor (``layout``, input statistics, ``predict``)."""
+
+    def __init__(self, net, layout):
+        self.net, self.layout = net, layout
+        self.x_mean, self.x_std = net.x_mean, net.x_std
+
+    def predict(self, x, direction):
+        return self.net.predict(x, direction)
+
+
+def _print_json(record):
+    sys.stdout.write(json.dumps(record) + "\n")
+    sys.stdout.flush()
+
+
+def _watch_stdin(trainer):
+    """Cancel the trainer when standard input closes or reads 'cancel' (the Blender job)."""
+    def watch():
+        for line in sys.stdin:
+            if line.strip() == "cancel":
+                break
+        trainer.cancel()
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def train_file(dataset_path, out, config, *, resume=False, stdin_cancel=False):
+    """Train on the dataset file and export to ``out``, printing JSON lines (the command
+    line's ``train``). Returns 130 when cancelled (the best model so far is kept), else 0."""
+    import signal
+
+    from ..motion.dataset import Dataset
+
+    ds = Dataset.load(dataset_path)
+    trainer = Trainer(ds, out, config, resume=resume, emit=_print_json,
+                      source=os.path.basename(dataset_path))
+    if stdin_cancel:
+        _watch_stdin(trainer)
+    if hasattr(signal, "SIGTERM") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: trainer.cancel())
+    try:
+        final = trainer.run()
+    except KeyboardInterrupt:
+        trainer.cancel()
+        final = trainer.run()
+    if final.get("model") is None:
+        raise SwordBlockError("training stopped before the first epoch finished; no model written")
+    return 130 if final["cancelled"] else 0

@@ -1,0 +1,1 @@
+"""The clip as arrays: the take, skeleton maths, the feature contract and the dataset file."""

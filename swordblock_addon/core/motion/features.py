@@ -1,0 +1,491 @@
+"""The feature contract: root frames, the input and output vectors, and their layout.
+
+Everything at row t is expressed in the root frame of row t: origin = midpoint of the heads
+of the two foot joints, z = world up, x = left hip head to right hip head made horizontal
+(the character's right), y = z cross x (forward). J feature joints give
+
+    input  (12J + 27): joint_pos 3J, joint_vel 3J, joint_rot 6J (per joint X then Y axis),
+                       sword_tips 9 (char tip at t, t-3, t-6), attacker_tips 9,
+                       sword_gap 7 (distance, closest point on each blade), yaw_pitch 2
+    output (12J + 9):  joint_pos 3J, joint_vel 3J (p(t+1) - p(t)), joint_rot 6J,
+                       sword_tip 3, sword_dir 3 (unit, hilt to tip), sword_normal 3
+
+the output describing frame t+1 in root(t). Maths is float64; feature matrices are float32.
+"""
+
+import json
+import math
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+from ..errors import SwordBlockError
+from .take import ROLE_NAMES
+
+LAYOUT_FORMAT = "swordblock-layout"
+LAYOUT_VERSION = 1
+HISTORY = (0, 3, 6)  # sword tip rows before t in the input
+TWO_PI = 2.0 * np.pi
+_TWO_PI32 = np.float32(TWO_PI)     # directions are float32 below it
+
+_EPS = 1e-12
+
+
+@cache
+def _input_groups(J):
+    sizes = (("joint_pos", 3 * J), ("joint_vel", 3 * J), ("joint_rot", 6 * J),
+             ("sword_tips", 3 * len(HISTORY)), ("attacker_tips", 3 * len(HISTORY)),
+             ("sword_gap", 7), ("yaw_pitch", 2))
+    return _spans(sizes)
+
+
+@cache
+def _output_groups(J):
+    sizes = (("joint_pos", 3 * J), ("joint_vel", 3 * J), ("joint_rot", 6 * J),
+             ("sword_tip", 3), ("sword_dir", 3), ("sword_normal", 3))
+    return _spans(sizes)
+
+
+def _spans(sizes):
+    out, start = [], 0
+    for name, size in sizes:
+        out.append((name, start, start + size))
+        start += size
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------------------
+# Geometry
+
+
+def closest_points(p0, p1, q0, q1):
+    """Closest points between segments p0-p1 and q0-q1, batched over leading axes (..., 3).
+
+    Returns ``(dist, c_p, c_q)``: the distance (...,) and the closest point on each segment
+    (..., 3). Handles parallel (then one of the equally close pairs), crossing and zero-length
+    segments (Ericson, Real-Time Collision Detection, 5.1.9).
+    """
+    p0, p1, q0, q1 = (np.asarray(a, dtype=np.float64) for a in (p0, p1, q0, q1))
+    if p0.shape == p1.shape == q0.shape == q1.shape == (3,):
+        return _closest_pair(p0, p1, q0, q1)
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
+    c, f = _dot(d1, r), _dot(d2, r)
+    p_ok, q_ok = a > _EPS, e > _EPS                  # not zero-length
+    denom = a * e - b * b
+    skew = denom > 1e-12 * a * e                     # not parallel (nor degenerate)
+    # s on p's line nearest q's line (0 when parallel), the t nearest to that, clamped, then
+    # the s nearest to that t, clamped: an optimal pair of the convex problem (Ericson)
+    s = np.where(skew, _clip01((b * f - c * e) / np.where(skew, denom, 1.0)), 0.0)
+    t = np.where(q_ok, _clip01((b * s + f) / np.where(q_ok, e, 1.0)), 0.0)
+    s = np.where(p_ok, _clip01((b * t - c) / np.where(p_ok, a, 1.0)), 0.0)
+    c_p = p0 + d1 * s[..., None]
+    c_q = q0 + d2 * t[..., None]
+    gap = c_p - c_q
+    return np.sqrt(_dot(gap, gap)), c_p, c_q
+
+
+def _closest_pair(p0, p1, q0, q1):
+    """closest_points for one pair of segments (3,) (``_closest_floats`` as arrays)."""
+    dist, c_p, c_q = _closest_floats(p0.tolist(), p1.tolist(), q0.tolist(), q1.tolist())
+    return np.float64(dist), np.array(c_p), np.array(c_q)
+
+
+def _closest_floats(p0, p1, q0, q1):
+    """closest_points of one pair of segments given as float triples, in Python floats: the
+    same arithmetic, without the per-call cost of a dozen tiny array operations (the live
+    step's case). Returns ``(dist, c_p, c_q)``: a float and two triples."""
+    a0, a1, a2 = p0
+    b0, b1, b2 = q0
+    d10, d11, d12 = p1[0] - a0, p1[1] - a1, p1[2] - a2
+    d20, d21, d22 = q1[0] - b0, q1[1] - b1, q1[2] - b2
+    r0, r1, r2 = a0 - b0, a1 - b1, a2 - b2
+    a = d10 * d10 + d11 * d11 + d12 * d12
+    e = d20 * d20 + d21 * d21 + d22 * d22
+    b = d10 * d20 + d11 * d21 + d12 * d22
+    c = d10 * r0 + d11 * r1 + d12 * r2
+    f = d20 * r0 + d21 * r1 + d22 * r2
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
+    t = min(max((b * s + f) / e, 0.0), 1.0) if e > _EPS else 0.0
+    s = min(max((b * t - c) / a, 0.0), 1.0) if a > _EPS else 0.0
+    c_p = (a0 + d10 * s, a1 + d11 * s, a2 + d12 * s)
+    c_q = (b0 + d20 * t, b1 + d21 * t, b2 + d22 * t)
+    g0, g1, g2 = c_p[0] - c_q[0], c_p[1] - c_q[1], c_p[2] - c_q[2]
+    return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2), c_p, c_q
+
+
+def _dot(u, v):
+    return np.einsum("...i,...i->...", u, v)
+
+
+def _clip01(x):
+    return np.minimum(np.maximum(x, 0.0), 1.0)
+
+
+def yaw_pitch(v):
+    """Yaw atan2(x, y) (0 ahead, positive to the right) and pitch atan2(z, hypot(x, y)) of
+    vectors ``v`` (..., 3) in root coordinates."""
+    v = np.asarray(v, dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.arctan2(x, y), np.arctan2(z, np.hypot(x, y))
+
+
+def strike_direction(v):
+    """Strike direction theta = atan2(z, x) in [0, 2 pi) of vectors ``v`` (..., 3) in root
+    coordinates (0: the character's right, pi/2: overhead, pi: left)."""
+    v = np.asarray(v, dtype=np.float64)
+    theta = np.mod(np.arctan2(v[..., 2], v[..., 0]), TWO_PI)
+    return np.where(theta >= TWO_PI, 0.0, theta)
+
+
+def _direction32(theta):
+    """float32 directions, kept below 2 pi after rounding."""
+    out = np.asarray(theta, dtype=np.float32)
+    return np.where(out >= _TWO_PI32, np.float32(0.0), out)
+
+
+def root_frame(left_foot, right_foot, left_hip, right_hip):
+    """World matrices (..., 4, 4) of root frames from the four role joints' heads (..., 3).
+
+    If the hips are vertically aligned (no horizontal left-right axis) x falls back to world x.
+    """
+    left_foot, right_foot, left_hip, right_hip = (
+        np.asarray(a, dtype=np.float64) for a in (left_foot, right_foot, left_hip, right_hip))
+    side = right_hip - left_hip
+    x = np.stack([side[..., 0], side[..., 1], np.zeros_like(side[..., 0])], axis=-1)
+    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    x = np.where(norm > 1e-9, x / np.maximum(norm, 1e-9), [1.0, 0.0, 0.0])
+    z = np.broadcast_to([0.0, 0.0, 1.0], x.shape)
+    y = np.cross(z, x)
+    m = np.zeros(x.shape[:-1] + (4, 4))
+    m[..., :3, 0], m[..., :3, 1], m[..., :3, 2] = x, y, z
+    m[..., :3, 3] = 0.5 * (left_foot + right_foot)
+    m[..., 3, 3] = 1.0
+    return m
+
+
+def root_frames(take):
+    """(T, 4, 4) world matrices of the root frame of every row of ``take``."""
+    heads = take.joints[:, :, :3, 3]
+    r = take.roles
+    return root_frame(heads[:, r["left_foot"]], heads[:, r["right_foot"]],
+                      heads[:, r["left_hip"]], heads[:, r["right_hip"]])
+
+
+def to_root(root, points):
+    """Points (..., K, 3) in world space -> root coordinates; ``root`` (..., 4, 4) broadcasts
+    over the K axis (one root per leading index)."""
+    root = np.asarray(root, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    return (points - root[..., None, :3, 3]) @ root[..., :3, :3]
+
+
+def to_root_dirs(root, vectors):
+    """Direction vectors (..., K, 3) in world space -> root coordinates (rotation only)."""
+    root = np.asarray(root, dtype=np.float64)
+    return np.asarray(vectors, dtype=np.float64) @ root[..., :3, :3]
+
+
+def _unit(v):
+    return v / np.maximum(np.sqrt(_dot(v, v))[..., None], _EPS)
+
+
+# ---------------------------------------------------------------------------------------
+# Layout
+
+
+def _tuple_tree(a):
+    if isinstance(a, (list, tuple, np.ndarray)):
+        return tuple(_tuple_tree(x) for x in a)
+    return float(a)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Which slice of the input and output vectors is which feature group, for one rig.
+
+    ``inputs`` / ``outputs`` are tuples of ``(group_name, start, stop)``; ``rest`` is the
+    (J, 4, 4) armature-space rest matrices as nested tuples; ``roles`` maps role name to
+    joint index. Build with ``Layout.for_take(take)`` or ``Layout.from_json(text)``.
+    """
+
+    version: int
+    joint_names: tuple
+    parents: tuple
+    roles: dict
+    fps: float
+    rest: tuple
+    lengths: tuple
+    inputs: tuple
+    outputs: tuple
+
+    @classmethod
+    def for_take(cls, take):
+        """The layout of ``take``'s rig at its fps."""
+        J = take.num_joints
+        return cls(
+            version=LAYOUT_VERSION, joint_names=tuple(str(n) for n in take.joint_names),
+            parents=tuple(int(p) for p in take.parents),
+            roles={k: int(take.roles[k]) for k in ROLE_NAMES}, fps=float(take.fps),
+            rest=_tuple_tree(take.rest), lengths=_tuple_tree(take.lengths),
+            inputs=_input_groups(J), outputs=_output_groups(J))
+
+    def __hash__(self):
+        return hash((self.version, self.joint_names, self.parents, self.fps))
+
+    @property
+    def num_joints(self):
+        """J, the number of feature joints."""
+        return len(self.joint_names)
+
+    @property
+    def in_dim(self):
+        """Length of the input vector (12J + 27)."""
+        return self.inputs[-1][2]
+
+    @property
+    def out_dim(self):
+        """Length of the output vector (12J + 9)."""
+        return self.outputs[-1][2]
+
+    def group(self, kind, name):
+        """The slice of group ``name`` in the ``kind`` ('inputs'/'input' or 'outputs'/'output')
+        vector."""
+        if kind in ("inputs", "input"):
+            groups = self.inputs
+        elif kind in ("outputs", "output"):
+            groups = self.outputs
+        else:
+            raise KeyError(f"feature kind must be 'inputs' or 'outputs', not {kind!r}")
+        for g, start, stop in groups:
+            if g == name:
+                return slice(start, stop)
+        raise KeyError(f"no {kind} group {name!r}; there are {', '.join(g[0] for g in groups)}")
+
+    def to_json(self):
+        """The layout as a JSON string (stable key order)."""
+        return json.dumps({
+            "format": LAYOUT_FORMAT, "version": self.version,
+            "joint_names": list(self.joint_names), "parents": list(self.parents),
+            "roles": dict(self.roles), "fps": self.fps,
+            "rest": [[list(row) for row in m] for m in self.rest], "lengths": list(self.lengths),
+            "in_dim": self.in_dim, "out_dim": self.out_dim,
+            "inputs": [list(g) for g in self.inputs], "outputs": [list(g) for g in self.outputs],
+        }, indent=1)
+
+    @classmethod
+    def from_json(cls, text):
+        """Parse ``to_json`` output (or its parsed dict); SwordBlockError on foreign, newer
+        or inconsistent layouts."""
+        try:
+            d = text if isinstance(text, dict) else json.loads(text)
+        except (TypeError, ValueError) as err:
+            raise SwordBlockError(f"feature layout is not valid JSON ({err})") from None
+        if not isinstance(d, dict) or d.get("format") != LAYOUT_FORMAT:
+            raise SwordBlockError("feature layout is not a SwordBlock layout")
+        version = d.get("version")
+        if not isinstance(version, int) or version > LAYOUT_VERSION:
+            raise SwordBlockError(
+                f"feature layout version {version} is newer than this SwordBlock reads "
+                f"({LAYOUT_VERSION}); update the extension")
+        try:
+            names = tuple(str(n) for n in d["joint_names"])
+            J = len(names)
+            layout = cls(
+                version=version, joint_names=names, parents=tuple(int(p) for p in d["parents"]),
+                roles={str(k): int(v) for k, v in d["roles"].items()}, fps=float(d["fps"]),
+                rest=_tuple_tree(d["rest"]), lengths=_tuple_tree(d["lengths"]),
+                inputs=_input_groups(J), outputs=_output_groups(J))
+            stored_in = tuple(tuple(g) for g in d["inputs"])
+            stored_out = tuple(tuple(g) for g in d["outputs"])
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise SwordBlockError(f"feature layout is incomplete ({err!r})") from None
+        problems = []
+        if (len(layout.parents), len(layout.lengths), np.shape(layout.rest)) != (J, J, (J, 4, 4)):
+            problems.append("joint lists have different lengths")
+        if stored_in != layout.inputs or stored_out != layout.outputs:
+            problems.append("feature groups do not match the layout version")
+        missing = [r for r in ROLE_NAMES if r not in layout.roles]
+        if missing:
+            problems.append(f"roles missing: {', '.join(missing)}")
+        if problems:
+            raise SwordBlockError(f"feature layout is inconsistent: {'; '.join(problems)}")
+        return layout
+
+    def mismatch(self, other, mine="this layout", theirs="the other"):
+        """What makes ``other`` incompatible with this layout, as one sentence (``mine`` and
+        ``theirs`` name the two sides), or None when they match."""
+        if self.version != other.version:
+            return (f"layout versions differ: {mine} has version {self.version}, "
+                    f"{theirs} has {other.version}")
+        if self.joint_names != other.joint_names:
+            a, b = self.joint_names, other.joint_names
+            if len(a) != len(b):
+                return (f"joint names differ: {mine} has {len(a)} joints ({_names(a)}), "
+                        f"{theirs} has {len(b)} ({_names(b)})")
+            diff = [(x, y) for x, y in zip(a, b) if x != y]
+            shown = ", ".join(f"{x} vs {y}" for x, y in diff[:4]) + (", ..." * (len(diff) > 4))
+            return f"joint names differ between {mine} and {theirs}: {shown}"
+        if self.parents != other.parents:
+            bad = [self.joint_names[j] for j, (p, q) in enumerate(zip(self.parents, other.parents))
+                   if p != q]
+            return f"joint parents differ between {mine} and {theirs} for {_names(bad)}"
+        if abs(self.fps - other.fps) > 1e-6:
+            return f"fps differ: {mine} is at {self.fps:g} fps, {theirs} at {other.fps:g} fps"
+        if self.roles != other.roles:
+            name = self.joint_names
+            bad = [f"{r} ({name[self.roles[r]]} vs {name[other.roles[r]]})" if r in other.roles
+                   and r in self.roles else r
+                   for r in sorted(set(self.roles) | set(other.roles))
+                   if self.roles.get(r) != other.roles.get(r)]
+            return f"roles differ between {mine} and {theirs}: {', '.join(bad)}"
+        return None
+
+
+def _names(names, limit=6):
+    names = list(names)
+    return ", ".join(names[:limit]) + (", ..." if len(names) > limit else "")
+
+
+# ---------------------------------------------------------------------------------------
+# Feature vectors
+
+
+def example_rows(T):
+    """Rows t that are training examples: t-6 history and a t+1 target exist (6 .. T-2)."""
+    return np.arange(HISTORY[-1], max(int(T) - 1, HISTORY[-1]))
+
+
+def _fill(groups, lead, parts):
+    """One float32 array (..., D) from per-group values, in the order of ``groups``."""
+    out = np.empty(lead + (groups[-1][2],), dtype=np.float32)
+    for (_, start, stop), value in zip(groups, parts):
+        out[..., start:stop] = value.reshape(lead + (stop - start,))
+    return out
+
+
+def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre):
+    """Input vectors (..., 12J + 27) float32 and directions (...,) float64 from root-frame
+    arrays (one frame: ``frame_input``'s, its direction already rounded to float32): the one
+    implementation behind ``take_features`` and ``step_input``; leading axes batch. The
+    attacker tip for yaw, pitch and direction is ``attacker_seg[..., 1, :]``.
+    """
+    pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre = (
+        np.asarray(a, dtype=np.float64) for a in
+        (pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre))
+    lead = pos.shape[:-2]
+    if not lead:
+        return frame_input(pos, prev_pos, _unit(rot_xy), sword_hist, attacker_hist,
+                           sword_seg, attacker_seg, centre)
+    dist, c_sword, c_att = closest_points(sword_seg[..., 0, :], sword_seg[..., 1, :],
+                                          attacker_seg[..., 0, :], attacker_seg[..., 1, :])
+    to_tip = attacker_seg[..., 1, :] - centre
+    yaw, pitch = yaw_pitch(to_tip)
+    x = _fill(_input_groups(pos.shape[-2]), lead, (
+        pos, pos - prev_pos, _unit(rot_xy), sword_hist, attacker_hist,
+        np.concatenate([dist[..., None], c_sword, c_att], axis=-1),
+        np.stack([yaw, pitch], axis=-1)))
+    return x, strike_direction(to_tip)
+
+
+def frame_input(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg,
+                centre):
+    """``step_input`` of one frame from float64 arrays, unchecked, the axes ``rot_xy``
+    already unit (the controller's step): ``_inputs``' formulas, element for element,
+    written for unbatched arrays, where a dozen tiny array operations would cost more than
+    the arithmetic. Returns ``(x (Din,) float32, direction float)``, the direction rounded
+    to float32 as training's."""
+    (s0, s1), (q0, q1) = sword_seg.tolist(), attacker_seg.tolist()
+    dist, c_sword, c_att = _closest_floats(s0, s1, q0, q1)
+    c0, c1, c2 = centre.tolist()
+    tx, ty, tz = q1[0] - c0, q1[1] - c1, q1[2] - c2
+    x = np.concatenate((pos, pos - prev_pos, rot_xy, sword_hist, attacker_hist, (dist,) + c_sword
+                        + c_att + (math.atan2(tx, ty), math.atan2(tz, math.hypot(tx, ty)))),
+                       axis=None, dtype=np.float32)
+    theta = np.float32(math.atan2(tz, tx) % TWO_PI)
+    return x, (0.0 if theta >= _TWO_PI32 else float(theta))
+
+
+def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
+               attacker_seg, centre):
+    """The input vector for one frame, from arrays already in the current root frame.
+
+    pos, prev_pos (J, 3) joint heads at t and t-1; rot_xy (J, 2, 3) each joint's X and Y axes;
+    sword_hist, attacker_hist (3, 3) tips at t, t-3, t-6; sword_seg, attacker_seg (2, 3)
+    hilt and tip at t; centre (3,) the centre joint's head. Returns ``(x (Din,) float32,
+    direction float)``. Leading batch axes are allowed (then direction is an array).
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    J = layout.num_joints
+    if pos.shape[-2:] != (J, 3) or np.shape(rot_xy)[-3:] != (J, 2, 3):
+        raise ValueError(f"step_input: expected {J} joints, got positions {pos.shape} "
+                         f"and axes {np.shape(rot_xy)}")
+    x, theta = _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
+                       attacker_seg, centre)
+    if isinstance(theta, float):                 # one frame: frame_input rounded it
+        return x, theta
+    theta = _direction32(theta)
+    return x, (float(theta) if theta.ndim == 0 else theta)
+
+
+def take_features(take):
+    """Training examples of ``take``: ``(X (N, Din) float32, Y (N, Dout) float32,
+    direction (N,) float32, rows (N,) int)`` for the rows of ``example_rows``."""
+    take.validate()
+    T, J = take.num_frames, take.num_joints
+    rows = example_rows(T)
+    N, first = len(rows), int(rows[0])
+
+    def at(k):                                   # rows t + k for every example row t
+        return slice(first + k, first + k + N)
+
+    joints = np.asarray(take.joints, dtype=np.float64)
+    heads = joints[:, :, :3, 3]
+    sword = np.asarray(take.sword, dtype=np.float64)
+    attacker = np.asarray(take.attacker, dtype=np.float64)
+    root = root_frames(take)[at(0)]
+    # every point of row t in one transform: heads at t-1, t, t+1, both tips at t, t-3, t-6,
+    # both segments at t, the centre head, the sword tip at t+1
+    centre = take.roles["centre"]
+    points = to_root(root, np.concatenate(
+        [heads[at(-1)], heads[at(0)], heads[at(1)]]
+        + [sword[at(-k), 1:] for k in HISTORY] + [attacker[at(-k), 1:] for k in HISTORY]
+        + [sword[at(0)], attacker[at(0)], heads[at(0), centre:centre + 1], sword[at(1), 1:]],
+        axis=1))
+    prev_pos, pos, next_pos = points[:, :J], points[:, J:2 * J], points[:, 2 * J:3 * J]
+    rest = points[:, 3 * J:]
+    h = len(HISTORY)
+    sword_hist, attacker_hist = rest[:, :h], rest[:, h:2 * h]
+    sword_seg, attacker_seg = rest[:, 2 * h:2 * h + 2], rest[:, 2 * h + 2:2 * h + 4]
+    centre_pos, next_tip = rest[:, 2 * h + 4], rest[:, 2 * h + 5]
+    # directions: X and Y axes of every joint at t and t+1, blade and normal at t+1
+    axes = np.swapaxes(joints[:, :, :3, :2], -1, -2).reshape(T, 2 * J, 3)
+    blade = sword[at(1), 1] - sword[at(1), 0]
+    normal = np.asarray(take.sword_normal, dtype=np.float64)[at(1)]
+    dirs = to_root_dirs(root, np.concatenate(
+        [axes[at(0)], axes[at(1)], blade[:, None], normal[:, None]], axis=1))
+    x, theta = _inputs(pos, prev_pos, dirs[:, :2 * J].reshape(N, J, 2, 3), sword_hist,
+                       attacker_hist, sword_seg, attacker_seg, centre_pos)
+    y = _fill(_output_groups(J), (N,), (
+        next_pos, next_pos - pos, _unit(dirs[:, 2 * J:4 * J]), next_tip,
+        _unit(dirs[:, 4 * J]), _unit(dirs[:, 4 * J + 1])))
+    return x, y, _direction32(theta), rows
+
+
+def decode_output(layout, y):
+    """Split output vectors (Dout,) or (N, Dout) into arrays in root(t): pos, vel, x_axis,
+    y_axis (J, 3) and sword_tip, sword_dir, sword_normal (3,) (with a leading N if batched)."""
+    y = np.asarray(y)
+    lead = y.shape[:-1]
+    J = layout.num_joints
+
+    def part(name, shape):
+        return y[..., layout.group("outputs", name)].reshape(lead + shape)
+
+    rot = part("joint_rot", (J, 2, 3))
+    return {"pos": part("joint_pos", (J, 3)), "vel": part("joint_vel", (J, 3)),
+            "x_axis": rot[..., 0, :], "y_axis": rot[..., 1, :],
+            "sword_tip": part("sword_tip", (3,)), "sword_dir": part("sword_dir", (3,)),
+            "sword_normal": part("sword_normal", (3,))}

@@ -1,0 +1,1 @@
+"""The runtime step: the controller that drives the character frame by frame."""

@@ -1,0 +1,375 @@
+"""The runtime controller: steps the character one model frame at a time from the attacker
+sword, autoregressively, with no Blender.
+
+State, in the root frame fixed when the drive started (the character does not step): the
+feature joints' matrices at t, their heads at t-1, the character sword (hilt, tip, blade
+frame) and the last 7 tips of both swords. ``step`` moves the attacker sword into that
+frame, builds the input (``features.frame_input``), predicts t+1 (in the same frame), and
+rebuilds a rigid pose from it (the PoseResult gives it in world space too):
+
+- every joint's rotation from its predicted X/Y axes (``skeleton.orthonormal_frame``);
+- feature roots take the predicted position; every other joint sits at its fixed offset in
+  its parent's frame (position = parent matrix @ offset, offsets read from the starting
+  pose, so bone lengths never change and the pose writer reproduces it exactly);
+- the character sword's hilt is put back in the sword hand's grip point; its direction and
+  normal come from the prediction (or, for a sword rigidly parented to the hand, from the
+  hand).
+
+A step whose input or output is non-finite, whose features lie far outside the training
+range, or whose joints move implausibly far is refused: the last good pose is held and the
+result says why (``held``, ``message``; ``Controller.held_count``).
+
+The predictor is any object with ``.layout`` (features.Layout) and
+``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)``: the model file
+(core/model/file.Model) at run time, the numpy network while training.
+"""
+
+import math
+
+import numpy as np
+
+from ..motion import features
+from ..errors import SwordBlockError
+from ..motion.skeleton import normalized, orthonormal_frame
+
+TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
+MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is an explosion
+# Off by default: the stds are averaged inside each feature group, so one joint's fast but
+# legitimate move lies tens of them out, and refusing it froze the character (demo: 15% blocked).
+MAX_FEATURE_Z = None
+
+
+class PoseResult:
+    """One controller step: the character at the new frame.
+
+    ``joints`` (J, 4, 4) world matrices of the feature joints; ``sword`` (2, 3) hilt and tip;
+    ``sword_normal`` (3,) unit flat normal; ``held``: the prediction was refused and the
+    previous pose kept, ``message`` says why ('' otherwise); ``frame``: steps taken so far.
+    The pose is kept in the frame ``root`` (4, 4), as ``local`` (J, 4, 4) (joints = root @
+    local), ``sword_local`` (2, 3) and ``sword_frame`` (3, 3), the blade's frame (columns:
+    the flat normal, the blade, their cross product); the world values are computed when
+    read (``world_joints`` and ``world_swords`` compute many at once), or given as
+    ``world`` (joints, sword, sword_normal) where they are known exactly (a start pose).
+    The arrays are the controller's (a held result shares them with the one before): read
+    them, do not write."""
+
+    __slots__ = ("root", "local", "sword_local", "sword_frame", "held", "message", "frame",
+                 "_world")
+
+    def __init__(self, root, local, sword_local, sword_frame, held=False, message="", frame=0,
+                 world=None):
+        self.root, self.local = root, local
+        self.sword_local, self.sword_frame = sword_local, sword_frame
+        self.held, self.message, self.frame = held, message, frame
+        self._world = world
+
+    @property
+    def joints(self):
+        return world_joints([self])[0]
+
+    @property
+    def sword(self):
+        return world_swords([self])[0][0]
+
+    @property
+    def sword_normal(self):
+        return world_swords([self])[1][0]
+
+
+def world_joints(results):
+    """World matrices (N, J, 4, 4) of the feature joints of PoseResults (at least one), in
+    one product (a result given its world pose keeps it)."""
+    out = np.array([r.root for r in results])[:, None] @ np.array([r.local for r in results])
+    for i, r in enumerate(results):
+        if r._world is not None:
+            out[i] = r._world[0]
+    return out
+
+
+def world_swords(results):
+    """World hilt and tip (N, 2, 3) and unit flat normal (N, 3) of the character sword of
+    PoseResults (at least one), in one product each (a result given its world pose keeps
+    it)."""
+    root = np.array([r.root for r in results])
+    R = root[:, :3, :3]
+    sword = np.array([r.sword_local for r in results]) @ np.swapaxes(R, 1, 2) \
+        + root[:, None, :3, 3]
+    normal = (R @ np.array([r.sword_frame[:, :1] for r in results]))[:, :, 0]
+    for i, r in enumerate(results):
+        if r._world is not None:
+            sword[i], normal[i] = r._world[1:]
+    return sword, normal
+
+
+def _columns_read(layout, root_of):
+    """Where a step reads the prediction, as output columns: the X and Y axes of the joints
+    and of the blade (X its normal) (J + 1, 2, 3), and each joint's root's position (J, 3)
+    (``root_of``: each joint's root, from ``_chains``)."""
+    out = {name: np.arange(a, b) for name, a, b in layout.outputs}
+    J = layout.num_joints
+    axes = np.concatenate([out["joint_rot"], out["sword_normal"], out["sword_dir"]])
+    return axes.reshape(J + 1, 2, 3), out["joint_pos"].reshape(J, 3)[root_of]
+
+
+def _chains(parents):
+    """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
+    j up to its root: a joint's position is its root's plus the sum of the offsets along
+    its chain, each turned by its parent's matrix (forward kinematics in one product)."""
+    J = len(parents)
+    root_of = np.arange(J)
+    ancestry = np.zeros((J, J))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            root_of[j] = root_of[p]
+            ancestry[j] = ancestry[p]
+            ancestry[j, j] = 1.0
+    return root_of, ancestry
+
+
+def _history(tips, fallback, what):
+    if tips is None:
+        return np.repeat(np.asarray(fallback, dtype=np.float64)[None], TIP_FRAMES, axis=0)
+    tips = np.array(tips, dtype=np.float64)
+    if tips.shape != (TIP_FRAMES, 3):
+        raise ValueError(f"{what} history must be ({TIP_FRAMES}, 3) tips t-6..t, not {tips.shape}")
+    return tips
+
+
+class Controller:
+    """Drives the feature joints from the attacker sword, one model frame per ``step``.
+
+    Args:
+        model: the predictor (``.layout``, ``.predict``).
+        joints: (J, 4, 4) world matrices of the feature joints at the start (frame t).
+        root_frame: (4, 4) world matrix of the root frame, kept for the whole drive.
+        sword: (2, 3) the character sword's hilt and tip at t (its grip in the hand and its
+            length are taken from here).
+        sword_normal: (3,) its flat normal at t.
+        prev_joints: (J, 4, 4) at t-1 (default: ``joints``, the character at rest).
+        sword_history, attacker_history: (7, 3) tips at t-6..t (default: the current tip
+            repeated; the attacker's last entry is replaced by each ``step``'s tip).
+        attacker: (2, 3) attacker hilt and tip at t, for the default attacker history.
+        rigid_sword: the sword is parented to the hand and turns with it (its direction is
+            not taken from the prediction).
+        max_heights_per_s: joint speed limit in body heights per second.
+        max_feature_z: refuse inputs this many training standard deviations from the mean
+            (when the model has ``x_mean``/``x_std``); None (the default) checks only that
+            they are finite.
+    """
+
+    def __init__(self, model, joints, root_frame, sword, sword_normal, *, prev_joints=None,
+                 sword_history=None, attacker_history=None, attacker=None, rigid_sword=False,
+                 max_heights_per_s=MAX_HEIGHTS_PER_S, max_feature_z=MAX_FEATURE_Z):
+        self.model = model
+        self.layout = layout = model.layout
+        J = layout.num_joints
+        joints = np.array(joints, dtype=np.float64)
+        if joints.shape != (J, 4, 4):
+            raise SwordBlockError(
+                f"the model has {J} joints, the character pose has {joints.shape[0]}")
+        self.root = np.array(root_frame, dtype=np.float64)
+        self.parents = np.array(layout.parents, dtype=int)
+        self.hand = layout.roles["hand"]
+        self.centre = layout.roles["centre"]
+        self.rigid_sword = bool(rigid_sword)
+        self.max_feature_z = max_feature_z
+        self._x_mean = getattr(model, "x_mean", None)
+        self._x_std = getattr(model, "x_std", None)
+
+        # rigid structure, from the starting pose
+        self.scale = np.linalg.norm(joints[:, :3, :3], axis=-2)         # (J, 3) column norms
+        self.offsets = np.zeros((J, 4))
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
+        self._root_of, self._ancestry = _chains(self.parents)
+        heads = joints[:, :3, 3]
+        self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
+        self.max_step = max_heights_per_s * self.height / layout.fps
+
+        sword = np.array(sword, dtype=np.float64)
+        hand_inv = np.linalg.inv(joints[self.hand])
+        self.sword_length = float(np.linalg.norm(sword[1] - sword[0]))
+        self.grip = hand_inv @ np.append(sword[0], 1.0)                 # hilt in the hand
+        blade0 = orthonormal_frame(sword_normal, sword[1] - sword[0])  # X normal, Y blade
+        self.grip_dir = hand_inv[:3, :3] @ blade0[:, 1]                  # for a rigid sword
+        self.grip_normal = hand_inv[:3, :3] @ blade0[:, 0]
+
+        self.frame = 0
+        self.held_count = 0
+        # the state, in the root frame
+        R, o = self.root[:3, :3], self.root[:3, 3]
+        self._local = np.zeros((J, 4, 4))
+        self._local[:, 3, 3] = 1.0
+        self._local[:, :3, :3] = R.T @ joints[:, :3, :3]
+        self._local[:, :3, 3] = (heads - o) @ R
+        self._heads = self._local[:, :3, 3]         # as after every step: a view of the pose
+        prev = heads if prev_joints is None else np.array(prev_joints, np.float64)[:, :3, 3]
+        self._prev = (prev - o) @ R
+        self._axes = normalized(np.swapaxes(joints[:, :3, :2], 1, 2) @ R)  # (J, 2, 3) X, Y
+        self._sword = (sword - o) @ R
+        normal = normalized(np.array(sword_normal, dtype=np.float64))
+        self._sword_frame = orthonormal_frame(normal @ R, self._sword[1] - self._sword[0])
+        self._start = (joints, sword, normal)
+        att_tip = sword[1] if attacker is None else np.asarray(attacker, dtype=np.float64)[1]
+        tips = np.stack([_history(sword_history, sword[1], "sword"),
+                         _history(attacker_history, att_tip, "attacker")], axis=1)
+        self._tips = (tips - o) @ R                  # (7, 2, 3): t-6 .. t, sword and attacker
+        self._precompute()
+
+    def _precompute(self):
+        """What every step reuses: the root frame's parts, output indices, constants."""
+        layout, J = self.layout, len(self.parents)
+        self._R = np.ascontiguousarray(self.root[:3, :3])
+        self._o = self.root[:3, 3].copy()
+        self._pick = TIP_FRAMES - 1 - np.array(features.HISTORY)      # rows t, t-3, t-6
+        # the prediction's X and Y axes (J + 1, 2, 3), each joint's root's position (J, 3)
+        self._axes_index, self._root_head = _columns_read(layout, self._root_of)
+        self._parent_index = np.maximum(self.parents, 0)
+        self._offsets3 = np.ascontiguousarray(self.offsets[:, :3, None])
+        self._scale3 = self.scale[:, None, :]
+        self._grip3 = self.grip[:3].copy()
+        self._tip_scale = np.array([[0.0], [self.sword_length]])     # hilt, tip on the blade
+        self._blank = np.zeros((J, 4, 4))           # each new pose starts as a copy
+        self._blank[:, 3, 3] = 1.0
+
+    @classmethod
+    def from_take(cls, model, take, row, **kwargs):
+        """A controller that starts at row ``row`` (>= 6) of ``take``, with its recorded
+        history, root frame and sword grip (for replaying held-out takes)."""
+        if not features.HISTORY[-1] <= row < take.num_frames:
+            raise SwordBlockError(f"take '{take.name}' has no row {row} with 6 rows of history")
+        root = features.root_frames(take.slice(row, row + 1))[0]
+        hist = slice(row - TIP_FRAMES + 1, row + 1)
+        return cls(model, take.joints[row], root, take.sword[row], take.sword_normal[row],
+                   prev_joints=take.joints[row - 1], sword_history=take.sword[hist, 1],
+                   attacker_history=take.attacker[hist, 1], **kwargs)
+
+    # ------------------------------------------------------------------ stepping
+
+    def _check_input(self, x):
+        if not math.isfinite(x.sum(dtype=np.float64)):   # (no float32 value overflows it)
+            return "the input features are not finite"
+        if self.max_feature_z is not None and self._x_mean is not None:
+            z = np.abs(x - self._x_mean) / np.maximum(self._x_std, 1e-12)
+            worst = int(np.argmax(z))
+            if z[worst] > self.max_feature_z:
+                name = next(g for g, a, b in self.layout.inputs if a <= worst < b)
+                return (f"input '{name}' is {z[worst]:.0f} standard deviations outside the "
+                        "training data (is the attacker sword far away?)")
+        return ""
+
+    def _pose(self, y):
+        """The rigid pose of a raw prediction float64, in the root
+        frame: the joints' matrices (J, 4, 4), the frames of the joints' and the blade's
+        predicted axes (J + 1, 3, 3), the sword's hilt and tip (2, 3) and its frame (3, 3):
+        the predicted blade's, or for a rigid sword the hand's grip turned with the hand (its
+        normal made perpendicular to the blade)."""
+        # one orthonormalisation for the joints and the predicted blade frame (X normal, Y blade)
+        axes = y.take(self._axes_index)
+        frames = orthonormal_frame(axes[:, 0], axes[:, 1])
+        local = self._blank.copy()                  # rotations and heads computed into it
+        rot, heads = local[:, :3, :3], local[:, :3, 3]
+        np.multiply(frames[:-1], self._scale3, out=rot)
+        turned = (rot.take(self._parent_index, 0) @ self._offsets3)[:, :, 0]
+        np.add(y.take(self._root_head), self._ancestry @ turned, out=heads)
+        hand = rot[self.hand]
+        hilt = hand @ self._grip3 + heads[self.hand]      # the grip point, in the hand
+        if self.rigid_sword:                    # the blade's frame turns with the hand
+            sword_frame = orthonormal_frame(hand @ self.grip_normal, hand @ self.grip_dir)
+        else:
+            sword_frame = frames[-1]
+        return local, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
+
+    def step(self, attacker_hilt, attacker_tip):
+        """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
+        attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
+        x, theta, message = self.prepare(attacker_hilt, attacker_tip)
+        y = None
+        if not message:
+            y = self.model.predict(x[None], np.array([theta], dtype=np.float32))[0]
+        return self.finish(y, message)
+
+    def prepare(self, attacker_hilt, attacker_tip):
+        """The first half of ``step``: ``(input x, direction, message)``, the message
+        non-empty when the input is refused (then ``finish`` without a prediction).
+        ``step_together`` predicts many controllers' inputs in one batch."""
+        attacker = (np.array((attacker_hilt, attacker_tip), dtype=np.float64) - self._o) @ self._R
+        tips = self._tips
+        tips[-1, 1] = attacker[1]
+        history = tips.take(self._pick, 0)                  # (3, 2, 3): t, t-3, t-6
+        heads = self._heads
+        x, theta = features.frame_input(heads, self._prev, self._axes, history[:, 0],
+                                        history[:, 1], self._sword, attacker,
+                                        heads[self.centre])
+        return x, theta, self._check_input(x)
+
+    def finish(self, y, message=""):
+        """The second half of ``step``: the new pose from the raw prediction ``y``, checked, or the last good pose held when ``message`` says
+        why."""
+        if not message:
+            y = np.asarray(y, dtype=np.float64)
+            if not math.isfinite(y.sum()):             # (no float32 value overflows it)
+                message = "the model predicted NaN or infinite values"
+        if not message:
+            local, frames, sword, sword_frame = self._pose(y)
+            heads = local[:, :3, 3]
+            # the rotations are orthonormal by construction and the sword follows the hand:
+            # only the heads can be non-finite, and then ``moved`` is NaN or infinite
+            step = heads - self._heads
+            moved = math.sqrt(float(np.add.reduce(step * step, axis=1).max()))
+            if not math.isfinite(moved):
+                message = "the predicted pose is not finite"
+            elif moved > self.max_step:
+                message = (f"a joint jumped {moved:.3g} in one frame (limit "
+                           f"{self.max_step:.3g}); the prediction is exploding")
+        held = bool(message)
+        if held:
+            self.held_count += 1
+            self._prev = self._heads                # the held pose stands still
+        else:
+            self._prev, self._heads, self._local = self._heads, heads, local
+            self._axes = frames[:-1, :, :2].swapaxes(1, 2)
+            self._sword, self._sword_frame = sword, sword_frame
+            self._start = None                      # (the given start pose is left behind)
+        tips = self._tips
+        tips[:-1] = tips[1:]                        # (the attacker's tip at t stays last)
+        tips[-1, 0] = self._sword[1]
+        self.frame += 1
+        return self.current(held, message and f"frame {self.frame}: {message}; holding the "
+                            "last good pose")
+
+    def current(self, held=False, message=""):
+        """The current pose as a PoseResult (until a step's prediction is taken: the start
+        pose, exactly as given)."""
+        return PoseResult(self.root, self._local, self._sword, self._sword_frame, held,
+                          message, self.frame, self._start)
+
+    def run(self, attacker):
+        """Step through attacker segments (N, 2, 3) (frames t..t+N-1); returns a dict of
+        stacked results: joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3), held (N,)
+        bool, messages (list of the non-empty messages)."""
+        out = [self.step(a[0], a[1]) for a in np.asarray(attacker, dtype=np.float64)]
+        if out:
+            joints, (sword, normal) = world_joints(out), world_swords(out)
+        else:
+            joints, sword, normal = (np.empty((0, len(self.parents), 4, 4)),
+                                     np.empty((0, 2, 3)), np.empty((0, 3)))
+        return {"joints": joints, "sword": sword, "sword_normal": normal,
+                "held": np.array([r.held for r in out], dtype=bool),
+                "messages": [r.message for r in out if r.message]}
+
+
+def step_together(model, controllers, attackers):
+    """One ``step`` of each controller with one batched ``model.predict`` of all their
+    inputs (the trainer's self-rollouts): ``attackers`` [(hilt, tip)] per controller.
+    Returns [(PoseResult, input x or None when refused, direction)]."""
+    prepared = [c.prepare(h, t) for c, (h, t) in zip(controllers, attackers)]
+    ok = [i for i, (_, _, message) in enumerate(prepared) if not message]
+    y = {}
+    if ok:
+        X = np.array([prepared[i][0] for i in ok], np.float32)
+        d = np.array([prepared[i][1] for i in ok], np.float32)
+        y = dict(zip(ok, model.predict(X, d)))
+    return [(c.finish(y.get(i), message), None if message else x, theta)
+            for i, (c, (x, theta, message)) in enumerate(zip(controllers, prepared))]
