@@ -10,6 +10,7 @@ from swordblock_addon.core.errors import SwordBlockError
 bpy = pytest.importorskip("bpy")
 
 from swordblock_addon.blender.setup import mocap_import
+from swordblock_addon.core.motion import bvh
 
 TINY = """HIERARCHY
 ROOT hips
@@ -118,9 +119,9 @@ def test_bandai_units_fps_range_roles(imported):
 
 
 def test_header_scale_and_root_convention():
-    cmu = mocap_import.read_bvh_header(mocap_file(CMU))
+    cmu = bvh.read_bvh_header(mocap_file(CMU))
     assert cmu.scale == 0.01 and cmu.root_relative and len(cmu.joints) == 100
-    bandai = mocap_import.read_bvh_header(mocap_file(BANDAI))
+    bandai = bvh.read_bvh_header(mocap_file(BANDAI))
     assert bandai.scale == 0.01 and not bandai.root_relative and len(bandai.joints) == 22
 
 
@@ -165,7 +166,7 @@ BROKEN = {
                    r"line 24: 5 values for 9 channels"),
     "few frames": (TINY.replace("Frames: 10", "Frames: 12"), "says 12 frames but has 10"),
     "unclosed": (TINY.replace("  }\n}\nMOTION", "  }\nMOTION"), "not closed"),
-    "bad offset": (TINY.replace("OFFSET 0 0.5 0", "OFFSET 0 x 0"), "OFFSET needs three numbers"),
+    "bad offset": (TINY.replace("OFFSET 0 0.5 0", "OFFSET 0 x 0"), "OFFSET needs 3 finite numbers"),
     "bad frame time": (TINY.replace("Frame Time: 0.0166667", "Frame Time: 0"), "frame time"),
 }
 
@@ -184,11 +185,11 @@ def test_malformed_bvh_changes_nothing(scene, tmp_path, case):
 def test_importer_failure_removes_earlier_files(scene, tmp_path):
     good = tmp_path / "good.bvh"
     good.write_text(TINY)
-    bad = tmp_path / "bad.bvh"  # passes the structure check, Blender's importer fails on it
-    bad.write_text(TINY.replace("0 0.9 0.05 0 0 0 0 5 0", "0 0.9 0.05 0 0 0 0 five 0"))
+    bad = tmp_path / "bad.fbx"  # no check of ours reads FBX: Blender's importer fails on it
+    bad.write_bytes(b"Kaydara FBX Binary  \x00\x1a\x00" + b"\x00" * 40)
     scene.render.fps = 24
     before = state(scene)
-    with pytest.raises(SwordBlockError, match="Could not import 'bad.bvh'"):
+    with pytest.raises(SwordBlockError, match="Could not import 'bad.fbx'"):
         mocap_import.import_mocap(scene, [good, bad])
     assert state(scene) == before
 

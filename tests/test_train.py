@@ -12,7 +12,7 @@ from swordblock_addon.core.motion.dataset import Dataset
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.model.file import Model
 from swordblock_addon.core.model.network import mlp_hidden_for
-from swordblock_addon.core.model.train import TrainConfig, Trainer, checkpoint_path, targets_in_root, time_block_split
+from swordblock_addon.core.model.train import TrainConfig, Trainer, checkpoint_path, time_block_split
 
 
 def small_dataset(minutes=1.5):
@@ -93,13 +93,13 @@ def test_targets_in_a_fixed_root():
     layout = features.Layout.for_take(take)
     roots = features.root_frames(take)
     pick = np.array([0, 40, len(rows) - 1])
-    got = np.array([targets_in_root(layout, take, roots[rows[i]], rows[i:i + 1])[0]
+    got = np.array([features.output_vectors(take, rows[i:i + 1], roots[rows[i]])[0]
                     for i in pick])
     np.testing.assert_allclose(got, Y[pick], atol=1e-6)     # root(t): the dataset's targets
     # a root 0.3 m further along its own x axis: positions shift by -0.3 in x, nothing else
     moved = roots[rows[40]].copy()
     moved[:3, 3] += 0.3 * moved[:3, 0]
-    y = targets_in_root(layout, take, moved, rows[40:41])[0]
+    y = features.output_vectors(take, rows[40:41], moved)[0]
     shift = np.zeros(layout.out_dim)
     for name in ("joint_pos", "sword_tip"):
         part = layout.group("output", name)

@@ -28,7 +28,7 @@ from ..core import console
 from ..core.evaluation import evaluate as core_evaluate
 from ..core.motion import features
 from ..core.evaluation import metrics
-from ..core.generate import sparring as core_session
+from ..core.generate import sparring
 from ..core.motion.dataset import Dataset
 from ..core.errors import SwordBlockError
 from ..core.files import save_figure, write_text
@@ -236,7 +236,7 @@ def run_demo(out, settings, *, seed=0):
         raise SwordBlockError(f"--out {out} is a file, not a folder")
     os.makedirs(out, exist_ok=True)
 
-    take, info = core_session.generate_session(settings.minutes, seed)
+    take, info = sparring.generate_session(settings.minutes, seed)
     _progress(f"generated a {settings.minutes:g}-minute sparring session (seed {seed}): "
               f"{take.num_frames} frames, {len(info.strikes)} strikes")
     Dataset.from_takes([take], report=console.quiet).save(os.path.join(out, "dataset.npz"))

@@ -20,14 +20,13 @@ from bpy_extras.io_utils import ExportHelper
 
 from ...core.motion import dataset
 from ...core.errors import SwordBlockError
+from ...core.motion.bvh import MOCAP_EXTENSIONS
 from ...core.motion.take import Take
 from ..setup import mocap_import, roles
 from .. import strikes
 from ..scene import take
 from ..scene.animation import key_columns, new_action
 from ...core import console
-
-MOCAP_EXTENSIONS = (".bvh", ".fbx")
 
 
 def scene_take(scene, *, fps=None, report=console.report, **options):

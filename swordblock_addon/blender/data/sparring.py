@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ...core.generate import sparring as core_session
+from ...core.generate import sparring
 from ...core.errors import SwordBlockError
 from ...core.motion.skeleton import continuous_quaternions, local_basis, matrix_to_quaternion, orthonormal_frame
 from ..scene.animation import key_columns, new_action
@@ -85,7 +85,7 @@ def build_session(take, scene, name="SwordBlock session", *, info=None, report=c
     sword.parent_bone = hand
     sword.matrix_parent_inverse = Matrix.Identity(4)
     grip = np.eye(4)
-    grip[:3, :3], grip[:3, 3] = core_session.GRIP_ROTATION, core_session.GRIP
+    grip[:3, :3], grip[:3, 3] = sparring.GRIP_ROTATION, sparring.GRIP
     to_head = np.eye(4)
     to_head[1, 3] = -float(take.lengths[take.roles["hand"]])
     sword.matrix_basis = Matrix((to_head @ grip).tolist())
@@ -132,7 +132,7 @@ def sample_files(*, minutes, seed, fps, out=None, dataset=None):
     if out and not out.lower().endswith(".blend"):
         raise SwordBlockError(f"--out must be a .blend file, not '{out}'")
     start = time.perf_counter()
-    take, info = core_session.generate_session(minutes, seed, fps)
+    take, info = sparring.generate_session(minutes, seed, fps)
     _progress(f"generated {take.num_frames} frames, {len(info.strikes)} strikes "
               f"in {time.perf_counter() - start:.1f} s")
     if dataset:

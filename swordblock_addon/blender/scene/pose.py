@@ -9,7 +9,7 @@ the writer was made). A feature bone's armature matrix is
 
 where ``C[j]`` chains the rest offsets and the fixed bases of the bones between ``a`` and
 ``j`` (skeleton.py's formula, default inheritance), so the whole pose inverts in one
-batched step. Only feature roots take a location; every other bone keeps its basis
+batched step (``skeleton.basis_for``). Only feature roots take a location; every other bone keeps its basis
 translation, so bone lengths never change.
 """
 
@@ -19,38 +19,6 @@ from ...core.motion import skeleton
 from ...core.errors import SwordBlockError
 
 CLASSES = ()
-
-
-def _cofactor_rows():
-    """Rows a, b, c, d (9 each) of a flat row-major 4x4 such that the inverse of its 3x3
-    block times its determinant is ``f[a] * f[b] - f[c] * f[d]`` (row-major 3x3), then the
-    block's first row (for the determinant): 39 indices."""
-    idx = [[], [], [], []]
-    for i in range(3):
-        for j in range(3):          # inv[i, j] = cofactor[j, i] / det
-            r1, r2, c1, c2 = (j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3
-            for k, v in enumerate((4 * r1 + c1, 4 * r2 + c2, 4 * r1 + c2, 4 * r2 + c1)):
-                idx[k].append(v)
-    return np.array(sum(idx, []) + [0, 1, 2])
-
-
-_COF = _cofactor_rows()
-_EYE = np.eye(4)
-
-
-def _linear_inverse(m):
-    """(..., 4, 4) matrices whose 3x3 block is the inverse of ``m``'s and whose translation
-    is zero (a basis needs only its parent's inverse rotation and scale: the translation
-    of a child's basis is fixed), by the adjugate on rows of 9 contiguous values: exact, and
-    several times faster than np.linalg.inv on small batches."""
-    f = m.reshape(-1, 16)
-    g = f.T.take(_COF, axis=0)                                  # (39, n)
-    adj = g[:9] * g[9:18] - g[18:27] * g[27:36]
-    det = np.add.reduce(g[36:] * adj[::3], axis=0)
-    inv = np.zeros((len(f), 4, 4))
-    np.divide(adj.reshape(3, 3, -1), det, out=inv[:, :3, :3].transpose(1, 2, 0))
-    inv[:, 3, 3] = 1.0
-    return inv.reshape(m.shape)
 
 
 def _get_matrices(collection, attr):
@@ -122,37 +90,21 @@ class PoseWriter:
             chain[j] = m
             fparent[j] = slot[a] if a >= 0 else -1
         self.feature_parents = fparent
-        self._inv_chain = np.linalg.inv(chain)
-        self._translation = basis[self.feature, :3, 3].copy()
-        self._is_root = fparent < 0
-        self._parent_index = np.maximum(fparent, 0)
-        self._root_slots = np.flatnonzero(self._is_root)
-        self._child_slots = np.flatnonzero(~self._is_root)
-        self._child_translation = self._translation[self._child_slots]
-        self._frame = self._frame_chains = None
+        self._chain = chain
+        self._child_slots = np.flatnonzero(fparent >= 0)
+        self._child_translation = basis[self.feature[self._child_slots], :3, 3]
 
     def bases(self, matrices, frame=None):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``, or
         for ``matrices`` in the frame ``frame`` (4, 4): armature space = frame @ matrices.
-        A child's basis does not depend on the frame (it cancels), so only the feature roots'
-        chains take it (those of the last frame are kept, the frame known by identity: do
-        not change its values in place)."""
+        Only feature roots take a location: the others keep their basis translation."""
         m = np.asarray(matrices, dtype=np.float64)
-        parent_inv = _linear_inverse(m.take(self._parent_index, axis=-3))
-        parent_inv[..., self._root_slots, :, :] = _EYE
-        out = self._chains_in(frame) @ parent_inv @ m
+        if frame is not None:
+            m = np.asarray(frame, dtype=np.float64) @ m
+        out = skeleton.basis_for(self._chain, self.feature_parents, m)
         heads = out[..., :3, 3]                 # a view: (..., J, 3)
         heads[..., self._child_slots, :] = self._child_translation
         return out
-
-    def _chains_in(self, frame):
-        if frame is None:
-            return self._inv_chain
-        if frame is not self._frame:
-            chains = self._inv_chain.copy()
-            chains[self._root_slots] = chains[self._root_slots] @ frame
-            self._frame, self._frame_chains = frame, chains
-        return self._frame_chains
 
     def write(self, matrices, frame=None):
         """Pose the armature so that the feature bones' armature-space matrices are

@@ -4,7 +4,6 @@ roles guessed when the scene has none. A failed import leaves the scene as it wa
 
 import math
 import os
-from dataclasses import dataclass
 
 import bpy
 from bpy.props import CollectionProperty, StringProperty
@@ -12,149 +11,12 @@ from bpy_extras.io_utils import ImportHelper, axis_conversion
 from mathutils import Vector
 
 from ...core.errors import SwordBlockError
+from ...core.motion.bvh import MOCAP_EXTENSIONS, read_bvh_header
 from . import roles
 from ...core import console
 
-EXTENSIONS = (".bvh", ".fbx")
 _DATA = ("objects", "armatures", "actions", "meshes", "materials", "images", "collections",
          "cameras", "lights", "curves", "node_groups", "textures")
-
-
-@dataclass(frozen=True)
-class BvhHeader:
-    """What SwordBlock needs from a BVH file before importing it: joint names, the rest
-    skeleton's largest extent along an axis (file units), the frame count and frame time,
-    the root's OFFSET and its first-frame position channels (None without them)."""
-
-    joints: tuple
-    extent: float
-    frames: int
-    frame_time: float
-    root_offset: tuple = (0.0, 0.0, 0.0)
-    root_start: object = None
-
-    @property
-    def root_relative(self):
-        """True when the root's position channels are offsets from its OFFSET rather than
-        positions (some converters, e.g. the CMU/iClone files: OFFSET 105 cm, positions near
-        0); Blender's importer reads them as positions, so the rig lands below the floor."""
-        if self.root_start is None:
-            return False
-        offset = math.dist(self.root_offset, (0.0, 0.0, 0.0))
-        return offset > 0.1 * self.extent and \
-            math.dist(self.root_start, self.root_offset) > 0.5 * offset
-
-    @property
-    def scale(self):
-        """Import scale to metres, from the skeleton's size: up to 3 units it is in metres,
-        up to 300 in centimetres (CMU, Bandai: about 170 and 140), above that millimetres."""
-        if self.extent <= 3.0:
-            return 1.0
-        return 0.01 if self.extent <= 300.0 else 0.001
-
-
-def read_bvh_header(path):
-    """Check a BVH file's structure and read its header; SwordBlockError naming the problem
-    (not a BVH, unbalanced braces, a bad OFFSET/CHANNELS line, no MOTION, frame lines with
-    the wrong number of values)."""
-    name = os.path.basename(path)
-    try:
-        with open(path, encoding="utf-8", errors="strict") as f:
-            lines = f.read().splitlines()
-    except UnicodeDecodeError:
-        raise SwordBlockError(f"'{name}' is not a BVH file (not text)") from None
-    except OSError as err:
-        raise SwordBlockError(f"Cannot read '{name}': {err.strerror}") from None
-
-    def bad(lineno, what):
-        return SwordBlockError(f"Malformed BVH '{name}', line {lineno + 1}: {what}")
-
-    tokens = [(k, line.split()) for k, line in enumerate(lines) if line.strip()]
-    if not tokens or tokens[0][1][0].upper() != "HIERARCHY":
-        raise SwordBlockError(f"'{name}' is not a BVH file (it does not start with HIERARCHY)")
-    joints, points, stack, channels = [], [], [], 0  # stack: positions of open joints
-    root_channels = None
-    pending, motion = None, None
-    for n, (k, tok) in enumerate(tokens[1:], start=1):
-        key = tok[0].upper()
-        if key in ("ROOT", "JOINT"):
-            if len(tok) < 2:
-                raise bad(k, f"{tok[0]} without a name")
-            if key == "JOINT" and not stack:
-                raise bad(k, "JOINT outside ROOT")
-            pending = " ".join(tok[1:])
-        elif key == "END":
-            pending = ""
-        elif key == "{":
-            if pending is None:
-                raise bad(k, "'{' without ROOT, JOINT or End Site")
-            if pending:
-                joints.append(pending)
-            stack.append(None)
-            pending = None
-        elif key == "}":
-            if not stack:
-                raise bad(k, "unbalanced '}'")
-            stack.pop()
-        elif key == "OFFSET":
-            try:
-                offset = [float(v) for v in tok[1:4]]
-            except ValueError:
-                raise bad(k, "OFFSET needs three numbers") from None
-            if len(offset) != 3 or not stack:
-                raise bad(k, "OFFSET needs three numbers inside a joint")
-            base = stack[-2] if len(stack) > 1 and stack[-2] is not None else (0.0, 0.0, 0.0)
-            stack[-1] = tuple(b + o for b, o in zip(base, offset))
-            points.append(stack[-1])
-        elif key == "CHANNELS":
-            try:
-                count = int(tok[1])
-            except (IndexError, ValueError):
-                raise bad(k, "CHANNELS needs a count") from None
-            if len(tok) != count + 2:
-                raise bad(k, f"CHANNELS {count} lists {len(tok) - 2} channels")
-            if root_channels is None:
-                root_channels = [c.lower() for c in tok[2:]]
-            channels += count
-        elif key == "MOTION":
-            motion = n
-            break
-        else:
-            raise bad(k, f"unexpected '{tok[0]}'")
-    if stack:
-        raise SwordBlockError(f"Malformed BVH '{name}': a joint is not closed with '}}'")
-    if not joints:
-        raise SwordBlockError(f"Malformed BVH '{name}': no joints")
-    if motion is None:
-        raise SwordBlockError(f"Malformed BVH '{name}': no MOTION section")
-    rest = tokens[motion + 1:]
-    try:
-        assert rest[0][1][0].lower() == "frames:"
-        frames = int(rest[0][1][1])
-        assert [t.lower() for t in rest[1][1][:2]] == ["frame", "time:"]
-        frame_time = float(rest[1][1][2])
-    except (AssertionError, IndexError, ValueError):
-        raise SwordBlockError(
-            f"Malformed BVH '{name}': MOTION needs 'Frames: N' and 'Frame Time: T'") from None
-    data = rest[2:]
-    if frames < 1 or len(data) < frames:
-        raise SwordBlockError(
-            f"Malformed BVH '{name}': it says {frames} frames but has {len(data)} frame lines")
-    for k, tok in data[:frames]:
-        if len(tok) != channels:
-            raise bad(k, f"{len(tok)} values for {channels} channels")
-    if not frame_time > 0 or not math.isfinite(frame_time):
-        raise SwordBlockError(f"Malformed BVH '{name}': frame time {frame_time:g}")
-    extent = max(max(p[a] for p in points) - min(p[a] for p in points) for a in range(3))
-    root_start = None
-    axes = ("xposition", "yposition", "zposition")
-    if root_channels and all(a in root_channels for a in axes):
-        values = data[0][1]
-        try:
-            root_start = tuple(float(values[root_channels.index(a)]) for a in axes)
-        except ValueError:
-            raise bad(data[0][0], "a value is not a number") from None
-    return BvhHeader(tuple(joints), float(extent), frames, frame_time, points[0], root_start)
 
 
 def _snapshot():
@@ -251,7 +113,7 @@ def import_mocap(context_or_scene, paths, report=console.report):
     for path in paths:
         name = os.path.basename(path)
         ext = os.path.splitext(path)[1].lower()
-        if ext not in EXTENSIONS:
+        if ext not in MOCAP_EXTENSIONS:
             raise SwordBlockError(f"'{name}' is not a mocap file SwordBlock imports (.bvh, .fbx)")
         if not os.path.isfile(path):
             raise SwordBlockError(f"Mocap file not found: {path}")

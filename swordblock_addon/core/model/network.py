@@ -15,10 +15,8 @@ side by side (n, 4 din), with the four sets stacked (4 din, dout). The sets are 
 three wrap-around copies (K + 3 sets: K-1, 0 .. K-1, 0, 1) so that every segment's four sets
 are one contiguous block and the GEMM needs no gather. The same block gives the segment's
 input gradient in one more; weight gradients go set by set (the rows that use set i, scaled
-by its coefficient, times their output gradients: one GEMM written in place). Against the
-simple alternative, all K set outputs in one wide GEMM combined with a sparse (N, K)
-coefficient matrix (K / 4 = twice the flops), a forward and backward step of 256 rows took
-116 ms against 171 ms on one thread here; on two (shared) threads the two were within noise.
+by its coefficient, times their output gradients: one GEMM written in place). This does a
+quarter of the flops of multiplying all K sets (the model file's form, onnx_export.py).
 
 MLP baseline (``arch='mlp'``): one weight set, the same layers, code and trainer. K = 1 would
 not be a fair baseline (it would not know the direction, and have a K-th of the capacity), so
@@ -27,14 +25,7 @@ is given, a hidden width chosen so that its parameter count matches the directio
 (1,862 for K = 8, H = 512, 315 in, 297 out: 4.61 M parameters each). That is the
 comparison the paper makes: the same capacity, with the direction either selecting weights
 or fed as an input. Compute is not matched: per sample the MLP does about twice the direction
-network's training work and eight times its inference work (once the direction network's
-weights are blended). Measured on a 5-minute generated session (12 epochs, the trainer's
-defaults), the matched MLP reached the lower one-step validation loss, 0.034 against 0.049.
-In closed loop (core/evaluate; the bundled configuration, 15-minute session, H 256, K 8
-against the matched MLP of width 1,063, both with core/train's self-rollouts) the direction
-network is the better one: held-out block rate 91% against 74%, rollout joint error 1.00
-against 1.08 cm, sword tip 8.0 against 8.5 cm, angles 2.2 against 2.6 degrees, though its
-one-step joint error is higher (0.28 against 0.18 cm); both block 18 of the 20 demo strikes.
+network's training work. ``evaluate`` compares the two in closed loop.
 """
 
 import math

@@ -12,15 +12,10 @@ of K, from float rounding just below 2 pi, wraps to 0 where t is 0: the same wei
 
 Each layer then multiplies the coefficient-scaled input copies side by side, (N, K din),
 with all K sets stacked, (K din, dout): one MatMul, exact (the zero coefficients add exact
-zeros), whatever N is. Variants measured at batch 1 on one thread (onnxruntime 1.32, 8 MB
-L3 cache): K set outputs in one wide MatMul then a weighted ReduceSum, 1.34 ms; this stacked
-form, 1.32 ms; a Gather of each sample's four sets, 1.33 ms (and N times the memory for a
-batch). All are bound by reading the weights: four sets of a 315-512-512-297 network are
-9.2 MB, more than the cache, so an exact blend cannot come near a plain network's 0.07 ms;
-the stacked form is kept because it is the simplest and scales with N. One more exact variant
-reads only the four sets used at batch 1: an ``If`` per set and layer that skips the set's
-MatMul when its coefficients are all zero, 1.05 ms against 1.45 ms for the stacked form in
-the same run; it is not used because game-engine runtimes (Unity Sentis) lack ``If``.
+zeros), whatever N is, with only the operators every runtime has (no ``If``, no per-row
+gather of weights, which would cost N copies of them). The add-on runs this graph as it is
+for the live drive and the bake (core/model/file.Model), so a game engine running the file
+gets the add-on's behaviour and speed.
 """
 
 import json

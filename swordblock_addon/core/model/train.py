@@ -1,35 +1,23 @@
 """The trainer: mini-batch Adam on a dataset, early stopping, checkpoints, ONNX export.
 
-Defaults for about 26,000 frames (15 minutes at 30 fps): batch 256 (about 90 steps an epoch,
-large enough for efficient GEMMs, small enough to keep Adam's noise useful), learning rate
-2e-3 halved when the validation loss has not improved for 3 epochs, dropout 0.05 on each
-layer's input, no weight decay (dropout and early stopping regularise; the sets start equal,
-see network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the
-MSE in normalised (z-scored) space. Chosen on a 5-minute generated session, 12 epochs, best
-validation loss: dropout 0.2 / lr 1e-3: 0.093; dropout 0.05 / lr 1e-3: 0.057; dropout 0.05 /
-lr 2e-3: 0.049 (batch 512 was faster per epoch but no better per second).
+Defaults, for about 26,000 frames (15 minutes at 30 fps): batch 256, learning rate 2e-3
+halved when the validation loss has not improved for 3 epochs, dropout 0.05 on each layer's
+input, no weight decay (dropout and early stopping regularise; the sets start equal, see
+network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the MSE in
+normalised (z-scored) space.
 
 Self-rollouts (against exposure bias): trained on recorded frames only, the network never
-sees its own slightly wrong poses, and its autoregressive rollouts left the data within a
+sees its own slightly wrong poses, and its autoregressive rollouts leave the data within a
 second or two. From epoch ``rollout_from`` on, each epoch first drives the runtime
-controller (core/controller, the code the add-on runs) with the current weights from
+controller (core/runtime/controller, the code the add-on runs) with the current weights from
 ``rollouts`` random training rows for ``rollout_steps`` frames against the recorded attacker
 sword, and adds every input it built, paired with the recorded next frame as the target, to
 that epoch's examples (DAgger-style, the recording as the expert): the network learns to
 pull its own drift back to the data. The targets are expressed in the controller's root
-frame, which stays where the drive started (``targets_in_root``), not in each row's root(t):
-the recorded hips turn the root(t) by up to 6 degrees, and a perfect predictor replayed
-through the controller with root(t) targets misses 16% of the recorded strikes. Targets come
-from training rows only; validation stays one-step on recorded frames. An epoch's rollouts
-cost about 6,000 controller steps, all rollouts stepping together with one batched
-prediction a frame (``controller.step_together``). Bundled configuration (15-minute
-session, seed 0, H 256, K 8, 30 epochs), without -> with self-rollouts: rollout joint
-error 28.8 -> 1.0 cm, sword tip 92 -> 8 cm, jitter 49 -> 5.2 times the mocap's, held-out
-block rate 10% -> 91%, demo test strikes 5% -> 90% (every cut blocked). Chosen by those
-closed-loop figures, not the one-step loss (which rises a little); rejected on them: Gaussian
-noise on the pose inputs (std 0.3: rollouts still diverged), dropout 0.2, the targets in
-each row's own root(t) (held-out block rate 67%), half the rollouts started near strikes
-(81%).
+frame, which stays where the drive started (``features.output_vectors``), not in each row's
+root(t), because that is the frame the controller predicts in. Targets come from training
+rows only; validation stays one-step on recorded frames. All rollouts step together with
+one batched prediction a frame (``controller.step_together``).
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
@@ -258,46 +246,17 @@ class Trainer:
         or None when the run is over (finished, stopped early or cancelled)."""
         if self.done:
             return None
-        cfg, net = self.config, self.net
+        cfg = self.config
         t0 = time.perf_counter()
-        Xn, Yn, seg, coef, pool = self.Xn, self.Yn, self.seg, self.coef, self.train_idx
-        extra = self._self_rollouts()
-        if extra is not None:
-            Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
-            seg, coef = np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]])
-            pool = np.concatenate([pool, len(self.Xn) + np.arange(len(extra[0]))])
-        order = self.rng.permutation(pool)
-        total, seen = 0.0, 0
-        for start in range(0, len(order), cfg.batch):
-            if self._cancel.is_set():
-                return self._stop(cancelled=True)
-            idx = order[start:start + cfg.batch]
-            idx = idx[np.argsort(seg[idx], kind="stable")]
-            y = net.forward(Xn[idx], seg[idx], coef[idx], dropout=cfg.dropout,
-                            rng=self.rng, keep=True)
-            err = y - Yn[idx]
-            n = len(idx)
-            total += float(np.dot(err.ravel(), err.ravel()))
-            seen += n
-            err *= np.float32(2.0 / (n * err.shape[1]))
-            net.backward(err)
-            self.adam.step()
-            net.sync()
+        losses = self._train_epoch(*self._epoch_rows())
+        if losses is None:
+            return self._stop(cancelled=True)
+        total, seen = losses
         train_time = time.perf_counter() - t0
         train_loss = total / (seen * self.Yn.shape[1])
         val_loss = self.validation_loss()
         self.epoch += 1
-        improved = val_loss < self.best_val
-        if improved:
-            self.best_val, self.best_epoch, self.bad_epochs, self.since_lr = val_loss, self.epoch, 0, 0
-            self.best_state = net.state()
-            self._export()
-        else:
-            self.bad_epochs += 1
-            self.since_lr += 1
-            if self.since_lr >= cfg.lr_patience:
-                self.adam.lr *= 0.5
-                self.since_lr = 0
+        improved = self._keep_best(val_loss)
         self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
                              "lr": self.adam.lr})
         self.epoch_times.append(time.perf_counter() - t0)
@@ -314,6 +273,59 @@ class Trainer:
             self._stop(cancelled=False)
         return record
 
+    def _epoch_rows(self):
+        """This epoch's normalised rows ``(Xn, Yn, seg, coef, pool)``: the recorded ones and
+        the self-rollouts', ``pool`` the training rows among them."""
+        Xn, Yn, seg, coef, pool = self.Xn, self.Yn, self.seg, self.coef, self.train_idx
+        extra = self._self_rollouts()
+        if extra is not None:
+            Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
+            seg, coef = np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]])
+            pool = np.concatenate([pool, len(self.Xn) + np.arange(len(extra[0]))])
+        return Xn, Yn, seg, coef, pool
+
+    def _train_epoch(self, Xn, Yn, seg, coef, pool):
+        """One pass of mini-batch Adam over ``pool`` in random order (each batch sorted by
+        segment for the network's grouped products): ``(sum of squared errors, rows)``, or
+        None when cancelled."""
+        cfg, net = self.config, self.net
+        order = self.rng.permutation(pool)
+        total, seen = 0.0, 0
+        for start in range(0, len(order), cfg.batch):
+            if self._cancel.is_set():
+                return None
+            idx = order[start:start + cfg.batch]
+            idx = idx[np.argsort(seg[idx], kind="stable")]
+            y = net.forward(Xn[idx], seg[idx], coef[idx], dropout=cfg.dropout,
+                            rng=self.rng, keep=True)
+            err = y - Yn[idx]
+            n = len(idx)
+            total += float(np.dot(err.ravel(), err.ravel()))
+            seen += n
+            err *= np.float32(2.0 / (n * err.shape[1]))
+            net.backward(err)
+            self.adam.step()
+            net.sync()
+        return total, seen
+
+    def _keep_best(self, val_loss):
+        """Keep and export the network when ``val_loss`` improves; else count the epoch
+        against the patience and halve the learning rate after ``lr_patience`` epochs
+        without improvement. Returns whether it improved."""
+        cfg = self.config
+        if val_loss < self.best_val:
+            self.best_val, self.best_epoch, self.bad_epochs, self.since_lr = \
+                val_loss, self.epoch, 0, 0
+            self.best_state = self.net.state()
+            self._export()
+            return True
+        self.bad_epochs += 1
+        self.since_lr += 1
+        if self.since_lr >= cfg.lr_patience:
+            self.adam.lr *= 0.5
+            self.since_lr = 0
+        return False
+
     def _self_rollouts(self):
         """(Xn, Yn, seg, coef) of this epoch's self-rollouts, or None: the runtime controller
         driven by the current weights from random training rows with the recorded attacker,
@@ -323,7 +335,7 @@ class Trainer:
         if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
             return None
         from ..runtime.controller import Controller, step_together
-        from ..motion.features import root_frames
+        from ..motion.features import output_vectors, root_frames
         steps = cfg.rollout_steps
         starts = self.rollout_starts
         if not len(starts):
@@ -351,8 +363,7 @@ class Trainer:
             if inputs:
                 root = root_frames(take.slice(row, row + 1))[0]   # the controller's root
                 xs += inputs
-                ys.append(targets_in_root(self.layout, take, root,
-                                          np.arange(row, row + len(inputs))))
+                ys.append(output_vectors(take, np.arange(row, row + len(inputs)), root))
         if not xs:
             return None
         X = np.array([x for x, _ in xs], np.float32)
@@ -491,31 +502,6 @@ class Trainer:
         self.rng.bit_generator.state = progress["rng"]
         if self.epoch >= self.config.epochs or self.bad_epochs >= self.config.patience:
             self.done = True
-
-
-def targets_in_root(layout, take, root, rows):
-    """Output vectors (N, Dout) float32 of rows t of ``take`` (frame t+1, as features'
-    outputs) expressed in one fixed root frame ``root`` (4, 4) instead of each row's root(t):
-    the targets of a controller that keeps its root frame. Equals ``take_features``' Y where
-    ``root`` is root(t)."""
-    from ..motion.features import to_root, to_root_dirs
-
-    rows = np.asarray(rows)
-    joints = np.asarray(take.joints, np.float64)
-    sword = np.asarray(take.sword, np.float64)
-    pos = to_root(root, joints[rows + 1, :, :3, 3])
-    axes = np.swapaxes(joints[rows + 1, :, :3, :2], -1, -2).reshape(len(rows), -1, 3)
-    dirs = to_root_dirs(root, np.concatenate(
-        [axes, (sword[rows + 1, 1] - sword[rows + 1, 0])[:, None],
-         np.asarray(take.sword_normal, np.float64)[rows + 1][:, None]], axis=1))
-    dirs /= np.maximum(np.linalg.norm(dirs, axis=-1, keepdims=True), 1e-12)
-    parts = {"joint_pos": pos, "joint_vel": pos - to_root(root, joints[rows, :, :3, 3]),
-             "joint_rot": dirs[:, :-2], "sword_tip": to_root(root, sword[rows + 1, 1:])[:, 0],
-             "sword_dir": dirs[:, -2], "sword_normal": dirs[:, -1]}
-    out = np.empty((len(rows), layout.out_dim), np.float32)
-    for name, a, b in layout.outputs:
-        out[:, a:b] = parts[name].reshape(len(rows), b - a)
-    return out
 
 
 # A self-rollout ends where its inputs lie this many (group-averaged) stds from the data:

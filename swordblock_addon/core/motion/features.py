@@ -14,7 +14,6 @@ the output describing frame t+1 in root(t). Maths is float64; feature matrices a
 """
 
 import json
-import math
 from dataclasses import dataclass
 from functools import cache
 
@@ -67,8 +66,6 @@ def closest_points(p0, p1, q0, q1):
     segments (Ericson, Real-Time Collision Detection, 5.1.9).
     """
     p0, p1, q0, q1 = (np.asarray(a, dtype=np.float64) for a in (p0, p1, q0, q1))
-    if p0.shape == p1.shape == q0.shape == q1.shape == (3,):
-        return _closest_pair(p0, p1, q0, q1)
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
     c, f = _dot(d1, r), _dot(d2, r)
@@ -84,36 +81,6 @@ def closest_points(p0, p1, q0, q1):
     c_q = q0 + d2 * t[..., None]
     gap = c_p - c_q
     return np.sqrt(_dot(gap, gap)), c_p, c_q
-
-
-def _closest_pair(p0, p1, q0, q1):
-    """closest_points for one pair of segments (3,) (``_closest_floats`` as arrays)."""
-    dist, c_p, c_q = _closest_floats(p0.tolist(), p1.tolist(), q0.tolist(), q1.tolist())
-    return np.float64(dist), np.array(c_p), np.array(c_q)
-
-
-def _closest_floats(p0, p1, q0, q1):
-    """closest_points of one pair of segments given as float triples, in Python floats: the
-    same arithmetic, without the per-call cost of a dozen tiny array operations (the live
-    step's case). Returns ``(dist, c_p, c_q)``: a float and two triples."""
-    a0, a1, a2 = p0
-    b0, b1, b2 = q0
-    d10, d11, d12 = p1[0] - a0, p1[1] - a1, p1[2] - a2
-    d20, d21, d22 = q1[0] - b0, q1[1] - b1, q1[2] - b2
-    r0, r1, r2 = a0 - b0, a1 - b1, a2 - b2
-    a = d10 * d10 + d11 * d11 + d12 * d12
-    e = d20 * d20 + d21 * d21 + d22 * d22
-    b = d10 * d20 + d11 * d21 + d12 * d22
-    c = d10 * r0 + d11 * r1 + d12 * r2
-    f = d20 * r0 + d21 * r1 + d22 * r2
-    denom = a * e - b * b
-    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
-    t = min(max((b * s + f) / e, 0.0), 1.0) if e > _EPS else 0.0
-    s = min(max((b * t - c) / a, 0.0), 1.0) if a > _EPS else 0.0
-    c_p = (a0 + d10 * s, a1 + d11 * s, a2 + d12 * s)
-    c_q = (b0 + d20 * t, b1 + d21 * t, b2 + d22 * t)
-    g0, g1, g2 = c_p[0] - c_q[0], c_p[1] - c_q[1], c_p[2] - c_q[2]
-    return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2), c_p, c_q
 
 
 def _dot(u, v):
@@ -133,17 +100,12 @@ def yaw_pitch(v):
 
 
 def strike_direction(v):
-    """Strike direction theta = atan2(z, x) in [0, 2 pi) of vectors ``v`` (..., 3) in root
-    coordinates (0: the character's right, pi/2: overhead, pi: left)."""
+    """Strike direction theta = atan2(z, x) in [0, 2 pi), float32 as the network takes it,
+    of vectors ``v`` (..., 3) in root coordinates (0: the character's right, pi/2: overhead,
+    pi: left)."""
     v = np.asarray(v, dtype=np.float64)
-    theta = np.mod(np.arctan2(v[..., 2], v[..., 0]), TWO_PI)
-    return np.where(theta >= TWO_PI, 0.0, theta)
-
-
-def _direction32(theta):
-    """float32 directions, kept below 2 pi after rounding."""
-    out = np.asarray(theta, dtype=np.float32)
-    return np.where(out >= _TWO_PI32, np.float32(0.0), out)
+    theta = np.mod(np.arctan2(v[..., 2], v[..., 0]), TWO_PI).astype(np.float32)
+    return np.where(theta >= _TWO_PI32, np.float32(0.0), theta)
 
 
 def root_frame(left_foot, right_foot, left_hip, right_hip):
@@ -367,18 +329,13 @@ def _fill(groups, lead, parts):
 
 
 def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre):
-    """Input vectors (..., 12J + 27) float32 and directions (...,) float64 from root-frame
-    arrays (one frame: ``frame_input``'s, its direction already rounded to float32): the one
-    implementation behind ``take_features`` and ``step_input``; leading axes batch. The
-    attacker tip for yaw, pitch and direction is ``attacker_seg[..., 1, :]``.
-    """
+    """Input vectors (..., 12J + 27) float32 and directions (...,) float32 from root-frame
+    arrays; leading axes batch (none: one frame, the controller's step). The attacker tip
+    for yaw, pitch and direction is ``attacker_seg[..., 1, :]``."""
     pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre = (
         np.asarray(a, dtype=np.float64) for a in
         (pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre))
     lead = pos.shape[:-2]
-    if not lead:
-        return frame_input(pos, prev_pos, _unit(rot_xy), sword_hist, attacker_hist,
-                           sword_seg, attacker_seg, centre)
     dist, c_sword, c_att = closest_points(sword_seg[..., 0, :], sword_seg[..., 1, :],
                                           attacker_seg[..., 0, :], attacker_seg[..., 1, :])
     to_tip = attacker_seg[..., 1, :] - centre
@@ -390,24 +347,6 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
     return x, strike_direction(to_tip)
 
 
-def frame_input(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg,
-                centre):
-    """``step_input`` of one frame from float64 arrays, unchecked, the axes ``rot_xy``
-    already unit (the controller's step): ``_inputs``' formulas, element for element,
-    written for unbatched arrays, where a dozen tiny array operations would cost more than
-    the arithmetic. Returns ``(x (Din,) float32, direction float)``, the direction rounded
-    to float32 as training's."""
-    (s0, s1), (q0, q1) = sword_seg.tolist(), attacker_seg.tolist()
-    dist, c_sword, c_att = _closest_floats(s0, s1, q0, q1)
-    c0, c1, c2 = centre.tolist()
-    tx, ty, tz = q1[0] - c0, q1[1] - c1, q1[2] - c2
-    x = np.concatenate((pos, pos - prev_pos, rot_xy, sword_hist, attacker_hist, (dist,) + c_sword
-                        + c_att + (math.atan2(tx, ty), math.atan2(tz, math.hypot(tx, ty)))),
-                       axis=None, dtype=np.float32)
-    theta = np.float32(math.atan2(tz, tx) % TWO_PI)
-    return x, (0.0 if theta >= _TWO_PI32 else float(theta))
-
-
 def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
                attacker_seg, centre):
     """The input vector for one frame, from arrays already in the current root frame.
@@ -415,19 +354,36 @@ def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_s
     pos, prev_pos (J, 3) joint heads at t and t-1; rot_xy (J, 2, 3) each joint's X and Y axes;
     sword_hist, attacker_hist (3, 3) tips at t, t-3, t-6; sword_seg, attacker_seg (2, 3)
     hilt and tip at t; centre (3,) the centre joint's head. Returns ``(x (Din,) float32,
-    direction float)``. Leading batch axes are allowed (then direction is an array).
+    direction float32)``. Leading batch axes are allowed (then both gain them).
     """
     pos = np.asarray(pos, dtype=np.float64)
     J = layout.num_joints
     if pos.shape[-2:] != (J, 3) or np.shape(rot_xy)[-3:] != (J, 2, 3):
         raise ValueError(f"step_input: expected {J} joints, got positions {pos.shape} "
                          f"and axes {np.shape(rot_xy)}")
-    x, theta = _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
-                       attacker_seg, centre)
-    if isinstance(theta, float):                 # one frame: frame_input rounded it
-        return x, theta
-    theta = _direction32(theta)
-    return x, (float(theta) if theta.ndim == 0 else theta)
+    return _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg,
+                   centre)
+
+
+def output_vectors(take, rows, root):
+    """Output vectors (N, Dout) float32 of rows t of ``take``: frame t+1 expressed in
+    ``root`` (N, 4, 4) or (4, 4): each row's root(t) for the training examples, one fixed
+    frame for a controller that keeps its root (the trainer's self-rollouts)."""
+    rows = np.asarray(rows)
+    N, J = len(rows), take.num_joints
+    joints = np.asarray(take.joints, dtype=np.float64)
+    sword = np.asarray(take.sword, dtype=np.float64)
+    root = np.broadcast_to(np.asarray(root, dtype=np.float64), (N, 4, 4))
+    points = to_root(root, np.concatenate(
+        [joints[rows, :, :3, 3], joints[rows + 1, :, :3, 3], sword[rows + 1, 1:]], axis=1))
+    pos, next_pos, next_tip = points[:, :J], points[:, J:2 * J], points[:, 2 * J]
+    axes = np.swapaxes(joints[rows + 1, :, :3, :2], -1, -2).reshape(N, 2 * J, 3)
+    blade = sword[rows + 1, 1] - sword[rows + 1, 0]
+    normal = np.asarray(take.sword_normal, dtype=np.float64)[rows + 1]
+    dirs = _unit(to_root_dirs(root, np.concatenate([axes, blade[:, None], normal[:, None]],
+                                                   axis=1)))
+    return _fill(_output_groups(J), (N,), (next_pos, next_pos - pos, dirs[:, :2 * J], next_tip,
+                                        dirs[:, 2 * J], dirs[:, 2 * J + 1]))
 
 
 def take_features(take):
@@ -446,32 +402,21 @@ def take_features(take):
     sword = np.asarray(take.sword, dtype=np.float64)
     attacker = np.asarray(take.attacker, dtype=np.float64)
     root = root_frames(take)[at(0)]
-    # every point of row t in one transform: heads at t-1, t, t+1, both tips at t, t-3, t-6,
-    # both segments at t, the centre head, the sword tip at t+1
+    # every point of row t in one transform: heads at t-1 and t, both tips at t, t-3, t-6,
+    # both segments at t, the centre head
     centre = take.roles["centre"]
     points = to_root(root, np.concatenate(
-        [heads[at(-1)], heads[at(0)], heads[at(1)]]
+        [heads[at(-1)], heads[at(0)]]
         + [sword[at(-k), 1:] for k in HISTORY] + [attacker[at(-k), 1:] for k in HISTORY]
-        + [sword[at(0)], attacker[at(0)], heads[at(0), centre:centre + 1], sword[at(1), 1:]],
-        axis=1))
-    prev_pos, pos, next_pos = points[:, :J], points[:, J:2 * J], points[:, 2 * J:3 * J]
-    rest = points[:, 3 * J:]
+        + [sword[at(0)], attacker[at(0)], heads[at(0), centre:centre + 1]], axis=1))
+    prev_pos, pos, rest = points[:, :J], points[:, J:2 * J], points[:, 2 * J:]
     h = len(HISTORY)
-    sword_hist, attacker_hist = rest[:, :h], rest[:, h:2 * h]
-    sword_seg, attacker_seg = rest[:, 2 * h:2 * h + 2], rest[:, 2 * h + 2:2 * h + 4]
-    centre_pos, next_tip = rest[:, 2 * h + 4], rest[:, 2 * h + 5]
-    # directions: X and Y axes of every joint at t and t+1, blade and normal at t+1
-    axes = np.swapaxes(joints[:, :, :3, :2], -1, -2).reshape(T, 2 * J, 3)
-    blade = sword[at(1), 1] - sword[at(1), 0]
-    normal = np.asarray(take.sword_normal, dtype=np.float64)[at(1)]
-    dirs = to_root_dirs(root, np.concatenate(
-        [axes[at(0)], axes[at(1)], blade[:, None], normal[:, None]], axis=1))
-    x, theta = _inputs(pos, prev_pos, dirs[:, :2 * J].reshape(N, J, 2, 3), sword_hist,
-                       attacker_hist, sword_seg, attacker_seg, centre_pos)
-    y = _fill(_output_groups(J), (N,), (
-        next_pos, next_pos - pos, _unit(dirs[:, 2 * J:4 * J]), next_tip,
-        _unit(dirs[:, 4 * J]), _unit(dirs[:, 4 * J + 1])))
-    return x, y, _direction32(theta), rows
+    axes = np.swapaxes(joints[at(0), :, :3, :2], -1, -2)             # (N, J, 2, 3): X, Y
+    x, theta = _inputs(pos, prev_pos, to_root_dirs(root, axes.reshape(N, 2 * J, 3)).reshape(
+        N, J, 2, 3), rest[:, :h], rest[:, h:2 * h], rest[:, 2 * h:2 * h + 2],
+        rest[:, 2 * h + 2:2 * h + 4], rest[:, 2 * h + 4])
+    y = output_vectors(take, rows, root)
+    return x, y, theta, rows
 
 
 def decode_output(layout, y):

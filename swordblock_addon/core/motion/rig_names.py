@@ -219,101 +219,142 @@ def guess(names, parents, *, heads=None, deform=None, max_joints=24):
         RigGuess. Limbs keep their topmost bone of each part (Rigify's ``.001`` segments and
         the like are left out), the axial chain keeps every bone.
     """
-    names = list(names)
-    par = parent_indices(names, parents)
-    order = hierarchy_order(names, par)
-    depth = {}
-    for i in order:
-        depth[i] = 0 if par[i] < 0 else depth[par[i]] + 1
-    info = [classify(n) for n in names]
-    if deform is not None and any(deform):
-        allowed = [bool(d) for d in deform]
-    elif any(n.startswith("DEF-") for n in names):  # Rigify: only its deform bones
-        allowed = [n.startswith("DEF-") for n in names]
-    else:
-        allowed = [True] * len(names)
+    rig = _Rig.of(names, parents, heads, deform)
+    picked = _limbs(rig)
+    limb_bones = {i for i in picked.values() if i is not None}
+    axial = _axial(rig, limb_bones)
+    if not axial and not limb_bones:
+        return RigGuess((), None, None, None, None, None, None)
+    joints = limb_bones | set(axial)
+    foot_l, foot_r = picked[("foot", "L")], picked[("foot", "R")]
+    hip_l, hip_r = _hip_pair(rig, foot_l, foot_r)
+    if hip_l is not None:
+        joints.update((hip_l, hip_r, rig.par[hip_l]))
+    centre = _centre(rig, picked, joints)
+    hand = picked[("hand", "R")] if picked[("hand", "R")] is not None else picked[("hand", "L")]
+    keep = {i for i in (foot_l, foot_r, hand, centre, hip_l, hip_r) if i is not None}
+    if hip_l is not None:
+        keep.add(rig.par[hip_l])
+    ordered = _trimmed(rig, [i for i in rig.order if i in joints], keep, max_joints)
 
-    def candidate(i):
-        return allowed[i] and info[i].part not in (None, "helper")
+    def name(i):
+        return None if i is None else rig.names[i]
 
+    return RigGuess(tuple(rig.names[i] for i in ordered), name(foot_l), name(foot_r),
+                    name(hip_l), name(hip_r), name(centre), name(hand))
+
+
+@dataclass
+class _Rig:
+    """A rig as ``guess`` reads it: names, parent indices, bones parents first, depths, each
+    name's classification and whether a bone may be a feature joint, rest heads (or None)."""
+
+    names: list
+    par: list
+    order: list
+    depth: dict
+    info: list
+    allowed: list
+    heads: object
+
+    @classmethod
+    def of(cls, names, parents, heads, deform):
+        names = list(names)
+        par = parent_indices(names, parents)
+        order = hierarchy_order(names, par)
+        depth = {}
+        for i in order:
+            depth[i] = 0 if par[i] < 0 else depth[par[i]] + 1
+        if deform is not None and any(deform):
+            allowed = [bool(d) for d in deform]
+        elif any(n.startswith("DEF-") for n in names):  # Rigify: only its deform bones
+            allowed = [n.startswith("DEF-") for n in names]
+        else:
+            allowed = [True] * len(names)
+        return cls(names, par, order, depth, [classify(n) for n in names], allowed, heads)
+
+    def candidate(self, i):
+        return self.allowed[i] and self.info[i].part not in (None, "helper")
+
+    def of_part(self, part, side, among):
+        return [i for i in among if self.candidate(i) and self.info[i].part == part
+                and self.info[i].side == side]
+
+
+def _limbs(rig):
+    """{(part, side): bone index or None} of every limb part: the shallowest (then lowest)
+    candidate, and above a hand or foot only bones on its chain, the topmost bone of each
+    part (Rigify splits limbs into .001 segments; twist bones hang beside the chain)."""
     def pick(part, side):
-        found = [i for i in order if candidate(i) and info[i].part == part
-                 and info[i].side == side]
-        if heads is None:
-            return min(found, key=lambda i: depth[i], default=None)
-        return min(found, key=lambda i: (depth[i], heads[i][2]), default=None)
+        found = rig.of_part(part, side, rig.order)
+        if rig.heads is None:
+            return min(found, key=lambda i: rig.depth[i], default=None)
+        return min(found, key=lambda i: (rig.depth[i], rig.heads[i][2]), default=None)
 
     picked = {(part, side): pick(part, side) for side in "LR" for part in _LIMBS}
-    # Above a hand or foot, a limb part counts only on its chain: the topmost bone of each
-    # part (Rigify splits limbs into .001 segments; twist bones hang beside the chain).
     for side in "LR":
         for end, chain in (("hand", ("forearm", "upperarm", "clavicle")),
                            ("foot", ("shin", "thigh"))):
             e = picked[(end, side)]
             if e is None:
                 continue
-            up = _ancestors(e, par)
+            up = _ancestors(e, rig.par)
             for part in chain:
-                found = [a for a in up if candidate(a) and info[a].part == part
-                         and info[a].side == side]
+                found = rig.of_part(part, side, up)
                 picked[(part, side)] = found[-1] if found else None  # topmost on the chain
+    return picked
 
-    limb_bones = {i for i in picked.values() if i is not None}
-    axial = [i for i in order if candidate(i) and info[i].part in _AXIAL]
-    # Axial bones must sit above the limbs or the head: ancestors of a picked limb bone or of
-    # the head bone (drops stray spine-named props and extra heads).
-    head_bones = [i for i in axial if info[i].part == "head"]
-    ends = sorted(limb_bones) + head_bones[:1]
+
+def _axial(rig, limb_bones):
+    """The axial bones kept: ancestors of a limb bone or of the head bone (drops stray
+    spine-named props and extra heads), and the axial chain going on above them (Rigify's
+    neck and head are spine.004-6)."""
+    axial = [i for i in rig.order if rig.candidate(i) and rig.info[i].part in _AXIAL]
+    head_bones = [i for i in axial if rig.info[i].part == "head"]
     above = set()
-    for e in ends:
-        above.update(_ancestors(e, par))
-    # ... and the axial chain going on above them (Rigify's neck and head are spine.004-6).
-    keep_axial = []
+    for e in sorted(limb_bones) + head_bones[:1]:
+        above.update(_ancestors(e, rig.par))
+    keep = []
     for i in axial:
-        if i in above or i in head_bones[:1] or par[i] in keep_axial:
-            keep_axial.append(i)
-    if not keep_axial and not limb_bones:
-        return RigGuess((), None, None, None, None, None, None)
-    joints = set(limb_bones) | set(keep_axial)
+        if i in above or i in head_bones[:1] or rig.par[i] in keep:
+            keep.append(i)
+    return keep
 
-    # Hips: on each foot's chain, the child of the feet's lowest common ancestor (the pelvis,
-    # whatever it is called): both are feature joints.
-    foot_l, foot_r = picked[("foot", "L")], picked[("foot", "R")]
-    hip_l = hip_r = None
-    if foot_l is not None and foot_r is not None:
-        try:
-            hip_l, hip_r = (names.index(h) for h in hips(names[foot_l], names[foot_r], names, par))
-            joints.update((hip_l, hip_r, par[hip_l]))
-        except SwordBlockError:
-            hip_l = hip_r = None
 
-    # Chest: where the arms branch off the spine (parent chain of the clavicles / upper arms).
-    centre = None
+def _hip_pair(rig, foot_l, foot_r):
+    """The hips (indices, or None, None): on each foot's chain, the child of the feet's lowest
+    common ancestor (the pelvis, whatever it is called)."""
+    if foot_l is None or foot_r is None:
+        return None, None
+    try:
+        return tuple(rig.names.index(h) for h in
+                     hips(rig.names[foot_l], rig.names[foot_r], rig.names, rig.par))
+    except SwordBlockError:
+        return None, None
+
+
+def _centre(rig, picked, joints):
+    """The chest: where the arms branch off the spine (on the parent chain of a clavicle or
+    upper arm), else the last spine bone."""
     for side in ("R", "L"):
         top = next((picked[(p, side)] for p in ("clavicle", "upperarm")
                     if picked[(p, side)] is not None), None)
         if top is not None:
-            centre = next((a for a in _ancestors(top, par) if a in joints), None)
+            centre = next((a for a in _ancestors(top, rig.par) if a in joints), None)
             if centre is not None:
-                break
-    if centre is None:
-        spine = [i for i in order if i in joints and info[i].part == "spine"]
-        centre = spine[-1] if spine else None
+                return centre
+    spine = [i for i in rig.order if i in joints and rig.info[i].part == "spine"]
+    return spine[-1] if spine else None
 
-    hand = picked[("hand", "R")] if picked[("hand", "R")] is not None else picked[("hand", "L")]
-    keep = {i for i in (foot_l, foot_r, hand, centre, hip_l, hip_r) if i is not None}
-    if hip_l is not None:
-        keep.add(par[hip_l])
-    ordered = [i for i in order if i in joints]
+
+def _trimmed(rig, ordered, keep, max_joints):
+    """``ordered`` less spine and neck bones from the middle of their chains (never those in
+    ``keep``, nor a root) until at most ``max_joints`` remain."""
+    ordered = list(ordered)
     while len(ordered) > max_joints:
-        droppable = [i for i in ordered if info[i].part in ("spine", "neck") and i not in keep
-                     and par[i] >= 0]
+        droppable = [i for i in ordered if rig.info[i].part in ("spine", "neck")
+                     and i not in keep and rig.par[i] >= 0]
         if not droppable:
             break
         ordered.remove(droppable[len(droppable) // 2])
-
-    def name(i):
-        return None if i is None else names[i]
-
-    return RigGuess(tuple(names[i] for i in ordered), name(foot_l), name(foot_r), name(hip_l),
-                    name(hip_r), name(centre), name(hand))
+    return ordered

@@ -11,8 +11,6 @@ over leading axes (frames); bone axis is -2 of (..., B, 4, 4) arrays. Bones are 
 parents before children.
 """
 
-import math
-
 import numpy as np
 
 
@@ -40,13 +38,19 @@ def forward_kinematics(rest, parents, basis):
 def local_basis(rest, parents, pose):
     """The ``matrix_basis`` (..., B, 4, 4) that gives armature-space ``pose``: the inverse of
     ``forward_kinematics``."""
-    offsets = rest_offsets(rest, parents)
+    return basis_for(rest_offsets(rest, parents), parents, pose)
+
+
+def basis_for(offsets, parents, pose):
+    """Bases (..., B, 4, 4) such that ``pose[b] = pose[p] @ offsets[b] @ basis[b]`` (p the
+    parent, -1 for none: ``pose[b] = offsets[b] @ basis[b]``), all bones in one batched
+    product: ``local_basis`` with the rest offsets, the pose writer with the chains between
+    feature bones."""
     pose = np.asarray(pose, dtype=np.float64)
-    basis = np.empty_like(pose)
-    for b, p in enumerate(parents):
-        ref = offsets[b] if p < 0 else pose[..., p, :, :] @ offsets[b]
-        basis[..., b, :, :] = np.linalg.inv(ref) @ pose[..., b, :, :]
-    return basis
+    parents = np.asarray(parents)
+    parent_inv = np.linalg.inv(pose.take(np.maximum(parents, 0), axis=-3))
+    parent_inv[..., parents < 0, :, :] = np.eye(4)
+    return np.linalg.inv(offsets) @ parent_inv @ pose
 
 
 def normalized(v):
@@ -67,8 +71,6 @@ def orthonormal_frame(x_axis, y_axis):
     """
     y = np.asarray(y_axis, dtype=np.float64)
     x = np.asarray(x_axis, dtype=np.float64)
-    if x.shape == y.shape == (3,):
-        return _orthonormal_frame_one(x.tolist(), y.tolist())
     y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
     x = x - _dot(x, y)[..., None] * y
     norm = np.sqrt(_dot(x, x))
@@ -81,30 +83,10 @@ def orthonormal_frame(x_axis, y_axis):
     x = x / norm[..., None]
     out = np.empty(x.shape + (3,))
     out[..., :, 0], out[..., :, 1] = x, y
-    # Z = X x Y: (x1 y2 - x2 y1, x2 y0 - x0 y2, x0 y1 - x1 y0), in four gathers (np.cross
-    # is slow on small arrays)
+    # Z = X x Y: (x1 y2 - x2 y1, x2 y0 - x0 y2, x0 y1 - x1 y0)
     np.subtract(x.take(_NEXT, -1) * y.take(_AFTER, -1), x.take(_AFTER, -1) * y.take(_NEXT, -1),
                 out=out[..., :, 2])
     return out
-
-
-def _orthonormal_frame_one(x, y):
-    """``orthonormal_frame`` of one pair of axes, the same arithmetic on floats (a live step
-    calls it once per frame; numpy's per-call cost dominates at this size)."""
-    y0, y1, y2 = y
-    n = max(math.sqrt(y0 * y0 + y1 * y1 + y2 * y2), 1e-12)
-    y0, y1, y2 = y0 / n, y1 / n, y2 / n
-    d = x[0] * y0 + x[1] * y1 + x[2] * y2
-    x0, x1, x2 = x[0] - d * y0, x[1] - d * y1, x[2] - d * y2
-    n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    if n < 1e-8:
-        h = (1.0, 0.0, 0.0) if abs(y0) < 0.9 else (0.0, 0.0, 1.0)
-        d = h[0] * y0 + h[1] * y1 + h[2] * y2
-        x0, x1, x2 = h[0] - d * y0, h[1] - d * y1, h[2] - d * y2
-        n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    x0, x1, x2 = x0 / n, x1 / n, x2 / n
-    return np.array(((x0, y0, x1 * y2 - x2 * y1), (x1, y1, x2 * y0 - x0 * y2),
-                     (x2, y2, x0 * y1 - x1 * y0)))
 
 
 def _dot(u, v):

@@ -4,7 +4,7 @@ sword, autoregressively, with no Blender.
 State, in the root frame fixed when the drive started (the character does not step): the
 feature joints' matrices at t, their heads at t-1, the character sword (hilt, tip, blade
 frame) and the last 7 tips of both swords. ``step`` moves the attacker sword into that
-frame, builds the input (``features.frame_input``), predicts t+1 (in the same frame), and
+frame, builds the input (``features.step_input``), predicts t+1 (in the same frame), and
 rebuilds a rigid pose from it (the PoseResult gives it in world space too):
 
 - every joint's rotation from its predicted X/Y axes (``skeleton.orthonormal_frame``);
@@ -35,7 +35,7 @@ from ..motion.skeleton import normalized, orthonormal_frame
 TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
 MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is an explosion
 # Off by default: the stds are averaged inside each feature group, so one joint's fast but
-# legitimate move lies tens of them out, and refusing it froze the character (demo: 15% blocked).
+# legitimate move lies tens of them out, and refusing it would freeze the character.
 MAX_FEATURE_Z = None
 
 
@@ -299,9 +299,9 @@ class Controller:
         tips[-1, 1] = attacker[1]
         history = tips.take(self._pick, 0)                  # (3, 2, 3): t, t-3, t-6
         heads = self._heads
-        x, theta = features.frame_input(heads, self._prev, self._axes, history[:, 0],
-                                        history[:, 1], self._sword, attacker,
-                                        heads[self.centre])
+        x, theta = features.step_input(self.layout, heads, self._prev, self._axes,
+                                       history[:, 0], history[:, 1], self._sword, attacker,
+                                       heads[self.centre])
         return x, theta, self._check_input(x)
 
     def finish(self, y, message=""):
