@@ -87,6 +87,18 @@ def export(repeat, as_json):
 
 
 @contextlib.contextmanager
+def _stdout_to_stderr():
+    """Send everything written to stdout (the importers' chatter, C level too) to stderr."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _export_figures(clip, repeat):

@@ -226,3 +226,13 @@ def test_cli_on_mocap_synthesizes_the_attacker(scene, bandai_bvh, tmp_path, caps
     assert ds.takes[0].joint_names[ds.takes[0].roles["hand"]] == "Hand_L"
     assert ds.meta["takes"][0]["source"]["file"] == str(bandai_bvh.resolve())
     assert np.all(np.isfinite(ds.X)) and ds.X.shape[1] == 12 * ds.layout.num_joints + 27
+
+
+def test_bench_export_prints_its_figures(scene, cmu_bvh, capsys):
+    """``bench export --json``: the CMU clip's figures (a smoke test, not a timing)."""
+    import json
+    capsys.readouterr()
+    assert cli.main(["bench", "export", "--json", "--repeat", "1"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["clip"] == cmu_bvh.name and figures["bones"] == 100
+    assert figures["frames"] == 563 and figures["export_frames_per_s"] > 0
