@@ -511,6 +511,38 @@ class Keys:
     error: float
 
 
+class _Channels:
+    """An object's transform channels in its parent's space (``parent``: the parent's world
+    matrix (4, 4)) and the blade tip they put in the world."""
+
+    def __init__(self, parent, mode, compat, blade):
+        self.p = np.eye(4) if parent is None else np.asarray(parent, dtype=np.float64)
+        self.p_inv = np.linalg.inv(self.p)
+        self.mode, self.compat, self.blade = mode, compat, blade
+
+    def of(self, hilt, rot, ref=None):
+        """(N, 3 + R) location and rotation channels of world hilts and rotations, the
+        rotations continuous with ``ref`` (N, R) when given."""
+        loc = hilt @ self.p_inv[:3, :3].T + self.p_inv[:3, 3]
+        r = self.p_inv[:3, :3] @ rot
+        r = r / np.linalg.norm(r, axis=1, keepdims=True)
+        if ref is None:
+            return np.concatenate([loc, rotation_channels(r, self.mode, self.compat)], axis=1)
+        if self.mode == "QUATERNION":
+            q = matrix_to_quaternion(r)
+            rot_ch = q * np.where(np.sum(q * ref, -1) < 0, -1.0, 1.0)[:, None]
+        else:
+            rot_ch = _nearest_euler(r, self.mode, ref)
+        return np.concatenate([loc, rot_ch], axis=1)
+
+    def tip(self, chan):
+        """World blade tips (N, 3) of channel rows (N, 3 + R)."""
+        p = self.p
+        y = channel_rotation(chan[:, 3:], self.mode, columns=(1,))[:, :, 0] @ p[:3, :3].T
+        return chan[:, :3] @ p[:3, :3].T + p[:3, 3] + self.blade * y / np.linalg.norm(
+            y, axis=1, keepdims=True)
+
+
 def fit_keys(sample, last, required=(), *, mode="QUATERNION", compat=None, parent=None,
              blade=BLADE, tolerance=TOLERANCE, substeps=2):
     """Sparse keys on whole frames in [0, last] for an object following ``sample(offsets) ->
@@ -522,48 +554,39 @@ def fit_keys(sample, last, required=(), *, mode="QUATERNION", compat=None, paren
     can. ``mode``/``compat``: see ``rotation_channels``."""
     if tolerance <= 0:
         raise SwordBlockError("the key tolerance must be positive")
-    p = np.eye(4) if parent is None else np.asarray(parent, dtype=np.float64)
-    p_inv = np.linalg.inv(p)
-
-    def channels(hilt, rot, ref=None):
-        loc = hilt @ p_inv[:3, :3].T + p_inv[:3, 3]
-        r = p_inv[:3, :3] @ rot
-        r = r / np.linalg.norm(r, axis=1, keepdims=True)
-        if ref is None:
-            return loc, rotation_channels(r, mode, compat)
-        if mode == "QUATERNION":
-            q = matrix_to_quaternion(r)
-            return loc, q * np.where(np.sum(q * ref, -1) < 0, -1.0, 1.0)[:, None]
-        return loc, _nearest_euler(r, mode, ref)
-
-    def tip(loc, rot_ch):
-        y = channel_rotation(rot_ch, mode, columns=(1,))[:, :, 0] @ p[:3, :3].T
-        return loc @ p[:3, :3].T + p[:3, 3] + blade * y / np.linalg.norm(y, axis=1,
-                                                                          keepdims=True)
-
+    channels = _Channels(parent, mode, compat, blade)
     last = int(last)
     x = np.arange(last * substeps + 1) / float(substeps)
     hilt_x, rot_x = sample(x)
     target = hilt_x + blade * rot_x[:, :, 1]
-    chan = np.concatenate(channels(hilt_x, rot_x), axis=1)
-    on_frame = chan[::substeps]
-    eps = 1e-3
+    on_frame = channels.of(hilt_x, rot_x)[::substeps]
+    eps = 1e-3                          # the slopes: central differences of the path
     frames = np.arange(last + 1, dtype=np.float64)
-    before = np.concatenate(channels(*sample(frames - eps), ref=on_frame[:, 3:]), axis=1)
-    after = np.concatenate(channels(*sample(frames + eps), ref=on_frame[:, 3:]), axis=1)
-    exact = (after - before) / (2 * eps)
+    exact = (channels.of(*sample(frames + eps), ref=on_frame[:, 3:])
+             - channels.of(*sample(frames - eps), ref=on_frame[:, 3:])) / (2 * eps)
     fixed = np.unique(np.clip(np.round(np.concatenate([[0, last], np.asarray(
         required, dtype=np.float64)])), 0, last)).astype(int)
     span = int(np.diff(fixed).max()) if len(fixed) > 1 else 1
-    # ok[i, n]: keys at frames i and i + n alone keep the tip within tolerance between them
-    # (neighbouring frames always do: nothing finer exists on whole frames); a span is
-    # tried only where the span one frame shorter passed
+    ok = _spans_within(channels, on_frame, exact, target, fixed, span, substeps, tolerance)
+    keys = _fewest_keys(fixed, ok, span)
+    fit = hermite(keys, on_frame[keys], exact[keys], x)
+    err = np.linalg.norm(channels.tip(fit) - target, axis=1)
+    return Keys(keys, on_frame[keys, :3], exact[keys, :3], on_frame[keys, 3:],
+                exact[keys, 3:], mode, float(err.max()))
+
+
+def _spans_within(channels, on_frame, exact, target, fixed, span, substeps, tolerance):
+    """ok (F, span + 1): keys at frames i and i + n alone keep the tip within ``tolerance``
+    of ``target`` between them (neighbouring frames always do: nothing finer exists on
+    whole frames); a span is tried only where the span one frame shorter passed, and never
+    across a fixed key."""
+    last = len(on_frame) - 1
     ok = np.zeros((last + 1, span + 1), dtype=bool)
     ok[:, 1] = True
     part = np.searchsorted(fixed, np.arange(last + 1), side="right") - 1
     for n in range(2, span + 1):
-        i = np.nonzero(ok[:last - n + 1, n - 1])[0]   # longer spans only where shorter do
-        i = i[part[i] == part[i + n - 1]]           # and with no fixed key strictly inside
+        i = np.nonzero(ok[:last - n + 1, n - 1])[0]
+        i = i[part[i] == part[i + n - 1]]
         m = np.arange(n * substeps + 1)
         u = (m / float(n * substeps))[None, :, None]
         basis = (2 * u ** 3 - 3 * u ** 2 + 1, (u ** 3 - 2 * u ** 2 + u) * n,
@@ -573,11 +596,16 @@ def fit_keys(sample, last, required=(), *, mode="QUATERNION", compat=None, paren
             ii = i[c:c + step]
             fit = sum(w * v[:, None] for w, v in zip(
                 basis, (on_frame[ii], exact[ii], on_frame[ii + n], exact[ii + n])))
-            fit = fit.reshape(-1, fit.shape[-1])
-            err = np.linalg.norm(tip(fit[:, :3], fit[:, 3:]).reshape(len(ii), len(m), 3)
-                                 - target[ii[:, None] * substeps + m], axis=-1)
+            err = np.linalg.norm(channels.tip(fit.reshape(-1, fit.shape[-1])).reshape(
+                len(ii), len(m), 3) - target[ii[:, None] * substeps + m], axis=-1)
             ok[ii, n] = err.max(axis=1) <= tolerance
-    keys = [0]                  # fewest keys between each pair of fixed keys (shortest path)
+    return ok
+
+
+def _fewest_keys(fixed, ok, span):
+    """Key frames (K,): the fixed ones, and between each pair of them the fewest keys whose
+    every span ``ok`` allows (a shortest path over frames)."""
+    keys = [0]
     for a, b in zip(fixed[:-1], fixed[1:]):
         count, back = np.full(b - a + 1, np.inf), np.zeros(b - a + 1, dtype=int)
         count[0] = 0
@@ -591,11 +619,7 @@ def fit_keys(sample, last, required=(), *, mode="QUATERNION", compat=None, paren
             path.append(a + j)
             j = back[j]
         keys += path[::-1]
-    keys = np.array(keys)
-    fit = hermite(keys, on_frame[keys], exact[keys], x)
-    err = np.linalg.norm(tip(fit[:, :3], fit[:, 3:]) - target, axis=1)
-    return Keys(keys, on_frame[keys, :3], exact[keys, :3], on_frame[keys, 3:],
-                exact[keys, 3:], mode, float(err.max()))
+    return np.array(keys)
 
 
 def phase_offsets(sequence, fps):
