@@ -119,7 +119,7 @@ def test_baked_keys_replay_the_simulation(scene):
     grip = np.linalg.solve(hand0, np.append(np.array(sword.matrix_world)[:3, 3], 1.0))
 
     action = bake(scene, model, 1, FRAMES, report=lambda *_: None)
-    assert action != user and action.name.endswith("_SwordBlock")
+    assert action != user and action.name == "Bench blocks Attacker"
     assert ob.animation_data.action == action
     track = ob.animation_data.nla_tracks[PREVIOUS_TRACK]
     assert track.mute and track.strips[0].action == user
@@ -154,7 +154,7 @@ def test_parented_sword_stays_in_the_hand(scene):
     action = bake(scene, Wobble(layout), 1, FRAMES, nla=True, report=lambda *_: None)
     assert [s.target_id_type for s in action.slots] == ['OBJECT']     # no sword slot
     assert ob.animation_data.action is None
-    assert ob.animation_data.nla_tracks["SwordBlock bake"].strips[0].action == action
+    assert ob.animation_data.nla_tracks[action.name].strips[0].action == action
     for frame in range(1, FRAMES + 1, 3):
         scene.frame_set(frame)
         hand = feature_world(ob, ["hand.r"])[0]
@@ -230,7 +230,7 @@ def test_cli_bake(scene, tmp_path):
                      "--out", str(out)]) == 0
     with bpy.data.libraries.load(str(out)) as (src, _):
         names = list(src.actions)
-    assert "Bench_SwordBlock" in names and "UserAction" in names
+    assert "Bench blocks Attacker" in names and "UserAction" in names
     assert cli.main(["bake", str(blend), "--model", str(tmp_path / "none.onnx"),
                      "--out", str(tmp_path / "x.blend")]) == 1
     assert not (tmp_path / "x.blend").exists()
@@ -284,7 +284,7 @@ def test_bake_operator_end_to_end(scene, tmp_path):
     assert bpy.ops.swordblock.bake('EXEC_DEFAULT', True, frame_start=1, frame_end=12) == \
         {'FINISHED'}
     action = ob.animation_data.action
-    assert action.name == "Bench_SwordBlock" and action.users >= 1
+    assert action.name == "Bench blocks Attacker" and action.users >= 1
     frames = keys_of(action)[('pose.bones["hips"].location', 0)][::2]
     assert frames[0] == 1.0 and frames[-1] == 12.0
     assert ob.animation_data.nla_tracks["SwordBlock: previous"].strips[0].action.name == \
@@ -293,7 +293,7 @@ def test_bake_operator_end_to_end(scene, tmp_path):
     bpy.ops.ed.undo()
     ob = bpy.data.objects["Bench"]
     assert ob.animation_data.action.name == "UserAction"
-    assert "Bench_SwordBlock" not in bpy.data.actions and not ob.animation_data.nla_tracks
+    assert "Bench blocks Attacker" not in bpy.data.actions and not ob.animation_data.nla_tracks
     after = keys_of(ob.animation_data.action)
     assert after.keys() == user_keys.keys()
     for key, co in user_keys.items():
@@ -350,3 +350,115 @@ def test_bench_live_prints_its_figures(scene, capsys):
         keys += ["bundled_" + k for k in keys]
     assert all(figures[k] > 0 for k in keys), figures
     assert (figures["joints"], figures["hidden"], figures["sets"]) == (24, 512, 8)
+
+
+def tracks(ob):
+    """(name, action name, muted) of each of ``ob``'s NLA tracks, bottom to top."""
+    return [(t.name, [s.action.name for s in t.strips], t.mute)
+            for t in ob.animation_data.nla_tracks]
+
+
+def test_bakes_in_a_row_keep_each_action_once(scene):
+    from swordblock_addon.blender.drive.bake import BAKE_KEY, PREVIOUS_TRACK, bake
+    ob, layout = make_scene(scene)
+    sword = scene.swordblock.sword.object                 # a free sword: its own slot
+    user = ob.animation_data.action
+    user_keys = keys_of(user)
+    mine = bpy.data.actions.new("Bench blocks Attacker")   # the user's, by that very name
+    mine.use_fake_user = True
+    model = Wobble(layout)
+    bakes = [bake(scene, model, 1, FRAMES, report=lambda *_: None) for _ in range(3)]
+    # named for the character and the attacker; takes numbered, the user's name left alone
+    assert [a.name for a in bakes] == ["Bench blocks Attacker 2", "Bench blocks Attacker 3",
+                                       "Bench blocks Attacker 4"]
+    assert mine.name == "Bench blocks Attacker" and BAKE_KEY not in mine
+    assert bakes[0][BAKE_KEY].to_dict() == {"attacker": "Attacker", "model": "",
+                                            "frames": [1.0, float(FRAMES)]}
+    assert not [a.name for a in bpy.data.actions if "." in a.name]       # no .001
+    # the user's action once, in "SwordBlock: previous"; earlier bakes in their own tracks
+    assert tracks(ob) == [(PREVIOUS_TRACK, ["UserAction"], True),
+                          ("Bench blocks Attacker 2", ["Bench blocks Attacker 2"], True),
+                          ("Bench blocks Attacker 3", ["Bench blocks Attacker 3"], True)]
+    assert ob.animation_data.action == bakes[2]
+    assert tracks(sword) == [(a.name, [a.name], True) for a in bakes[:2]]
+    assert sword.animation_data.action == bakes[2]
+    for t in sword.animation_data.nla_tracks:               # the sword's slot, not the armature's
+        assert t.strips[0].action_slot.target_id_type == 'OBJECT'
+        assert t.strips[0].action_slot.name_display == sword.name
+    for t in ob.animation_data.nla_tracks[1:]:
+        assert t.strips[0].action_slot.name_display == ob.name
+    after = keys_of(user)
+    assert after.keys() == user_keys.keys()
+    for key, co in user_keys.items():
+        np.testing.assert_array_equal(after[key], co)
+    # every kept bake still replays its own keys
+    for a in bakes:
+        assert keys_of(a).keys() == keys_of(bakes[2]).keys() and a.users >= 1
+    # the user plays their own action again and bakes: it is not kept twice
+    ob.animation_data.action = user
+    fourth = bake(scene, model, 1, FRAMES, report=lambda *_: None)
+    assert fourth.name == "Bench blocks Attacker 5" and ob.animation_data.action == fourth
+    names = [t.name for t in ob.animation_data.nla_tracks]
+    assert names.count(PREVIOUS_TRACK) == 1 and len(set(names)) == len(names) == 3
+    # another action of the user's goes beside it, named for it
+    other = bpy.data.actions.new("Other")
+    other.slots.new(id_type='OBJECT', name=ob.name)
+    ob.animation_data.action = other
+    bake(scene, model, 1, FRAMES, report=lambda *_: None)
+    assert tracks(ob)[-1] == (f"{PREVIOUS_TRACK}: Other", ["Other"], True)
+
+
+def test_nla_bakes_in_a_row_get_their_own_tracks(scene):
+    from swordblock_addon.blender.drive.bake import PREVIOUS_TRACK, bake
+    ob, layout = make_scene(scene)
+    first = bake(scene, Wobble(layout), 1, FRAMES, nla=True, report=lambda *_: None)
+    second = bake(scene, Wobble(layout), 1, FRAMES, nla=True, report=lambda *_: None)
+    assert ob.animation_data.action is None
+    assert tracks(ob) == [(PREVIOUS_TRACK, ["UserAction"], True),
+                          (first.name, [first.name], False), (second.name, [second.name], False)]
+    assert (first.name, second.name) == ("Bench blocks Attacker", "Bench blocks Attacker 2")
+
+
+def test_bake_names_fit_and_stay_distinct(scene):
+    from swordblock_addon.blender.drive.bake import NAME_BYTES, bake_name
+    arm = "Ärmature " * 8                                   # 80 bytes of UTF-8
+    names = []
+    for _ in range(12):
+        names.append(bake_name(arm.strip(), "Attacker"))
+        bpy.data.actions.new(names[-1])
+    assert len(set(names)) == 12 and [bpy.data.actions[n].name for n in names] == names
+    assert all(len(n.encode("utf-8")) <= NAME_BYTES for n in names)
+    assert names[0].startswith("Ärmature Ärmature") and names[11].endswith(" 12")
+
+
+def test_three_bakes_undo_one_at_a_time(scene, tmp_path):
+    from swordblock_addon.bench import bench_model
+    from swordblock_addon.blender.drive.bake import PREVIOUS_TRACK
+    ob, _ = make_scene(scene)
+    bench_model(scene, tmp_path / "m.onnx", hidden=16, sets=2)
+    scene.swordblock.model_path = str(tmp_path / "m.onnx")
+    user_keys = keys_of(ob.animation_data.action)
+    bpy.ops.ed.undo_push(message="before the bakes")
+    states = []
+    for _ in range(3):
+        assert bpy.ops.swordblock.bake('EXEC_DEFAULT', True, frame_start=1, frame_end=12) == \
+            {'FINISHED'}
+        ob = bpy.data.objects["Bench"]
+        states.append((ob.animation_data.action.name, tracks(ob)))
+    assert states[2] == ("Bench blocks Attacker 3", [
+        (PREVIOUS_TRACK, ["UserAction"], True),
+        ("Bench blocks Attacker", ["Bench blocks Attacker"], True),
+        ("Bench blocks Attacker 2", ["Bench blocks Attacker 2"], True)])
+    for k in (1, 0):                               # each undo takes one bake back
+        bpy.ops.ed.undo()
+        ob = bpy.data.objects["Bench"]
+        assert (ob.animation_data.action.name, tracks(ob)) == states[k]
+        assert f"Bench blocks Attacker {k + 2}" not in bpy.data.actions
+    bpy.ops.ed.undo()
+    ob = bpy.data.objects["Bench"]
+    assert ob.animation_data.action.name == "UserAction" and not ob.animation_data.nla_tracks
+    assert not [a for a in bpy.data.actions if a.name.startswith("Bench blocks")]
+    after = keys_of(ob.animation_data.action)
+    assert after.keys() == user_keys.keys()
+    for key, co in user_keys.items():
+        np.testing.assert_array_equal(after[key], co)

@@ -5,9 +5,12 @@ sword) holds, per model frame, every feature bone's rotation in its own rotation
 the user's rotation modes are kept; quaternions made continuous, Euler angles unwrapped),
 the feature roots' locations, and one key for each bone between feature bones (their pose
 at the start frame, which the baked rotations assume). Keys go in with
-``keyframe_points.add`` + ``foreach_set``. The user's actions are never modified: the
-armature's previous action moves to a muted NLA track named "SwordBlock: previous" (where
-it keeps a user and can be brought back), and the bake gets a new name.
+``keyframe_points.add`` + ``foreach_set``.
+
+What a bake leaves in the file (``bake``'s docstring has the rule): a new action named for
+the character and what drove it, '<armature> blocks <attacker>' (then ' 2', ' 3', ...);
+the action assigned before it kept, muted, in an NLA track: the user's own in "SwordBlock:
+previous", an earlier bake in a track named after it. Nothing of the user's is modified.
 """
 
 import os
@@ -26,8 +29,10 @@ from ..scene.blendfile import save_blend
 from .handlers import stop_interactive, stop_playback
 from .live import LiveDrive, load_model, scene_model_path
 
-PREVIOUS_TRACK = "SwordBlock: previous"
-BAKE_TRACK = "SwordBlock bake"
+PREVIOUS_TRACK = "SwordBlock: previous"   # the user's own action, moved aside by a bake
+BAKE_KEY = "swordblock_bake"      # a bake's custom property: what drove it; marks it a bake
+NAME_BYTES = 63                   # names SwordBlock gives fit Blender 4.5's IDs and NLA tracks
+
 
 def _pure_rotation(m):
     m = np.asarray(m, dtype=np.float64)[..., :3, :3]
@@ -86,21 +91,60 @@ def _key_sword(action, drive, poses, frames):
     return slot
 
 
+def _clip(text, size=NAME_BYTES):
+    """``text`` cut to at most ``size`` bytes of UTF-8 (on a character boundary)."""
+    data = text.encode("utf-8")
+    return text if len(data) <= size else data[:size].decode("utf-8", "ignore").rstrip()
+
+
+def bake_name(armature, attacker, objects=()):
+    """The name of a new bake of ``armature`` driven by ``attacker`` (names): '<armature>
+    blocks <attacker>', else its first free take '<...> 2', '<...> 3', ...: free among the
+    file's actions and the NLA tracks of ``objects``, so that Blender neither renames it
+    ('.001') nor finds it taken; at most NAME_BYTES bytes (the base is cut, not the take)."""
+    taken = {a.name for a in bpy.data.actions}
+    for obj in objects:
+        if obj.animation_data is not None:
+            taken.update(t.name for t in obj.animation_data.nla_tracks)
+    base, take = f"{armature} blocks {attacker}", 1
+    while True:
+        suffix = f" {take}" if take > 1 else ""
+        name = _clip(base, NAME_BYTES - len(suffix)) + suffix
+        if name not in taken:
+            return name
+        take += 1
+
+
+def _keep(anim, action, slot):
+    """Move ``action`` (with ``slot``) aside into a muted NLA track of its own (the rule in
+    ``bake``), unless one of ``anim``'s tracks already holds it."""
+    if any(strip.action == action and (slot is None or strip.action_slot == slot)
+           for track in anim.nla_tracks for strip in track.strips):
+        return
+    if BAKE_KEY in action:
+        name = action.name
+    elif PREVIOUS_TRACK in anim.nla_tracks:
+        name = f"{PREVIOUS_TRACK}: {action.name}"
+    else:
+        name = PREVIOUS_TRACK
+    track = anim.nla_tracks.new()
+    track.name = _clip(name)
+    strip = track.strips.new(action.name, int(action.frame_range[0]), action)
+    if slot is not None:
+        strip.action_slot = slot
+    track.mute = True
+
+
 def _assign(obj, action, slot, frame_start, nla):
     """Make the bake the object's animation; the previous action goes to a muted track."""
     anim = obj.animation_data_create()
     previous, previous_slot = anim.action, anim.action_slot
     if previous is not None:
-        track = anim.nla_tracks.new()
-        track.name = PREVIOUS_TRACK
-        strip = track.strips.new(previous.name, int(previous.frame_range[0]), previous)
-        if previous_slot is not None:
-            strip.action_slot = previous_slot
-        track.mute = True
+        _keep(anim, previous, previous_slot)
         anim.action = None
     if nla:
         track = anim.nla_tracks.new()
-        track.name = BAKE_TRACK
+        track.name = action.name
         strip = track.strips.new(action.name, int(frame_start), action)
         strip.action_slot = slot
     else:
@@ -114,7 +158,24 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
     write the result into a new action assigned to the character (and a free character
     sword); ``nla``: put it in an NLA strip instead. Returns the action. Raises
     SwordBlockError, changing nothing, when the roles are incomplete or the model does not
-    fit the character."""
+    fit the character.
+
+    The rule: nothing of the user's is overwritten, and every action is kept once.
+
+    - The action is new, named for the character and what drove it: '<armature> blocks
+      <attacker>' (the attacker sword's object or bone), the next take '<...> 2', '<...> 3'
+      when that name is taken (``bake_name``). Its custom property ``swordblock_bake``
+      says what drove it (attacker, model file, frames) and marks it a bake.
+    - The action each object played before moves, muted and with its slot, into an NLA
+      track of its own, where it keeps a user and can be brought back: the user's own
+      action into "SwordBlock: previous" (a second one of the user's, assigned later, into
+      "SwordBlock: previous: <its name>"), an earlier bake into a track named after it. An
+      action that one of the object's tracks already holds is not added again.
+    - ``nla``: the bake goes into a track named after it, and plays from there.
+
+    So three bakes in a row of a character that played 'Walk' leave 'Walk' in "SwordBlock:
+    previous", the first two bakes in muted tracks of their names, and the third playing;
+    every track name is distinct. The operator is one undo step."""
     current, sub = scene.frame_current, scene.frame_subframe
     stop_playback(scene)
     stop_interactive(scene)
@@ -125,7 +186,13 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
     finally:
         drive.restore()
     frames = drive.frames
-    action = bpy.data.actions.new(f"{drive.arm.name}_SwordBlock")
+    role = drive.roles.attacker
+    objects = [drive.arm] + ([drive.sword_obj] if drive.sword_obj else [])
+    action = bpy.data.actions.new(bake_name(drive.arm.name, role.bone or role.object,
+                                            objects))
+    action[BAKE_KEY] = {"attacker": role.bone or role.object,
+                        "model": os.path.basename(getattr(model, "path", None) or ""),
+                        "frames": [float(frames[0]), float(frames[-1])]}
     try:
         arm_slot = _key_armature(action, drive, poses, frames)
         sword_slot = _key_sword(action, drive, poses, frames) if drive.sword_obj else None
