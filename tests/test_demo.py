@@ -74,7 +74,12 @@ def test_demo_blend_opens_with_baked_action_and_attacker_keys(demo_dir, scene):
     arm, sword, attacker = s.armature, s.sword.object, s.attacker.object
     assert arm is not None and arm.type == 'ARMATURE' and sword is not None
     action = arm.animation_data.action
-    assert action.name.endswith("SwordBlock")             # the bake, not the session's
+    # the bake, named for the character and its attacker; the session's motion kept aside
+    assert action.name == f"{arm.name} blocks {attacker.name}" == \
+        "SwordBlock blocks SwordBlock attacker sword"
+    assert [(t.name, [st.action.name for st in t.strips], t.mute)
+            for t in arm.animation_data.nla_tracks] == [
+        ("SwordBlock: previous", ["session_0 motion"], True)]
     bag = action.layers[0].strips[0].channelbag(arm.animation_data.action_slot)
     keyed = {fc.data_path for fc in bag.fcurves}
     assert any("rotation_quaternion" in p for p in keyed)
@@ -83,8 +88,76 @@ def test_demo_blend_opens_with_baked_action_and_attacker_keys(demo_dir, scene):
     a_bag = attacker.animation_data.action.layers[0].strips[0].channelbag(
         attacker.animation_data.action_slot)
     loc = [fc for fc in a_bag.fcurves if fc.data_path == "location"]
-    assert len(loc) == 3 and len(loc[0].keyframe_points) == scene.frame_end - scene.frame_start + 1
+    assert len(loc) == 3 and 0 < len(loc[0].keyframe_points) < scene.frame_end / 5   # sparse
     assert scene.camera is not None
+
+
+def test_demo_strikes_are_sparse_keys_within_the_tolerance_of_the_path(demo_dir, scene):
+    """The attacker's keys, read back by Blender's own evaluation at sub-frames, against
+    core's exact path of the demo's strikes (README: sparse Bezier keys within 1.5 cm)."""
+    import bpy
+    from mathutils import Quaternion
+    from swordblock_addon.blender.demo import GUARD_ROWS, QUICK
+    from swordblock_addon.core.evaluation import evaluate as ev
+    from swordblock_addon.core.generate import strikes
+    from swordblock_addon.core.generate.sparring import generate_session
+    from swordblock_addon.core.motion.features import root_frames
+
+    bpy.ops.wm.open_mainfile(filepath=str(demo_dir / "demo.blend"))
+    scene = bpy.context.scene
+    attacker, blade = scene.swordblock.attacker.object, scene.swordblock.attacker.length
+    anim = attacker.animation_data
+    assert anim.action.name == f"{attacker.name} strikes" and not anim.nla_tracks
+    bag = anim.action.layers[0].strips[0].channelbag(anim.action_slot)
+    assert {(fc.data_path, fc.array_index) for fc in bag.fcurves} == \
+        {("location", i) for i in range(3)} | {("rotation_quaternion", i) for i in range(4)}
+    loc = [bag.fcurves.find("location", index=i) for i in range(3)]
+    rot = [bag.fcurves.find("rotation_quaternion", index=i) for i in range(4)]
+    # the exact path: the demo's strikes for the guard it starts from (seed 0)
+    take, _ = generate_session(QUICK.minutes, 0)
+    guard = take.slice(0, GUARD_ROWS)
+    root = root_frames(guard)[0]
+    centre = guard.joints[0, guard.roles["centre"], :3, 3]
+    sequence = ev.demo_strikes()
+    fps = scene.render.fps / scene.render.fps_base
+    last = strikes.last_offset(sequence, fps)
+    first = scene.frame_start
+    assert scene.frame_end == first + last
+    sample = strikes.world_sampler(sequence, root, centre, fps, blade=blade, unwind=True)
+
+    def exact(offsets):
+        hilt, r = sample(np.asarray(offsets, dtype=np.float64))
+        return hilt + blade * r[:, :, 1]
+
+    x = np.arange(0.0, last + 1e-9, 0.125)               # every eighth of a frame
+    tips = []
+    for f in first + x:
+        m = Quaternion([fc.evaluate(f) for fc in rot]).normalized().to_matrix()
+        tips.append(np.array([fc.evaluate(f) for fc in loc]) + blade * np.array(m.col[1]))
+    dev = np.linalg.norm(np.array(tips) - exact(x), axis=1)
+    assert dev.max() < strikes.TOLERANCE + 1e-4, dev.max()
+    assert np.linalg.norm(np.diff(exact(x), axis=0), axis=1).max() > 0.05   # real strikes
+    # and the object's own evaluation (matrix_world) at sub-frames across the sequence
+    for offset in np.linspace(0.0, last, 97):
+        whole = int(np.floor(offset))
+        scene.frame_set(first + whole, subframe=float(offset - whole))
+        mw = np.array(attacker.matrix_world)
+        tip = mw[:3, 3] + blade * mw[:3, 1] / np.linalg.norm(mw[:3, 1])
+        assert np.linalg.norm(tip - exact([offset])[0]) < strikes.TOLERANCE + 1e-4
+    # a few keys per strike (<= 12 per channel: wind-up, swing, recovery), none elsewhere
+    for fc in loc + rot:
+        frames = np.array([k.co[0] for k in fc.keyframe_points]) - first
+        assert all(k.interpolation == 'BEZIER' for k in fc.keyframe_points)
+        counts = []
+        for start, spec in sequence:
+            a, b = start * fps, (start + spec.total) * fps
+            counts.append(int(np.sum((frames >= a - 0.5) & (frames <= b + 0.5))))
+            assert 5 <= counts[-1] <= 12, counts         # the five phases and a few more
+        inside = np.zeros(len(frames), dtype=bool)
+        for start, spec in sequence:
+            inside |= (frames >= start * fps - 0.5) & (frames <= (start + spec.total) * fps + 0.5)
+        assert np.all(inside[1:-1]) and frames[0] == 0 and frames[-1] == last
+        assert len(frames) <= 12 * len(sequence) + 2
 
 
 def test_evaluate_operator_shows_the_summary(demo_dir, scene):

@@ -189,15 +189,20 @@ def _direction_name(theta, stab):
 
 def build_demo_scene(scene, guard, model, sequence, *, report=_report):
     """The character at guard (``guard``, a short session take), the test strikes keyed on
-    the attacker sword, the reactions baked with ``model``. Returns (root (4, 4), last
-    frame)."""
+    the attacker sword (sparse Bezier keys, as the Strikes panel keys them), the reactions
+    baked with ``model``. Returns (root (4, 4), last frame)."""
     from .drive.bake import bake
     from .data.sparring import build_session
+    from ..core.generate.strikes import TOLERANCE
     from .strikes import key_sequence
 
     build_session(guard, scene, name="SwordBlock", report=console.quiet)
     root = features.root_frames(guard)[0]
-    _first, end = key_sequence(scene, sequence, scene.frame_start, report=console.quiet)
+    # the strikes' keys replace all of the guard's per-frame ones: the action is the strikes'
+    _first, end = key_sequence(scene, sequence, scene.frame_start, report=console.quiet,
+                               tolerance=TOLERANCE)
+    attacker = scene.swordblock.attacker.object
+    attacker.animation_data.action.name = f"{attacker.name} strikes"
     scene.frame_end = end
     add_body(scene, scene.swordblock.armature, guard)
     report({'INFO'}, f"scene: {len(sequence)} test strikes keyed, frames {scene.frame_start}-{end}; baking")

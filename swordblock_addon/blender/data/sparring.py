@@ -70,7 +70,12 @@ def build_session(take, scene, name="SwordBlock session", *, info=None, report=c
     """Make ``take`` (a generated session) Blender data in ``scene``: an armature whose action
     plays the take back, the character sword parented to the hand bone, the attacker sword
     keyed from the take (its roll from ``info.attacker_rotation`` when given), the roles set,
-    scene fps and frame range matching. Returns the armature object."""
+    scene fps and frame range matching. Returns the armature object.
+
+    Both actions have a key on every frame: they are the session's recorded motion (the
+    training data, as mocap would be: the attacker's strikes as the generator played them,
+    blocked, bounced back or through), not authored strikes; those (the Strikes panel, the
+    demo's test strikes) are sparse keys (``blender.strikes.key_sequence``)."""
     if np.any(take.armature != np.eye(4)):
         raise SwordBlockError("build_session needs a take whose armature is at the origin")
     blade = float(np.linalg.norm(take.sword[0, 1] - take.sword[0, 0]))

@@ -231,11 +231,13 @@ def _driven(take, row, run, attacker):
 def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1]):
     """Block rates (``metrics.block_rates``) of ``model`` driven from the pose at ``row`` of
     ``take`` (a guard) against a strike ``sequence`` [(start s, StrikeSpec)] keyed as
-    core/strikes' unblocked paths: what a bake of the same strikes gives, without Blender."""
+    core/strikes' unblocked paths, unwound as the Strikes panel and the demo key them: what a
+    bake of the same strikes gives, without Blender."""
     root = root_frames(take.slice(row, row + 1))[0]
     centre = take.joints[row, take.roles["centre"], :3, 3]
     blade = float(np.linalg.norm(take.attacker[row, 1] - take.attacker[row, 0]))
-    _, hilt, rot = strikes.world_path(sequence, root, centre, take.fps, blade=blade)
+    _, hilt, rot = strikes.world_path(sequence, root, centre, take.fps, blade=blade,
+                                      unwind=True)
     attacker = np.stack([hilt, hilt + blade * rot[:, :, 1]], axis=1)
     run = rollout(model, take, row, len(attacker), attacker)
     driven = _driven(take, row, run, attacker)
