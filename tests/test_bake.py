@@ -334,6 +334,35 @@ def test_animation_keys_in_bulk_and_reads_the_assigned_bag(scene):
     assert other.animation_data.action.name == "OtherAction" and bag2 is not None
 
 
+@pytest.mark.parametrize("route", ["as installed", "layer/strip route"])
+def test_slot_channelbag_and_grouped_fcurves(scene, monkeypatch, route):
+    """The 4.5 / 5.0 compatibility point: a slot's channel bag (5.0's anim_utils function, or
+    the layer/strip route 4.5 takes, forced here on 5.0 too) and F-curves made in groups."""
+    from bpy_extras import anim_utils
+    from swordblock_addon.blender.scene.animation import new_fcurve, slot_channelbag
+    if route != "as installed":
+        monkeypatch.delattr(anim_utils, "action_ensure_channelbag_for_slot", raising=False)
+    action = bpy.data.actions.new("Compat")
+    slot = action.slots.new(id_type='OBJECT', name="A")
+    bag = slot_channelbag(action, slot)
+    assert slot_channelbag(action, slot) == bag
+    assert anim_utils.action_get_channelbag_for_slot(action, slot) == bag
+    other = action.slots.new(id_type='OBJECT', name="B")
+    assert slot_channelbag(action, other) not in (None, bag)
+    assert len(action.layers) == 1 and len(action.layers[0].strips) == 1
+    for path, index, group in (("location", 0, "G1"), ("rotation_euler", 0, None),
+                               ("location", 1, "G2"), ("location", 2, "G1"),
+                               ("scale", 0, "G2"), ("scale", 1, None)):
+        fc = new_fcurve(bag, path, index, group)
+        assert (fc.data_path, fc.array_index) == (path, index)
+        assert (fc.group.name if fc.group else None) == group
+    assert [(fc.data_path, fc.array_index) for fc in bag.fcurves] == [
+        ("location", 0), ("location", 2), ("location", 1), ("scale", 0),
+        ("rotation_euler", 0), ("scale", 1)]
+    assert [(g.name, [(c.data_path, c.array_index) for c in g.channels]) for g in bag.groups] == [
+        ("G1", [("location", 0), ("location", 2)]), ("G2", [("location", 1), ("scale", 0)])]
+
+
 def test_bench_live_prints_its_figures(scene, capsys):
     """``bench live --json``: every figure the README quotes, for the bench network and the
     bundled model on the generated character (one repetition: a smoke test, not a timing)."""

@@ -2,6 +2,9 @@
 
 import json
 import math
+import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -140,6 +143,19 @@ def test_cli_sample_and_bench(addon, tmp_path, capsys):
     figures = json.loads(capsys.readouterr().out)
     assert figures["sample_frames_per_s"] > 0
     bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def test_python_m_sample_exits_cleanly(tmp_path):
+    """``python -m swordblock_addon sample`` in a process of its own registers the add-on
+    and exits 0 on every supported Blender: on 4.5 a process that exits with the add-on's
+    CLI command still registered ends in a segmentation fault."""
+    pytest.importorskip("bpy")
+    out = tmp_path / "x.blend"
+    done = subprocess.run([sys.executable, "-m", "swordblock_addon", "sample", "--minutes", "0.2",
+                           "--out", str(out)], cwd=pathlib.Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert out.is_file()
 
 
 def test_strike_windows_found_from_the_motion(generated):

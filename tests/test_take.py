@@ -5,13 +5,12 @@ import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
-from bpy_extras import anim_utils  # noqa: E402
 from mathutils import Matrix, Vector  # noqa: E402
 
 from swordblock_addon import bench
 from swordblock_addon.blender.data import export
 from swordblock_addon.blender.setup import mocap_import, roles
-from swordblock_addon.blender.scene import take
+from swordblock_addon.blender.scene import animation, take
 from swordblock_addon.core.errors import SwordBlockError
 
 KEY_FRAMES = np.array([1, 4, 9, 13, 20, 26, 33], dtype=np.float64)
@@ -31,7 +30,7 @@ JOINTS = tuple(s[0] for s in SPEC if s[0] != "blade")
 
 
 def _key(bag, path, index, frames, values, interpolation=None):
-    fc = bag.fcurves.new(path, index=index)
+    fc = animation.new_fcurve(bag, path, index)
     fc.keyframe_points.add(len(frames))
     fc.keyframe_points.foreach_set("co", np.column_stack([frames, values]).ravel())
     if interpolation is not None:
@@ -43,7 +42,7 @@ def _bag(obj, name):
     action = bpy.data.actions.new(name)
     obj.animation_data_create().action = action
     obj.animation_data.action_slot = action.slots.new(id_type='OBJECT', name=obj.name)
-    return anim_utils.action_ensure_channelbag_for_slot(action, obj.animation_data.action_slot)
+    return animation.slot_channelbag(action, obj.animation_data.action_slot)
 
 
 def _synthetic_rig(scene, connect=False):

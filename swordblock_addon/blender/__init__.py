@@ -5,6 +5,8 @@ handlers) has ``register()`` / ``unregister()``, called after its classes are re
 before they are unregistered.
 """
 
+import atexit
+
 import bpy
 
 from .drive import bake, handlers, operators, panel as drive_panel
@@ -32,10 +34,13 @@ def register():
 
 def ensure_registered():
     """Register the add-on when running on the bare ``bpy`` module (``python -m``); inside
-    Blender (``blender --command swordblock``) it is registered already."""
+    Blender (``blender --command swordblock``) it is registered already. What it registers
+    is unregistered at exit: a Blender 4.5 process that exits with its CLI command still
+    registered ends in a segmentation fault."""
     if not hasattr(bpy.types.Scene, "swordblock"):
-        from .. import register as register_addon
+        from .. import register as register_addon, unregister as unregister_addon
         register_addon()
+        atexit.register(unregister_addon)
 
 
 def unregister():

@@ -15,7 +15,7 @@ from ..core.generate import strikes as core_strikes
 from ..core.errors import SwordBlockError
 from ..core.motion.features import root_frame
 from ..core.motion.skeleton import rotation_channels
-from .scene.animation import assigned_channelbag, ensure_channelbag
+from .scene.animation import assigned_channelbag, ensure_channelbag, new_fcurve
 from .scene.blendfile import save_blend
 from .panel import Section
 from .setup.roles import read_roles
@@ -126,8 +126,7 @@ def _parent_matrix(obj):
 
 
 def _fcurve(bag, prop, index):
-    return bag.fcurves.find(prop, index=index) or bag.fcurves.new(prop, index=index,
-                                                                  group_name=GROUP)
+    return bag.fcurves.find(prop, index=index) or new_fcurve(bag, prop, index, GROUP)
 
 
 def key_channels(obj, frames, keys):

@@ -1,6 +1,7 @@
-"""Slotted actions (Blender 5.0) and bulk F-curve keys: the one place that makes an action,
-a slot and its channel bag, reads the bag an object's animation uses, and writes a block of
-keys with ``keyframe_points.add`` + ``foreach_set`` (as glTF-Blender-IO's make_fcurve)."""
+"""Slotted actions (Blender 4.5 and 5.0) and bulk F-curve keys: the one place that makes an
+action, a slot and its channel bag, reads the bag an object's animation uses, makes F-curves,
+and writes a block of keys with ``keyframe_points.add`` + ``foreach_set`` (as glTF-Blender-IO's
+make_fcurve). ``slot_channelbag`` and ``new_fcurve`` are where 4.5 LTS and 5.0 differ."""
 
 import bpy
 import numpy as np
@@ -11,10 +12,33 @@ TRANSFORM_CHANNELS = {"location": 3, "rotation_quaternion": 4, "rotation_euler":
                       "rotation_axis_angle": 4, "scale": 3}
 
 
+def slot_channelbag(action, slot):
+    """The channel bag of ``slot`` in ``action``'s first keyframe strip, made (with the layer
+    and the strip) when missing. Blender 5.0 has this as
+    ``anim_utils.action_ensure_channelbag_for_slot``; 4.5 lacks it and takes the same
+    layer/strip route here."""
+    ensure = getattr(anim_utils, "action_ensure_channelbag_for_slot", None)
+    if ensure is not None:
+        return ensure(action, slot)
+    layer = action.layers[0] if action.layers else action.layers.new("Layer")
+    strip = layer.strips[0] if layer.strips else layer.strips.new(type='KEYFRAME')
+    return strip.channelbag(slot, ensure=True)
+
+
+def new_fcurve(channelbag, data_path, index=0, group=None):
+    """A new F-curve ``data_path[index]`` in ``channelbag``, in the F-curve group ``group``
+    (made when missing) unless None. Blender 4.5's ``fcurves.new`` takes no ``group_name``;
+    assigning the group puts the F-curve at the end of the group as ``group_name`` does in 5.0."""
+    fc = channelbag.fcurves.new(data_path, index=index)
+    if group:
+        fc.group = channelbag.groups.get(group) or channelbag.groups.new(group)
+    return fc
+
+
 def add_slot(action, obj):
     """A new slot of ``action`` for object ``obj`` and its channel bag: ``(slot, bag)``."""
     slot = action.slots.new(id_type='OBJECT', name=obj.name)
-    return slot, anim_utils.action_ensure_channelbag_for_slot(action, slot)
+    return slot, slot_channelbag(action, slot)
 
 
 def new_action(obj, name):
@@ -36,7 +60,7 @@ def ensure_channelbag(obj, name):
         anim.action = bpy.data.actions.new(name)
     if anim.action_slot is None:
         anim.action_slot = anim.action.slots.new(id_type='OBJECT', name=obj.name)
-    return anim_utils.action_ensure_channelbag_for_slot(anim.action, anim.action_slot)
+    return slot_channelbag(anim.action, anim.action_slot)
 
 
 def assigned_channelbag(id_data):
@@ -62,8 +86,7 @@ def key_columns(channelbag, data_path, frames, values, *, group=None, interpolat
         kinds = np.full(n, item.value, dtype=np.int32)
     curves = []
     for index in range(values.shape[-1]):
-        fc = channelbag.fcurves.new(data_path, index=index, **(
-            {"group_name": group} if group else {}))
+        fc = new_fcurve(channelbag, data_path, index, group)
         fc.keyframe_points.add(n)
         co[:, 1] = values[:, index]
         fc.keyframe_points.foreach_set("co", co.ravel())
