@@ -6,14 +6,22 @@ Blender runs in a subprocess with its own bpy (this process's bpy has the packag
 directly as ``swordblock_addon`` by the ``addon`` fixture, with the same class names), with
 BLENDER_USER_RESOURCES and HOME pointing into a temporary folder, so the user's real Blender
 configuration is never read or written. The first run downloads the wheels into wheels/.
+
+Training in the installed extension: the panel's TrainingJob (the installed module's) trains a
+small model, writing its report with the loss curve, and the same entry (``python -m
+swordblock``, its environment) evaluates it with the direction plot, on nothing but the
+standard library, numpy and the wheels Blender installed (see TRAIN).
 """
 
+import importlib.metadata
 import importlib.util
 import json
 import os
 import pathlib
+import re
 import subprocess
 import sys
+import sysconfig
 import tomllib
 import zipfile
 
@@ -25,15 +33,18 @@ if importlib.util.find_spec("bpy") is None:
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MANIFEST = ROOT / "blender_manifest.toml"
-BUNDLED = ("onnxruntime", "onnx", "protobuf", "ml_dtypes", "typing_extensions")
+BUNDLED = ("onnxruntime", "onnx", "protobuf", "ml_dtypes", "typing_extensions",
+           "matplotlib", "contourpy", "cycler", "fonttools", "kiwisolver", "packaging",
+           "pillow", "pyparsing", "python_dateutil", "tzdata")
 MARK = "SWORDBLOCK-TEST-RESULT "
 
-# Runs in a fresh interpreter: argv = zip, probe script, numpy-only folder.
+# Runs in a fresh interpreter: argv = zip, probe script, numpy-only folder, train script,
+# dataset, work folder.
 INSTALL = r'''
-import json, pathlib, subprocess, sys
+import json, pathlib, runpy, subprocess, sys
 import bpy
 
-zip_path, probe, numpy_only = sys.argv[1:4]
+zip_path, probe, numpy_only, train, dataset, work = sys.argv[1:7]
 out = {"user": bpy.utils.resource_path("USER")}
 repos = list(bpy.context.preferences.extensions.repos)
 index = next(i for i, r in enumerate(repos) if r.module == "user_default")
@@ -67,6 +78,7 @@ if site:
     run = subprocess.run([sys.executable, "-I", "-S", probe, site[0], numpy_only],
                          capture_output=True, text=True, timeout=300)
     out["probe"] = [run.returncode, run.stdout.strip()[-2000:], run.stderr.strip()[-2000:]]
+    out["train"] = runpy.run_path(train)["run"](site[0], numpy_only, dataset, work)
 bpy.ops.preferences.addon_disable(module=module)
 out["after_disable_registered"] = [c.__name__ for c in classes if c.is_registered]
 out["after_disable_scene"] = hasattr(bpy.types.Scene, "swordblock")
@@ -96,6 +108,71 @@ session = onnxruntime.InferenceSession(model.SerializeToString(),
                                        providers=["CPUExecutionProvider"])
 print(session.run(None, {"x": np.ones((2, 3), np.float32)})[0].tolist())
 '''
+
+# Run by INSTALL in Blender with the extension enabled. The installed TrainingJob starts the
+# trainer as the panel does: ``python -m swordblock train ...`` with PYTHONPATH from Blender's
+# sys.path. Here that sys.path is what Blender 5.0's own would hold: this process's, less the
+# venv's site-packages (the standard library, bpy's script folders, the extension's
+# site-packages), with numpy from the numpy-only folder; and the trainer's Python runs with -S,
+# so the venv's site-packages never joins its sys.path. The same interpreter and environment
+# then evaluate the model (the command line's evaluate, with its report) and run CHECK.
+TRAIN = r'''
+import os, pathlib, site, subprocess, sys
+
+CHECK = """
+import importlib, importlib.metadata, json, sys
+package = sys.argv[1]
+for name in ("cli", "core.model.train", "core.model.report", "core.evaluation.evaluate"):
+    importlib.import_module(package + "." + name)
+import matplotlib, matplotlib.figure, numpy, onnx, onnxruntime
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+figure = importlib.import_module(package + ".core.evaluation.metrics").polar_figure([0.5] * 8)
+FigureCanvasAgg(figure).draw()
+dists = {d.metadata["Name"].lower(): str(d.locate_file("")) for d in
+         importlib.metadata.distributions()}
+print(json.dumps({"path": sys.path, "numpy": numpy.__version__, "dists": dists,
+                  "files": sorted({getattr(m, "__file__", None) or "" for m in
+                                   list(sys.modules.values())} - {""})}))
+"""
+
+
+def run(extension_site, numpy_only, dataset, work):
+    training = sys.modules["bl_ext.user_default.swordblock.blender.training"]
+    assert extension_site in sys.path   # Blender put the installed wheels on its sys.path
+    work = pathlib.Path(work)
+    python = work / "python-no-site"
+    python.write_text(f'#!/bin/sh\nexec "{sys.executable}" -S "$@"\n')
+    python.chmod(0o755)
+    venv = {os.path.realpath(p) for p in site.getsitepackages() + [site.getusersitepackages()]}
+    saved = sys.path[:]
+    sys.path[:] = [p for p in saved if os.path.realpath(p) not in venv] + [numpy_only]
+    try:
+        job = training.TrainingJob(dataset, str(work / "model.onnx"), epochs=1, hidden=16,
+                                   python=str(python))
+        argv, env = job.command()
+        job.start()
+    finally:
+        sys.path[:] = saved
+    out = {"argv": argv, "pythonpath": env["PYTHONPATH"].split(os.pathsep),
+           "venv_site": sorted(venv), "state": job.wait(timeout=400), "error": job.error,
+           "final": job.final, "epochs": [r["epoch"] for r in job.records if "epoch" in r]}
+    for key, args in (("evaluate", ["-m", argv[2], "evaluate", str(work / "model.onnx"), dataset,
+                                    "--json", "--report", str(work / "evaluation")]),
+                      ("check", ["-c", CHECK, argv[2]])):
+        ran = subprocess.run([str(python)] + args, env=env, capture_output=True, text=True,
+                             timeout=400)
+        out[key] = [ran.returncode, ran.stdout.strip(), ran.stderr.strip()[-3000:]]
+    return out
+'''
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_size(path):
+    """(width, height) of a PNG file; asserts the signature."""
+    data = pathlib.Path(path).read_bytes()
+    assert data[:8] == PNG, path
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
 
 
 def _blender_ext():
@@ -141,10 +218,20 @@ def installed(built, tmp_path_factory):
             (numpy_only / name).symlink_to(site / name)
     probe = tmp / "probe.py"
     probe.write_text(PROBE)
+    train = tmp / "train.py"
+    train.write_text(TRAIN)
+    work = tmp / "work"
+    work.mkdir()
+    dataset = work / "dataset.npz"   # a tiny generated session, made with the venv's bpy
+    made = subprocess.run([sys.executable, "-m", "swordblock_addon", "sample", "--minutes", "0.3",
+                           "--dataset", str(dataset)], capture_output=True, text=True,
+                          timeout=300, cwd=ROOT, env=_clean_env(tmp))
+    assert made.returncode == 0 and dataset.is_file(), made.stdout + made.stderr
     script = tmp / "install.py"
     script.write_text(INSTALL)
-    run = subprocess.run([sys.executable, str(script), str(built[0]), str(probe), str(numpy_only)],
-                         capture_output=True, text=True, timeout=600, cwd=tmp, env=_clean_env(tmp))
+    run = subprocess.run([sys.executable, str(script), str(built[0]), str(probe), str(numpy_only),
+                          str(train), str(dataset), str(work)],
+                         capture_output=True, text=True, timeout=900, cwd=tmp, env=_clean_env(tmp))
     lines = [l for l in run.stdout.splitlines() if l.startswith(MARK)]
     assert run.returncode == 0 and lines, run.stdout[-4000:] + run.stderr[-4000:]
     return json.loads(lines[-1][len(MARK):]), tmp
@@ -183,11 +270,14 @@ def test_zip_validates_and_holds_package_and_wheels(built):
         name, _version, python, abi, platform = pathlib.Path(wheel).stem.split("-")
         assert platform == "any" or "x86_64" in platform and "linux" in platform, wheel
         dists.setdefault(name.lower(), set()).add((python, abi))
-    assert set(dists) == set(BUNDLED), "bundle exactly onnxruntime, onnx and what onnx imports"
+    assert set(dists) == set(BUNDLED), ("bundle exactly onnxruntime, onnx, matplotlib and what "
+                                        "onnx and matplotlib import")
     for name, tags in dists.items():
         for minor in (11, 13):   # Blender 4.5 to 5.0, and 5.1 on
-            assert any(p in ("py3", f"cp3{minor}") or abi == "abi3" and int(p[3:]) <= minor
+            assert any("py3" in p.split(".") or p == f"cp3{minor}"
+                       or abi == "abi3" and int(p[3:]) <= minor
                        for p, abi in tags), (name, minor, tags)
+    assert dists["fonttools"] == {("py3", "none")}   # its pure wheel, for every platform
 
 
 def test_install_enable_register_uninstall(installed):
@@ -202,8 +292,9 @@ def test_install_enable_register_uninstall(installed):
     assert out["scene_settings"] == "SWORDBLOCK_PG_settings"
     # Blender installed the wheels for its own Python (3.11) only, on its sys.path.
     assert out["site"] and set(out["installed_wheels"]) >= set(BUNDLED)
-    assert all("cp311" in t or "abi3" in t or "py3" in t
-               for tags in out["installed_wheels"].values() for t in tags)
+    for name, tags in out["installed_wheels"].items():
+        assert any("cp311" in t or "abi3" in t or t.startswith("py3-") for t in tags), name
+        assert not any("cp313" in t for t in tags), name
     assert not out["after_disable_registered"] and not out["after_disable_scene"]
     assert out["uninstall"] == ["FINISHED"] and not out["after_uninstall_exists"]
 
@@ -213,6 +304,89 @@ def test_bundled_wheels_alone_run_onnx(installed):
     code, stdout, stderr = out["probe"]
     assert code == 0, stderr
     assert json.loads(stdout.splitlines()[-1]) == [[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]]
+
+
+def test_installed_extension_trains_reports_and_evaluates(installed):
+    """The panel's trainer, run by the installed extension on the standard library, Blender's
+    numpy (1.26.4) and the zip's wheels alone, trains a model and writes its report with the
+    loss picture; the same entry evaluates it and draws the direction plot."""
+    out, tmp = installed
+    train, work = out["train"], tmp / "work"
+    site, numpy_only = out["site"][0], str(tmp / "numpy-only")
+    package_dir = str(pathlib.Path(out["repo"]) / "swordblock")
+    assert train["argv"][1:4] == ["-m", "swordblock", "train"]        # the panel's entry
+    assert train["pythonpath"][0] == out["repo"]
+    assert site in train["pythonpath"] and numpy_only in train["pythonpath"]
+    venv = train["venv_site"]
+
+    def in_venv(path):
+        real = os.path.realpath(path)
+        return any(real == v or real.startswith(v + os.sep) for v in venv)
+
+    # bpy's own script folders (Blender's, on its sys.path too) may be on the path; no other
+    # part of the venv's site-packages is
+    assert not [p for p in train["pythonpath"]
+                if in_venv(p) and f"{os.sep}bpy{os.sep}" not in os.path.realpath(p)]
+    assert train["state"] == "DONE", train["error"]
+    assert train["epochs"] == [1]
+    final = train["final"]
+    assert final["done"] and not final["cancelled"] and final["model"] == str(work / "model.onnx")
+    assert final["report_png"] == str(work / "model.loss.png")
+    assert _png_size(work / "model.loss.png") == (640, 400)
+    report = json.loads((work / "model.report.json").read_text())
+    assert report["figures"]["hidden"] == 16 and len(report["history"]) == 1
+    code, stdout, stderr = train["evaluate"]
+    assert code == 0, stderr
+    figures = json.loads(stdout.splitlines()[-1])
+    assert figures["format"] == "swordblock-evaluation" and figures["frames"] > 0
+    assert len(figures["strikes_by_direction"]) == 8
+    assert sorted(p.name for p in (work / "evaluation").iterdir()) == [
+        "evaluation.json", "evaluation_directions.png"]
+    width, height = _png_size(work / "evaluation" / "evaluation_directions.png")
+    assert width == 640 and height > 600
+    # What that interpreter and environment load: only the standard library, numpy from the
+    # numpy-only folder, the installed wheels and the extension itself.
+    code, stdout, stderr = train["check"]
+    assert code == 0, stderr
+    check = json.loads(stdout)
+    assert check["numpy"] == "1.26.4"
+    assert not [p for p in check["path"] if p and in_venv(p)
+                and f"{os.sep}bpy{os.sep}" not in os.path.realpath(p)], check["path"]
+    allowed = [sysconfig.get_paths()["stdlib"], sysconfig.get_paths()["platstdlib"],
+               numpy_only, site, package_dir]
+    strays = [f for f in check["files"]
+              if not any(f == a or f.startswith(a + os.sep) for a in allowed)]
+    assert not strays, strays
+    assert any(f.startswith(site + os.sep + "matplotlib" + os.sep) for f in check["files"])
+    assert any(f.startswith(numpy_only + os.sep + "numpy" + os.sep) for f in check["files"])
+    found = {re.sub(r"[-_.]+", "_", n): p for n, p in check["dists"].items()}
+    for name in BUNDLED:
+        assert found.get(name, "").startswith(site), (name, found.get(name))
+
+
+def test_bundle_holds_what_onnx_and_matplotlib_require():
+    """Every distribution that onnx or matplotlib requires, recursively (numpy aside), on any
+    platform for Python 3.11 or 3.13, is one that the zips bundle (versions as in .venv)."""
+    from packaging.requirements import Requirement
+
+    environments = [{"python_version": v, "python_full_version": f"{v}.0", "sys_platform": sp,
+                     "platform_system": ps, "os_name": os_name, "extra": ""}
+                    for v in ("3.11", "3.13")
+                    for sp, ps, os_name in (("linux", "Linux", "posix"),
+                                            ("win32", "Windows", "nt"),
+                                            ("darwin", "Darwin", "posix"))]
+    seen, todo = set(), ["onnx", "matplotlib"]
+    while todo:
+        name = re.sub(r"[-_.]+", "_", todo.pop()).lower()
+        if name in seen or name == "numpy":
+            continue
+        seen.add(name)
+        for text in importlib.metadata.requires(name) or ():
+            requirement = Requirement(text)
+            if requirement.marker is None or any(requirement.marker.evaluate(e)
+                                                 for e in environments):
+                todo.append(requirement.name)
+    assert seen <= set(BUNDLED), seen - set(BUNDLED)
 
 
 def test_wheel_selection_rules():

@@ -4,12 +4,12 @@
     .venv/bin/python tools/build.py                       # all platforms, into dist/
     .venv/bin/python tools/build.py --platform linux-x64  # one platform
 
-Downloads the wheels that must run inside Blender (onnxruntime and onnx as pinned in
-requirements.txt, and what onnx imports: protobuf, ml_dtypes, typing_extensions, at the versions
-installed in .venv) into ``wheels/`` for each platform and for CPython 3.11 and 3.13, skipping
-those already there. Then stages ``swordblock_addon/`` and the manifest (with ``wheels`` and
-``platforms`` filled in) in a temporary folder, validates it and builds with
-``--split-platforms``. The committed ``blender_manifest.toml`` is never written.
+Downloads the wheels that must run inside Blender (onnxruntime, onnx and matplotlib as pinned
+in requirements.txt, and what onnx and matplotlib import, at the versions installed in .venv)
+into ``wheels/`` for each platform and for CPython 3.11 and 3.13, skipping those already there.
+Then stages ``swordblock_addon/`` and the manifest (with ``wheels`` and ``platforms`` filled in)
+in a temporary folder, validates it and builds with ``--split-platforms``. The committed
+``blender_manifest.toml`` is never written.
 """
 
 import argparse
@@ -43,9 +43,18 @@ PLATFORMS = {
 # CPython of Blender 4.2 to 5.0, and of 5.1 and newer. One zip per platform holds both; Blender
 # installs only the wheels that match its own Python.
 PYTHONS = ("3.11", "3.13")
-# Imported inside Blender: onnxruntime needs only numpy (Blender's own); onnx needs the rest.
-RUNTIME = ("onnxruntime", "onnx")
-DEPENDENCIES = ("protobuf", "ml_dtypes", "typing_extensions")
+# Imported inside Blender: onnxruntime needs only numpy (Blender's own); onnx needs protobuf,
+# ml_dtypes and typing_extensions; matplotlib (the training report's and the evaluation's
+# pictures) needs the rest (its declared requirements and theirs, numpy aside).
+RUNTIME = ("onnxruntime", "onnx", "matplotlib")
+DEPENDENCIES = ("protobuf", "ml_dtypes", "typing_extensions",
+                "contourpy", "cycler", "fonttools", "kiwisolver", "packaging", "pillow",
+                "pyparsing", "python-dateutil", "tzdata")
+# Taken as their pure-Python wheel (py3-none-any), one for every platform and Python:
+# fontTools' compiled modules are optional speedups (matplotlib uses it to embed fonts in PDF
+# and PostScript files), and its platform wheels for both Pythons take 5 to 13.5 MB of a zip
+# where the pure one takes 1.3.
+PURE = ("fonttools",)
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", ".*", "*.blend1")
 
 
@@ -107,10 +116,12 @@ def _platform_fits(tag, platform):
 
 
 def _find(name, version, platform, python):
-    """The wheel in wheels/ for name==version that fits platform and python, or None."""
+    """The wheel in wheels/ for name==version that fits platform and python, or None (for a
+    name in PURE only its py3-none-any wheel)."""
     prefix = f"{_norm(name)}-{version}-"
     found = sorted(p for p in WHEELS.glob("*.whl")
-                   if p.name.lower().startswith(prefix) and wheel_fits(p.name, platform, python))
+                   if p.name.lower().startswith(prefix) and wheel_fits(p.name, platform, python)
+                   and (name not in PURE or p.name.endswith("-py3-none-any.whl")))
     return found[0] if found else None
 
 
@@ -136,18 +147,27 @@ def fetch_wheels(platforms, report=print):
 
 def _download(requirements, platform, python):
     """pip download into a private folder, then move the wheels into wheels/ (so that a build
-    running beside this one never sees a half-written wheel)."""
-    with tempfile.TemporaryDirectory(dir=WHEELS, prefix=".download-") as tmp:
-        command = [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps",
-                   "--only-binary=:all:", "--implementation", "cp", "--python-version", python,
-                   "--dest", tmp]
-        for tag in PLATFORMS[platform]:
-            command += ["--platform", tag]
-        command += [f"{n}=={v}" for n, v in requirements]
-        if subprocess.run(command).returncode != 0:
-            sys.exit(f"build: pip could not download the wheels for {platform}, Python {python}")
-        for wheel in pathlib.Path(tmp).glob("*.whl"):
-            os.replace(wheel, WHEELS / wheel.name)
+    running beside this one never sees a half-written wheel). PURE names are asked for as
+    pure-Python wheels."""
+    for pure in (False, True):
+        wanted = [(n, v) for n, v in requirements if (n in PURE) == pure]
+        if not wanted:
+            continue
+        with tempfile.TemporaryDirectory(dir=WHEELS, prefix=".download-") as tmp:
+            command = [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps",
+                       "--only-binary=:all:", "--python-version", python, "--dest", tmp]
+            if pure:
+                command += ["--implementation", "py", "--abi", "none", "--platform", "any"]
+            else:
+                command += ["--implementation", "cp"]
+                for tag in PLATFORMS[platform]:
+                    command += ["--platform", tag]
+            command += [f"{n}=={v}" for n, v in wanted]
+            if subprocess.run(command).returncode != 0:
+                sys.exit(f"build: pip could not download the wheels for {platform}, "
+                         f"Python {python}")
+            for wheel in pathlib.Path(tmp).glob("*.whl"):
+                os.replace(wheel, WHEELS / wheel.name)
 
 
 def blender_ext():
