@@ -134,3 +134,45 @@ def test_grip_offset_full_and_rigid():
     np.testing.assert_allclose(metrics.grip_offset(joints, sword, 1, rigid=True), rigid,
                                atol=1e-12)
     assert not hasattr(metrics, "_max")
+
+
+def test_polar_figure_counts_no_strikes_and_layout():
+    """Each bar is labelled with blocked/strikes outside the bars; a bin with no strikes is a
+    hatched wedge (with its legend entry), unlike a bin whose strikes were all missed; the
+    character's right is at 0 degrees and its left at 180; the legend stays off the disc."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = metrics.polar_figure({"direction": [1.0, 0.5, None, 0.0, 1.0, 1.0, 1.0, 0.5],
+                                "mlp": [1.0, 0.75, 0.5, 0.2, 1.0, 1.0, 1.0, 0.5]},
+                               counts={"direction": [3, 4, 0, 5, 1, 1, 1, 2],
+                                       "mlp": [3, 4, 2, 5, 1, 1, 1, 2]})
+    ax = fig.axes[0]
+    labels = [t for t in ax.texts if t.get_gid() == "count"]
+    assert [t.get_text() for t in labels] == ["3/3", "2/4", "none", "0/5", "1/1", "1/1", "1/1",
+                                              "1/2", "3/3", "3/4", "1/2", "1/5", "1/1", "1/1",
+                                              "1/1", "1/2"]
+    assert all(t.get_position()[1] > 1.0 for t in labels)            # outside every bar
+    bars = [p for p in ax.patches if p.get_gid() in ("strikes", "blocked", "no-strikes")]
+    assert max(p.get_height() for p in bars) <= 1.0
+    empty = [p for p in bars if p.get_gid() == "no-strikes"]
+    assert len(empty) == 1 and empty[0].get_hatch()                   # direction's bin 2 only
+    assert abs(empty[0].get_x() + empty[0].get_width() / 2 - math.pi / 2) < math.pi / 8
+    missed = [p for p in bars if p.get_gid() == "strikes"
+              and abs(p.get_x() + p.get_width() / 2 - 3 * math.pi / 4) < math.pi / 8]
+    assert missed and not any(p.get_hatch() for p in missed)          # 0/5: pale, not hatched
+    names = [t.get_text() for t in ax.get_xticklabels()]
+    assert names[0] == "character's\nright" and names[4] == "character's\nleft"
+    assert names[2] == "overhead"
+    legend = fig.legends[0]
+    assert [t.get_text() for t in legend.get_texts()] == ["direction", "mlp", "no strikes"]
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    disc = ax.get_tightbbox(renderer)                                  # with the tick labels
+    assert legend.get_window_extent(renderer).y1 < disc.y0
+    assert fig.texts and all(t.get_window_extent(renderer).y0 > disc.y1 for t in fig.texts)
+
+
+def test_polar_figure_without_counts_labels_rates():
+    fig = metrics.polar_figure([1.0, None, 0.5, 0.0, 1.0, 1.0, 1.0, 0.25])
+    labels = [t.get_text() for t in fig.axes[0].texts if t.get_gid() == "count"]
+    assert labels == ["100%", "none", "50%", "0%", "100%", "100%", "100%", "25%"]

@@ -291,10 +291,12 @@ def run_demo(out, settings, *, seed=0):
               "seed": seed, "comparison": comparison,
               "robustness": robust, "test_sequence": {**rates, "moments": moments},
               "test_sequence_core": core_rates}
+    held_out = {f"{name}, held-out session": comparison["figures"][name] for name in models}
     metrics.polar_plot({"direction, test strikes (bake)": rates["block_rate_by_direction"],
-                        **{f"{name}, held-out session": value for name, value in
-                           comparison["table"]["block_rate_by_direction"].items()}},
-                       os.path.join(out, "evaluation_directions.png"))
+                        **{k: f["block_rate_by_direction"] for k, f in held_out.items()}},
+                       os.path.join(out, "evaluation_directions.png"),
+                       counts={"direction, test strikes (bake)": rates["strikes_by_direction"],
+                               **{k: f["strikes_by_direction"] for k, f in held_out.items()}})
     write_text(os.path.join(out, "evaluation.json"), json.dumps(report, indent=1))
     _progress(f"wrote evaluation.json and evaluation_directions.png; done in "
               f"{time.perf_counter() - started:.0f} s: {out}")

@@ -391,9 +391,11 @@ def write_evaluation_report(fig, folder, *, name="evaluation"):
     png_path = os.path.join(folder, f"{name}_directions.png")
     if "table" in fig:
         rates = fig["table"]["block_rate_by_direction"]
+        counts = {label: fig["figures"][label]["strikes_by_direction"] for label in rates}
     else:
         rates = {fig.get("arch") or "model": fig["block_rate_by_direction"]}
-    metrics.polar_plot(rates, png_path)
+        counts = {label: fig["strikes_by_direction"] for label in rates}
+    metrics.polar_plot(rates, png_path, counts=counts)
     write_text(json_path, json.dumps(fig, indent=1))
     return [json_path, png_path]
 

@@ -175,40 +175,107 @@ def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
     return np.array([o[0] for o in outcomes], dtype=bool)
 
 
-def polar_plot(rates, path, *, title="Block rate by strike direction", labels=None):
-    """Write a polar bar plot (PNG, atomically) of block rates per direction bin.
+# Names of the 8 direction bins (theta = 0: the character's right, counter-clockwise as the
+# character sees it, so that 90 degrees is overhead).
+DIRECTION_NAMES = ("character's\nright", "up-right", "overhead", "up-left", "character's\nleft",
+                   "low left", "low", "low right")
+NO_STRIKES = "no strikes"
+_COUNT_RING = 1.16   # radius of the count labels: outside the bars (rates are at most 1)
+
+
+def polar_figure(rates, *, counts=None, title="Block rate by strike direction", labels=None):
+    """A matplotlib Figure (no pyplot) of block rates per direction bin as polar bars.
 
     ``rates``: {label: list of per-bin rates (None = no strikes)}, one bar set per label, or a
-    single list. Direction 0 is the character's right, 90 degrees overhead.
+    single list (named ``labels``). ``counts``: the strikes per bin, in the same shape (a
+    ``block_rates`` dict's ``strikes_by_direction``); each bar is then labelled "blocked/
+    strikes", else with its rate. A bin with no strikes is a grey wedge hatched in the set's
+    colour, labelled "none" (its legend entry: "no strikes"); a bin with strikes is a pale wedge of the bar's
+    colour, so that one with none blocked is an empty pale wedge labelled "0/n". The plot is
+    the character's frontal plane seen from behind it: 0 degrees is the character's right,
+    90 overhead. Bars reach 1 at the outer ring; the labels lie outside it, the legend below.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..files import save_figure
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
 
     if not isinstance(rates, dict):
         rates = {labels or "block rate": rates}
-    fig = plt.figure(figsize=(5, 5), dpi=100)
-    try:
-        ax = fig.add_subplot(projection="polar")
-        n_sets = len(rates)
-        for i, (label, values) in enumerate(rates.items()):
-            bins = len(values)
-            width = 2 * math.pi / bins
-            centres = np.arange(bins) * width + (i - (n_sets - 1) / 2) * width / max(n_sets, 1)
-            heights = [0.0 if v is None else v for v in values]
-            ax.bar(centres, heights, width=width / max(n_sets, 1) * 0.9, alpha=0.7, label=label)
-        ax.set_ylim(0, 1.08)
-        ax.set_yticks([0.25, 0.5, 0.75, 1.0])
-        ax.set_xticks(np.radians([0, 45, 90, 135, 180, 225, 270, 315]))
-        ax.set_xticklabels(["right", "", "overhead", "", "left", "", "low", ""])
-        ax.set_title(title)
-        if n_sets > 1:
-            ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.12), fontsize="small")
-        save_figure(fig, path)
-    finally:
-        plt.close(fig)
+    if counts is not None and not isinstance(counts, dict):
+        if len(rates) != 1:
+            raise ValueError("counts must be a dict like rates when it holds several sets")
+        counts = {next(iter(rates)): counts}
+    counts = counts or {}
+    bins = len(next(iter(rates.values())))
+    n_sets = len(rates)
+    width = 2 * math.pi / bins
+    slot = width * 0.86 / n_sets
+    any_empty = any(v is None or (counts.get(label) is not None and counts[label][k] == 0)
+                    for label, values in rates.items() for k, v in enumerate(values))
+    entries = n_sets + any_empty
+    columns = min(entries, 3) if n_sets <= 2 else 2
+    # inches: the title and subtitle, the disc, the direction names under it, the legend
+    top, disc, below = 1.2, 4.6, 0.5 + 0.22 * math.ceil(entries / columns)
+    size = (6.4, top + disc + below)
+    fig = Figure(figsize=size, dpi=100)
+    ax = fig.add_axes(((size[0] - disc) / 2 / size[0], below / size[1], disc / size[0],
+                       disc / size[1]), projection="polar")
+    fig.suptitle(title, y=1 - 0.12 / size[1], va="top")
+    shown = "blocked/strikes" if counts else "the share blocked"
+    fig.text(0.5, 1 - 0.55 / size[1], "seen from behind the character; bar: share of its "
+             "strikes blocked (rings at 25, 50, 75, 100%);\n"
+             f"label: {shown} in each {360 / bins:g}\u00b0 bin (stabs are not binned)",
+             ha="center", va="center", fontsize=8.5, color="0.3")
+    handles = []
+    for i, (label, values) in enumerate(rates.items()):
+        colour = f"C{i}"
+        n = counts.get(label)
+        centres = np.arange(bins) * width + (i - (n_sets - 1) / 2) * slot
+        for k, value in enumerate(values):
+            empty = value is None or (n is not None and n[k] == 0)
+            if empty:
+                # grey, hatched in the set's colour; the legend's NO_STRIKES entry is grey
+                ax.bar(centres[k], 1.0, width=slot * 0.92, facecolor="0.94", edgecolor=colour,
+                       hatch="///", linewidth=0.0, alpha=0.7, gid="no-strikes")
+                text, text_colour = "none", colour
+            else:   # a pale wedge to 1 (all strikes) under the bar (the blocked share)
+                ax.bar(centres[k], 1.0, width=slot * 0.92, color=colour, alpha=0.13,
+                       linewidth=0.0, gid="strikes")
+                ax.bar(centres[k], value, width=slot * 0.92, color=colour, alpha=0.85,
+                       edgecolor=colour, linewidth=1.0, gid="blocked")
+                text = (f"{int(round(value * n[k]))}/{n[k]}" if n is not None
+                        else f"{value:.0%}")
+                text_colour = colour
+            ax.text(centres[k], _COUNT_RING, text, ha="center", va="center",
+                    fontsize=9 if n_sets == 1 else 7.5, color=text_colour, gid="count")
+        handles.append(Patch(facecolor=colour, alpha=0.85, label=label))
+    if any_empty:
+        handles.append(Patch(facecolor="0.93", edgecolor="0.6", hatch="///", linewidth=0.0,
+                             label=NO_STRIKES))
+    ax.set_ylim(0, 1.3)
+    ax.set_rorigin(-0.12)             # a hole in the middle: short bars stay visible
+    ax.set_yticks([0.25, 0.5, 0.75, 1.0])
+    ax.set_yticklabels([])            # the rings' values are in the subtitle, off the bars
+    ax.yaxis.grid(True, color="0.8", linewidth=0.7)
+    ax.set_xticks(np.arange(bins) * width)
+    ax.set_xticklabels(DIRECTION_NAMES if bins == len(DIRECTION_NAMES)
+                       else [f"{360 * k / bins:g}\u00b0" for k in range(bins)], fontsize=9)
+    ax.tick_params(axis="x", pad=7)
+    ax.xaxis.grid(False)
+    for edge in (np.arange(bins) + 0.5) * width:   # bin boundaries, between the bars
+        ax.plot([edge, edge], [0, 1.0], color="0.85", linewidth=0.7, zorder=0)
+    ax.spines["polar"].set_color("0.75")
+    ax.spines["inner"].set_color("0.6")
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.04 / size[1]),
+               ncol=columns, fontsize=8.5, frameon=False)
+    return fig
+
+
+def polar_plot(rates, path, *, counts=None, title="Block rate by strike direction",
+               labels=None):
+    """Write ``polar_figure(rates, counts=..., ...)`` to ``path`` (PNG, atomically)."""
+    from ..files import save_figure
+
+    save_figure(polar_figure(rates, counts=counts, title=title, labels=labels), path)
 
 
 def summary(values, scale=1.0):

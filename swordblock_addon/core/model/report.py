@@ -40,8 +40,10 @@ def write_report(model_path, history, figures):
     epochs = [h["epoch"] for h in history]
     fig = Figure(figsize=(6.4, 4.0), dpi=100)
     ax = fig.add_subplot()
-    ax.plot(epochs, [h["train_loss"] for h in history], label="training (with dropout)")
-    ax.plot(epochs, [h["val_loss"] for h in history], label="validation")
+    marker = "o" if len(epochs) < 3 else None   # a line of one point draws nothing
+    ax.plot(epochs, [h["train_loss"] for h in history], marker=marker,
+            label="training (with dropout)")
+    ax.plot(epochs, [h["val_loss"] for h in history], marker=marker, label="validation")
     mean = figures.get("mean_predictor_val_loss")
     if mean:
         ax.axhline(mean, color="grey", linestyle=":", label="predicting the mean")
