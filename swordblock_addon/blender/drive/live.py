@@ -17,7 +17,7 @@ from bpy.app.handlers import persistent
 from mathutils import Matrix, Vector
 
 from ...core import console
-from ...core.motion import features
+from ...core.motion import canonical, features, rig_names
 from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
 from ...core.model.file import Model, bundled_model_path
@@ -25,7 +25,7 @@ from ...core.motion.skeleton import orthonormal_frame
 from ...core.motion.take import MIN_FRAMES
 from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
 from ..scene.pose import PoseWriter
-from ..setup.roles import read_roles
+from ..setup.roles import RoleParams, read_roles
 from ..scene.take import read_take, read_track, sample_frames, sword_reader
 
 
@@ -122,16 +122,24 @@ class LiveDrive:
         scene_fps = scene.render.fps / scene.render.fps_base
         self.step_frames = scene_fps / fps
         # the start state from the fewest frames a take has; the attacker over the range
-        take = read_take(scene, roles, frame_start=start, frame_end=start + int(
+        self.arm = scene.objects[roles.armature]
+        self.retarget = None
+        read = roles if self._own_rig(model) else self._mapped_roles(model)
+        take = read_take(scene, read, frame_start=start, frame_end=start + int(
             np.ceil((MIN_FRAMES - 1) * self.step_frames)), fps=fps, report=report)
+        if read is not roles:
+            self._build_retarget(take)
+            take = self.retarget.take_in(take)
         model.fits(features.Layout.for_take(take))
         self.model = model
         self.frame_start, self.frame_end = start, end
         frames = sample_frames(scene, fps, start, end)
         self.frames = frames if len(frames) else take.frames[:1]
         self.attacker = read_track(scene, roles.attacker, self.frames, report=report)
-        self.arm = scene.objects[roles.armature]
-        constrained = [n for n in roles.joints
+        if self.retarget is not None:
+            self.attacker = self.retarget.points_in(self.attacker)
+        self.bones = read.joints
+        constrained = [n for n in read.joints
                        if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
         if constrained:
             report({'WARNING'}, f"SwordBlock: constraints on {', '.join(constrained[:4])} act "
@@ -141,7 +149,7 @@ class LiveDrive:
         # a result's local pose is in the drive's root frame: this in armature space
         self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
         self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
-        self._sword_setup(scene, roles)
+        self._sword_setup(scene, read)
         self._attacker_hash = self._hash_attacker()
 
         self._saved = [_Saved(self.arm)] + ([_Saved(self.sword_obj)] if self.sword_obj else [])
@@ -149,7 +157,7 @@ class LiveDrive:
         current, sub = scene.frame_current, scene.frame_subframe
         scene.frame_set(start)
         try:
-            self.writer = PoseWriter(self.arm, roles.joints)  # other bones keep the start pose
+            self.writer = PoseWriter(self.arm, read.joints)  # other bones keep the start pose
             if self.sword_obj is not None:      # start blade frame -> the object's rotation
                 t = self._take0
                 f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
@@ -162,6 +170,65 @@ class LiveDrive:
         finally:
             scene.frame_set(current, subframe=sub)
         self.reset()
+
+    def _own_rig(self, model):
+        """Whether ``model`` is made on this character's own bones (no retarget)."""
+        bones = self.arm.data.bones
+        return all(n in bones for n in model.layout.joint_names)
+
+    def _mapped_roles(self, model):
+        """RoleParams that read the mapped bones (the scene's mapping, else one guessed from
+        the bone names); SwordBlockError naming the missing joints, or for a model that is
+        not on the canonical skeleton."""
+        if tuple(model.layout.joint_names) != canonical.JOINT_NAMES:
+            names = model.layout.joint_names
+            raise SwordBlockError(
+                f"model {os.path.basename(getattr(model, 'path', '') or 'model')} does not fit: "
+                f"its joints ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''}) are "
+                f"neither bones of '{self.arm.name}' nor the canonical skeleton's")
+        roles = self.roles
+        mapping = roles.mapping or {}
+        names = [b.name for b in self.arm.data.bones]
+        parents = [b.parent.name if b.parent else None for b in self.arm.data.bones]
+        if not any(mapping.values()):
+            mapping = canonical.guess_mapping(names, parents)
+        problem = canonical.mapping_problem(mapping, set(names))
+        if problem:
+            raise SwordBlockError(problem)
+        self.mapping = mapping
+        order = [names[i] for i in rig_names.hierarchy_order(names, parents)]
+        used = {b for b in mapping.values() if b}
+        joints = tuple(n for n in order if n in used)
+        index = {n: k for k, n in enumerate(joints)}
+        bone_roles = {role: index[mapping[canonical.ROLES[key]]] for role, key in (
+            ("left_foot", "left_foot"), ("right_foot", "right_foot"), ("left_hip", "left_hip"),
+            ("right_hip", "right_hip"), ("centre", "centre"), ("hand", "hand"))}
+        return RoleParams(roles.armature, joints, rig_names.feature_parents(names, parents, joints),
+                          bone_roles, roles.sword, roles.attacker, roles.fps, mapping)
+
+    def _build_retarget(self, take):
+        """The Retarget of the mapped bones, the sword hand's offset from the start grip."""
+        bones = self.arm.data.bones
+        order = [n for n in take.joint_names]
+        hand = take.roles["hand"]
+        grip = (take.joints[0, hand], orthonormal_frame(
+            take.sword_normal[0], take.sword[0, 1] - take.sword[0, 0]))
+        self.retarget = canonical.Retarget.build(
+            self.mapping, {n: _matrix(bones[n].matrix_local) for n in order}, order,
+            take.armature[0], grip=grip)
+        # the bones' world scale (an armature scaled to metres), put back on the way out
+        self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
+        self._arm_inv = np.linalg.inv(take.armature[0])
+
+    def armature_matrices(self, locals_):
+        """Armature-space matrices (..., M, 4, 4) of the driven bones for poses ``locals_``
+        (..., J, 4, 4) in the drive's root frame (PoseResult.local)."""
+        world = self._root @ np.asarray(locals_)
+        if self.retarget is None:
+            return np.linalg.inv(_matrix(self.arm.matrix_world)) @ world
+        out = self.retarget.joints_out(world)
+        out[..., :3, :3] *= self._bone_scale
+        return self._arm_inv @ out
 
     def _sword_setup(self, scene, roles):
         """Whether the character sword follows the hand (then Blender moves it) or is a free
@@ -239,6 +306,8 @@ class LiveDrive:
             return False
         self.attacker = read_track(self.scene, self.roles.attacker, self.frames,
                                    method="fast", report=self.report)
+        if self.retarget is not None:
+            self.attacker = self.retarget.points_in(self.attacker)
         self._attacker_hash = digest
         self.reset()
         return True
@@ -249,8 +318,13 @@ class LiveDrive:
         if self.sword_obj is not None:      # one matrix: mathutils costs less than numpy
             sword = (self._root_rot_m @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
                      ).to_4x4()
-            sword.translation = self._root_m @ Vector(result.sword_local[0])
-        self.writer.write(result.local, self.arm_root)
+            hilt = self._root_m @ Vector(result.sword_local[0])
+            sword.translation = hilt if self.retarget is None else Vector(
+                self.retarget.points_out(np.array(hilt)))
+        if self.retarget is None:
+            self.writer.write(result.local, self.arm_root)
+        else:
+            self.writer.write(self.armature_matrices(result.local))
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = sword
 
@@ -260,7 +334,8 @@ class LiveDrive:
         out = np.zeros((len(results), 4, 4))
         out[:, :3, :3] = np.array([r.root[:3, :3] for r in results]) \
             @ np.array([r.sword_frame for r in results]) @ self._sword_turn
-        out[:, :3, 3] = world_swords(results)[0][:, 0]
+        hilt = world_swords(results)[0][:, 0]
+        out[:, :3, 3] = hilt if self.retarget is None else self.retarget.points_out(hilt)
         out[:, 3, 3] = 1.0
         return out
 
@@ -281,6 +356,9 @@ class LiveDrive:
         hilt and tip), shown at once; returns the PoseResult."""
         if attacker_hilt is None:
             attacker_hilt, attacker_tip = self.read_attacker()
+        if self.retarget is not None:
+            attacker_hilt, attacker_tip = self.retarget.points_in(
+                np.array((attacker_hilt, attacker_tip)))
         res = self.controller.step(attacker_hilt, attacker_tip)
         if res.held:
             self.messages.append(res.message)

@@ -15,6 +15,14 @@ class SWORDBLOCK_PG_joint(bpy.types.PropertyGroup):
     """One feature joint: a bone name of the character armature (``name``)."""
 
 
+class SWORDBLOCK_PG_map(bpy.types.PropertyGroup):
+    """One row of the bone mapping: canonical joint ``name`` <- the character's ``bone``
+    ('' for none: a virtual joint)."""
+
+    bone: StringProperty(name="Bone", description="The character's bone for this canonical "
+                                                  "joint (empty: interpolated or rigid)")
+
+
 class SWORDBLOCK_PG_sword(bpy.types.PropertyGroup):
     """A sword: an object (origin = hilt, local +Y = blade) or a bone (head hilt, tail tip)."""
 
@@ -43,6 +51,10 @@ class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
         description="The character's armature")
     joints: CollectionProperty(type=SWORDBLOCK_PG_joint, name="Feature joints")
     joints_index: IntProperty(name="Active joint", default=0)
+    mapping: CollectionProperty(
+        type=SWORDBLOCK_PG_map, name="Bone mapping",
+        description="The character's bones for the canonical skeleton's joints")
+    mapping_index: IntProperty(name="Active mapping row", default=0)
     left_foot: StringProperty(name="Left foot", description="Left foot bone (root frame)")
     right_foot: StringProperty(name="Right foot", description="Right foot bone (root frame)")
     centre: StringProperty(
@@ -62,7 +74,7 @@ class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
                     ".blend); Evaluate reads it; Preview reads it (empty: the bundled model)")
 
 
-CLASSES = (SWORDBLOCK_PG_joint, SWORDBLOCK_PG_sword, SWORDBLOCK_PG_settings)
+CLASSES = (SWORDBLOCK_PG_joint, SWORDBLOCK_PG_map, SWORDBLOCK_PG_sword, SWORDBLOCK_PG_settings)
 
 
 def register():

@@ -11,7 +11,7 @@ import bpy
 from bpy.props import FloatProperty
 from mathutils import Matrix, Vector
 
-from ...core.motion import rig_names
+from ...core.motion import canonical, rig_names
 from ...core.errors import SwordBlockError
 from ...core import console
 
@@ -40,7 +40,8 @@ class RoleParams:
 
     ``joints``: feature joint names, parents first; ``parents``: index of each joint's
     nearest feature ancestor (-1 none); ``roles``: role name (core.take.ROLE_NAMES) -> joint
-    index; ``fps``: the model frame rate.
+    index; ``fps``: the model frame rate; ``mapping``: canonical joint -> bone name or
+    None (the mapping rows, empty when none is set).
     """
 
     armature: str
@@ -50,6 +51,7 @@ class RoleParams:
     sword: SwordParams
     attacker: SwordParams
     fps: float
+    mapping: dict = None
 
 
 def _bone_lists(armature):
@@ -163,7 +165,23 @@ def read_roles(scene):
              "left_hip": index[hip_l], "right_hip": index[hip_r],
              "centre": index[s.centre], "hand": index[s.hand]}
     return RoleParams(arm.name, joints, rig_names.feature_parents(names, parents, joints), roles,
-                      _sword_params(s.sword), _sword_params(s.attacker), float(s.fps))
+                      _sword_params(s.sword), _sword_params(s.attacker), float(s.fps),
+                      read_mapping(scene))
+
+
+def read_mapping(scene):
+    """The scene's bone mapping {canonical joint: bone or None} ({} when none is set)."""
+    return {row.name: (row.bone or None) for row in scene.swordblock.mapping}
+
+
+def set_mapping(scene, mapping):
+    """Store ``mapping`` {canonical joint: bone or None} as the scene's mapping rows, in the
+    canonical joint order."""
+    rows = scene.swordblock.mapping
+    rows.clear()
+    for joint in canonical.JOINT_NAMES:
+        row = rows.add()
+        row.name, row.bone = joint, mapping.get(joint) or ""
 
 
 def auto_assign(scene, armature, report=console.report):
@@ -180,12 +198,18 @@ def auto_assign(scene, armature, report=console.report):
         raise SwordBlockError(
             f"No bone of '{armature.name}' has a known name; pick the feature joints and roles "
             "by hand")
+    not_humanoid = canonical.humanoid_problem(names, parents)
+    if not_humanoid:
+        raise SwordBlockError(f"Armature '{armature.name}' is refused: {not_humanoid}")
+    mapping = canonical.guess_mapping(names, parents, heads=[tuple(b.head_local) for b in bones],
+                                      deform=[b.use_deform for b in bones])
     s = scene.swordblock
     s.armature = armature
     s.joints.clear()
     for name in guess.joints:
         s.joints.add().name = name
     s.joints_index = 0
+    set_mapping(scene, mapping)
     missing = []
     for key, label in _ROLE_LABELS:
         value = getattr(guess, key)
@@ -194,7 +218,11 @@ def auto_assign(scene, armature, report=console.report):
             missing.append(label.lower())
     report({'INFO'}, f"'{armature.name}': {len(guess.joints)} feature joints, feet "
                      f"{guess.left_foot}/{guess.right_foot}, centre {guess.centre}, "
-                     f"hand {guess.hand}")
+                     f"hand {guess.hand}; {sum(1 for b in mapping.values() if b)} of "
+                     f"{len(mapping)} canonical joints mapped")
+    problem = canonical.mapping_problem(mapping)
+    if problem:
+        report({'WARNING'}, problem)
     if missing:
         report({'WARNING'}, f"Not recognised, set by hand: {', '.join(missing)}")
     return guess
