@@ -37,6 +37,19 @@ def _add_export(sub):
     p.set_defaults(run=_export)
 
 
+def _add_import(sub):
+    p = sub.add_parser("import", help="import mocap into a scene ready for strikes and bake")
+    p.add_argument("inputs", nargs="+", help=".bvh, .fbx, .gltf or .glb files")
+    p.add_argument("--out", required=True, help=".blend to write")
+    p.set_defaults(run=_import)
+
+
+def _import(args):
+    _blender()
+    from .blender.setup.mocap_import import import_scene
+    import_scene(args.inputs, args.out)
+
+
 def _add_sample(sub):
     p = sub.add_parser("sample", help="generate a synthetic sparring session")
     p.add_argument("--minutes", type=float, default=15.0, help="length in minutes (default 15)")
@@ -119,7 +132,7 @@ def build_parser():
     parser = argparse.ArgumentParser(
         prog="swordblock", description="SwordBlock: a character that blocks sword strikes.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_export, _add_sample, _add_strikes, _add_train, _add_bake, _add_evaluate,
+    for add in (_add_export, _add_import, _add_sample, _add_strikes, _add_train, _add_bake, _add_evaluate,
                 _add_demo, _add_bench):
         add(sub)
     return parser

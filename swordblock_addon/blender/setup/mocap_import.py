@@ -11,6 +11,7 @@ from bpy_extras.io_utils import ImportHelper, axis_conversion
 from mathutils import Vector
 
 from ...core.errors import SwordBlockError
+from ...core.motion import canonical
 from ...core.motion.bvh import MOCAP_EXTENSIONS, read_bvh_header
 from . import roles
 from ...core import console
@@ -58,6 +59,9 @@ def _import_one(context, path, first, report):
             for arm in (o for o in bpy.data.objects if o not in before and o.type == 'ARMATURE'):
                 arm.location += shift
             note += ", root positions relative to its OFFSET"
+    elif ext in (".gltf", ".glb"):
+        bpy.ops.import_scene.gltf(filepath=path)
+        note = f"{scene.render.fps / scene.render.fps_base:g} fps"
     else:
         fps = (scene.render.fps, scene.render.fps_base)
         bpy.ops.import_scene.fbx(
@@ -96,7 +100,7 @@ def _context_for(context_or_scene):
     return context_or_scene.temp_override()
 
 
-def import_mocap(context_or_scene, paths, report=console.report):
+def import_mocap(context_or_scene, paths, report=console.report, swords=False):
     """Import mocap files (.bvh, .fbx) into a scene; returns the new armature objects.
 
     BVH: units from the skeleton's size (``BvhHeader.scale``), Y up converted to Z up, Euler
@@ -105,7 +109,8 @@ def import_mocap(context_or_scene, paths, report=console.report):
     rescaled to the scene's rate and extend the range. FBX: Blender's importer with animation,
     the file's own bone axes. With no character set, the roles are guessed on the first new
     armature. Every file is checked first; on any error nothing stays imported and the
-    scene settings are restored (SwordBlockError naming the file).
+    scene settings are restored (SwordBlockError naming the file). With ``swords``, a rig
+    whose roles were guessed gets its swords too (``roles.arm_swords``).
     """
     paths = [os.fspath(p) for p in paths]
     if not paths:
@@ -114,7 +119,8 @@ def import_mocap(context_or_scene, paths, report=console.report):
         name = os.path.basename(path)
         ext = os.path.splitext(path)[1].lower()
         if ext not in MOCAP_EXTENSIONS:
-            raise SwordBlockError(f"'{name}' is not a mocap file SwordBlock imports (.bvh, .fbx)")
+            raise SwordBlockError(f"'{name}' is not a mocap file SwordBlock imports "
+                                  "(.bvh, .fbx, .gltf, .glb)")
         if not os.path.isfile(path):
             raise SwordBlockError(f"Mocap file not found: {path}")
         if ext == ".bvh":
@@ -150,7 +156,29 @@ def import_mocap(context_or_scene, paths, report=console.report):
                 roles.auto_assign(scene, armatures[0], report=report)
             except SwordBlockError as err:
                 report({'WARNING'}, str(err))
+            else:
+                if swords:
+                    roles.arm_swords(scene, report=report)
     return armatures
+
+
+def import_scene(paths, out, *, report=console.report):
+    """The ``import`` command: a fresh scene, the mocap files imported (``import_mocap``,
+    roles and the bone mapping guessed), the rig's own sword found or one added to the
+    sword hand, an attacker sword added, saved as ``out``, ready for ``strikes`` and
+    ``bake``. SwordBlockError (nothing written) when the first rig is not a humanoid."""
+    from ..scene.blendfile import save_blend
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    armatures = import_mocap(scene, paths, report=report, swords=True)
+    if scene.swordblock.armature is None:
+        names = [b.name for b in armatures[0].data.bones]
+        parents = [b.parent.name if b.parent else None for b in armatures[0].data.bones]
+        raise SwordBlockError(f"'{armatures[0].name}' is refused: "
+                              f"{canonical.humanoid_problem(names, parents) or 'no roles'}")
+    save_blend(out)
+    report({'INFO'}, f"SwordBlock: wrote {out}")
+    return scene
 
 
 class SWORDBLOCK_OT_import_mocap(bpy.types.Operator, ImportHelper):
@@ -161,7 +189,7 @@ class SWORDBLOCK_OT_import_mocap(bpy.types.Operator, ImportHelper):
     bl_label = "Import Mocap"
     bl_options = {'REGISTER', 'UNDO'}
 
-    filter_glob: StringProperty(default="*.bvh;*.fbx", options={'HIDDEN'})
+    filter_glob: StringProperty(default="*.bvh;*.fbx;*.gltf;*.glb", options={'HIDDEN'})
     files: CollectionProperty(type=bpy.types.OperatorFileListElement,
                               options={'HIDDEN', 'SKIP_SAVE'})
     directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
@@ -170,7 +198,7 @@ class SWORDBLOCK_OT_import_mocap(bpy.types.Operator, ImportHelper):
         names = [f.name for f in self.files if f.name]
         paths = [os.path.join(self.directory, n) for n in names] if names else [self.filepath]
         try:
-            armatures = import_mocap(context, paths, report=self.report)
+            armatures = import_mocap(context, paths, report=self.report, swords=True)
         except SwordBlockError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

@@ -420,6 +420,53 @@ def add_attacker_sword(scene, length=0.9, distance=1.3, report=console.report):
     return obj
 
 
+# --- finding the rig's own sword ------------------------------------------------------------
+
+_WEAPON_WORDS = {"sword", "blade", "weapon", "katana", "prop"}
+
+
+def _hand_bones(armature, hand):
+    bone = armature.data.bones[hand]
+    return {bone.name} | {b.name for b in bone.children_recursive}
+
+
+def find_sword(armature, hand):
+    """The sword the rig already has, as (kind, object, bone) or None: a bone named like a
+    weapon under the hand (a tip joint at the end of its parent, as the Reallusion fighter's
+    ``sword``, makes the parent the sword: head hilt, tail tip), else an object parented to
+    a bone of the hand."""
+    held = _hand_bones(armature, hand)
+    for bone in armature.data.bones:
+        if bone.name not in held or not _WEAPON_WORDS & set(rig_names.words(bone.name)):
+            continue
+        parent = bone.parent
+        if parent is not None and not bone.children and \
+                (parent.tail_local - bone.head_local).length < 1e-4 * max(parent.length, 1e-6):
+            return 'BONE', armature, parent.name
+        if bone.length > 0.2 / max(armature.matrix_world.to_scale()):
+            return 'BONE', armature, bone.name
+    for obj in armature.children:
+        if obj.parent_type == 'BONE' and obj.parent_bone in held and obj.type in ('MESH', 'EMPTY'):
+            return 'OBJECT', obj, ""
+    return None
+
+
+def arm_swords(scene, length=0.9, report=console.report):
+    """The character's sword: the rig's own (``find_sword``), else one added to the sword
+    hand; an attacker sword unless one is set."""
+    s = scene.swordblock
+    found = find_sword(s.armature, s.hand) if s.armature is not None and s.hand else None
+    if found is not None:
+        kind, obj, bone = found
+        s.sword.kind, s.sword.object, s.sword.bone, s.sword.length = kind, obj, bone, 0.0
+        report({'INFO'}, f"Using the rig's own sword: {obj.name}" + (f" bone '{bone}'" if bone
+                                                                      else ""))
+    elif s.armature is not None and s.hand:
+        add_sword_to_hand(scene, length=length, report=report)
+    if s.attacker.object is None:
+        add_attacker_sword(scene, length=length, report=report)
+
+
 # --- operators ------------------------------------------------------------------------------
 
 class SWORDBLOCK_OT_auto_roles(bpy.types.Operator):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from ..errors import SwordBlockError
 
-MOCAP_EXTENSIONS = (".bvh", ".fbx")   # what Import Mocap and ``export`` take, via Blender
+MOCAP_EXTENSIONS = (".bvh", ".fbx", ".gltf", ".glb")   # what Import Mocap and ``export`` take, via Blender
 _ROOT_POSITION = ("xposition", "yposition", "zposition")
 _CHANNELS = set(_ROOT_POSITION) | {"xrotation", "yrotation", "zrotation"}
 

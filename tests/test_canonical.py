@@ -1,0 +1,280 @@
+"""The canonical skeleton: the mapping guess, retarget in and out, and the bundled model
+driving rigs of other names, sizes, facings and rests (CMU, Bandai, Reallusion, Mixamo
+names built here)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.motion import canonical
+from swordblock_addon.core.motion.skeleton import forward_kinematics
+
+from conftest import BANDAI, CMU, MOCAP, mocap_file
+
+REALLUSION = MOCAP / "reallusion" / "RL_Avatar_Idle_Ready_Motion.bvh"
+
+
+def _rot(axis, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    i, k = [(1, 2), (2, 0), (0, 1)][axis]
+    m = np.eye(4)
+    m[i, i] = m[k, k] = c
+    m[i, k], m[k, i] = -s, s
+    return m
+
+
+def _other_rig(seed=0):
+    """The canonical rig turned to face +X, 1.3 times as tall, every bone rolled by a
+    random angle about its own axis: (names, parents, rest)."""
+    names, parents, rest, _ = canonical.rig()
+    turn = _rot(2, math.pi / 2)
+    rng = np.random.default_rng(seed)
+    out = turn @ rest
+    out[:, :3, 3] *= 1.3
+    out = out @ np.array([_rot(1, a) for a in rng.uniform(-math.pi, math.pi, len(names))])
+    return [f"mixamorig:{n}" for n in names], parents, out
+
+
+def test_mapping_guess_of_mixamo_and_reallusion_names():
+    names, parents, rest = _other_rig()
+    mapping = canonical.guess_mapping(names, [names[p] if p >= 0 else None for p in parents])
+    assert mapping == {n: f"mixamorig:{n}" for n in canonical.JOINT_NAMES}
+    fighter = ["pelvis", "torso", "head", "left_upper_arm", "left_lower_arm", "left_hand",
+               "right_upper_arm", "right_lower_arm", "right_hand", "sword", "left_thigh",
+               "left_shin", "left_foot", "right_thigh", "right_shin", "right_foot"]
+    par = [None, "pelvis", "torso", "torso", "left_upper_arm", "left_lower_arm", "torso",
+           "right_upper_arm", "right_lower_arm", "right_hand", "pelvis", "left_thigh",
+           "left_shin", "pelvis", "right_thigh", "right_shin"]
+    got = canonical.guess_mapping(fighter, par)
+    assert got["Spine3"] == "torso" and got["Hips"] == "pelvis" and got["Neck"] is None
+    assert got["RightHand"] == "right_hand" and canonical.mapping_problem(got) is None
+
+
+def test_missing_joints_are_named_in_one_message():
+    names, parents, rest = _other_rig()
+    mapping = {n: f"mixamorig:{n}" for n in canonical.JOINT_NAMES}
+    mapping["LeftForeArm"] = mapping["Head"] = None
+    message = canonical.mapping_problem(mapping)
+    assert "LeftForeArm" in message and "Head" in message
+    with pytest.raises(SwordBlockError, match="LeftForeArm"):
+        canonical.Retarget.build(mapping, dict(zip(names, rest)), names, np.eye(4))
+    assert canonical.humanoid_problem(["a", "b", "c"], [None, "a", "b"]) is not None
+
+
+def test_retarget_in_then_out_is_exact_and_faces_and_sizes_the_canonical_pose():
+    cnames, cparents, crest, _ = canonical.rig()
+    names, parents, rest = _other_rig()
+    mapping = {n: f"mixamorig:{n}" for n in canonical.JOINT_NAMES}
+    arm = np.diag([0.01, 0.01, 0.01, 1.0])          # a rig in centimetres: 1.3 m is 130
+    arm[:3, 3] = (2.0, -1.0, 0.0)
+    rest_cm = rest.copy()
+    rest_cm[:, :3, 3] *= 100.0
+    r = canonical.Retarget.build(mapping, dict(zip(names, rest_cm)), names, arm)
+    assert r.scale == pytest.approx(1.0 / 1.3)
+    rng = np.random.default_rng(1)
+    basis = np.array([[_rot(a % 3, x) for a, x in enumerate(rng.uniform(-0.5, 0.5, len(names)))]
+                      for _ in range(5)])
+    world = arm @ forward_kinematics(rest_cm, parents, basis)              # (5, J, 4, 4)
+    canon = r.joints_in(world)
+    back = r.joints_out(canon)
+    unit = np.linalg.norm(world[..., :3, :3], axis=-2)[..., None, :]
+    np.testing.assert_allclose(back[..., :3, :3] * unit, world[..., :3, :3], atol=1e-6)
+    np.testing.assert_allclose(back[..., :3, 3], world[..., :3, 3], atol=1e-6)
+    # at rest: the canonical rest turned to the rig's facing, at the canonical size
+    at_rest = r.joints_in(arm @ rest_cm)
+    turn = _rot(2, math.pi / 2)[:3, :3]
+    np.testing.assert_allclose(at_rest[:, :3, :3], turn @ crest[:, :3, :3], atol=1e-9)
+    d = at_rest[:, :3, 3] - at_rest[0, :3, 3]
+    np.testing.assert_allclose(d, (crest[:, :3, 3] - crest[0, :3, 3]) @ turn.T, atol=1e-9)
+
+
+def test_an_a_pose_rest_gives_the_same_canonical_directions():
+    cnames, parents, crest, _ = canonical.rig()
+    names = list(cnames)
+    # an A-pose rest: each arm's chain turned 40 degrees down about the forward axis
+    rest_basis = np.tile(np.eye(4), (len(names), 1, 1))
+    for side, sign in (("Left", -1), ("Right", 1)):
+        rest_basis[names.index(f"{side}Arm")] = np.linalg.inv(crest[names.index(f"{side}Arm")]) \
+            @ _rot(1, sign * math.radians(40)) @ crest[names.index(f"{side}Arm")]
+        rest_basis[names.index(f"{side}Arm"), :3, 3] = 0.0      # turned about its head
+    apose = forward_kinematics(crest, parents, rest_basis)
+    r = canonical.Retarget.build(dict(zip(names, names)), dict(zip(names, apose)), names,
+                                 np.eye(4))
+    # the A-pose rig posed back into the T-pose is the canonical T-pose
+    tpose = forward_kinematics(apose, parents, np.linalg.inv(rest_basis))
+    np.testing.assert_allclose(r.joints_in(tpose)[:, :3, :3], crest[:, :3, :3], atol=1e-9)
+
+
+def test_virtual_joints_blend_between_their_neighbours():
+    names, parents, rest, _ = canonical.rig()
+    mapping = {n: n for n in names}
+    for n in ("Spine", "Spine1", "Spine2", "Neck", "LeftShoulder", "LeftToeBase"):
+        mapping[n] = None
+    bones = [n for n in names if mapping[n]]
+    r = canonical.Retarget.build(mapping, {n: rest[names.index(n)] for n in bones}, bones,
+                                 np.eye(4))
+    out = r.joints_in(np.array([rest[names.index(n)] for n in bones]))
+    np.testing.assert_allclose(out[:, :3, :3], rest[:, :3, :3], atol=1e-9)
+    assert np.all(np.isfinite(out))
+
+
+# ---------------------------------------------------------------- in Blender
+
+
+def _hilt_in_hand_mm(scene, frames):
+    """Largest change (mm) of the hilt's position in the hand's frame over ``frames``, from
+    the world matrices Blender evaluates after the bake."""
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.blender.scene.take import sword_reader
+    roles = read_roles(scene)
+    arm = scene.objects[roles.armature]
+    hand = scene.swordblock.mapping[canonical.JOINT_NAMES.index("RightHand")].bone
+    sword = sword_reader(scene, roles.sword, "character")
+    local = []
+    for f in frames:
+        scene.frame_set(int(f))
+        hand_world = np.array(arm.matrix_world @ arm.pose.bones[hand].matrix)
+        hilt, _ = sword.current()
+        local.append(np.linalg.solve(hand_world, np.append(np.array(hilt), 1.0))[:3]
+                     * np.linalg.norm(hand_world[:3, 0]))
+    local = np.array(local)
+    return float(np.abs(local - local[0]).max() * 1000.0)
+
+
+def _drive_and_check(scene, count=2):
+    """Key ``count`` strikes, bake the bundled model, check keys and the hilt; returns the
+    block figures."""
+    import bpy
+    from swordblock_addon.blender.demo import bake_block_rate
+    from swordblock_addon.blender.drive.bake import bake
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.scene.animation import assigned_channelbag
+    from swordblock_addon.blender.strikes import strike_sequence
+    from swordblock_addon.core.generate import strikes as core_strikes
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    model = Model.load(bundled_model_path())
+    first, last = strike_sequence(scene, count, 0, scene.frame_start, report=lambda *_: None)
+    scene.frame_end = last
+    drive = LiveDrive(scene, model, frame_start=first, frame_end=first + 10,
+                      report=lambda *_: None)
+    for _ in range(5):                                    # interactive steps
+        assert np.all(np.isfinite(drive.step().joints))
+    drive.restore()
+    arm = scene.swordblock.armature
+    bake(scene, model, first, last, report=lambda *_: None)
+    bag = assigned_channelbag(arm)
+    keyed = {fc.data_path.split('"')[1] for fc in bag.fcurves if fc.data_path.startswith("pose")}
+    mapped = {row.bone for row in scene.swordblock.mapping if row.bone}
+    assert keyed and keyed <= set(arm.data.bones.keys()) and mapped <= keyed | set()
+    assert _hilt_in_hand_mm(scene, range(first, last, 7)) < 1.0
+    rates, _ = bake_block_rate(scene, core_strikes.random_sequence(count, 0))
+    return rates
+
+
+@pytest.mark.parametrize("clip", [CMU, BANDAI, REALLUSION], ids=["cmu", "bandai", "reallusion"])
+def test_shared_rigs_are_mapped_and_driven_by_the_bundled_model(scene, clip, tmp_path):
+    from swordblock_addon.blender.setup.mocap_import import import_scene
+    from swordblock_addon.core.model.file import bundled_model_path
+    import os
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    path = mocap_file(clip)
+    scene = import_scene([path], str(tmp_path / "scene.blend"), report=lambda *_: None)
+    assert (tmp_path / "scene.blend").is_file()
+    mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+    assert canonical.mapping_problem(mapping) is None
+    rates = _drive_and_check(scene)
+    assert rates["strikes"] == 2
+
+
+def test_reallusion_sword_is_its_own_hand_bone(scene, tmp_path):
+    from swordblock_addon.blender.setup.mocap_import import import_scene
+    scene = import_scene([mocap_file(REALLUSION)], str(tmp_path / "s.blend"),
+                         report=lambda *_: None)
+    s = scene.swordblock
+    assert (s.sword.kind, s.sword.bone) == ('BONE', "right_hand")
+    assert s.sword.object.data.bones["right_hand"].length == pytest.approx(0.74, abs=0.02)
+
+
+def _build_mixamo(scene):
+    """The canonical rig with Mixamo names, facing +X, in centimetres (armature scale
+    0.01), a bone roll on every bone; roles guessed, a sword added, an attacker sword."""
+    import bpy
+    from swordblock_addon.blender.setup import roles
+    names, parents, rest = _other_rig()
+    arm = bpy.data.armatures.new("Mixamo")
+    ob = bpy.data.objects.new("Mixamo", arm)
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    _, _, crest, lengths = canonical.rig()
+    from mathutils import Matrix
+    for j, name in enumerate(names):
+        eb = arm.edit_bones.new(name)
+        m = rest[j].copy()
+        m[:3, 3] *= 100.0
+        eb.head = (0, 0, 0)
+        eb.tail = (0, lengths[j] * 130.0, 0)
+        eb.matrix = Matrix(m.tolist())
+        if parents[j] >= 0:
+            eb.parent = arm.edit_bones[names[parents[j]]]
+    bpy.ops.object.mode_set(mode='OBJECT')
+    ob.scale = (0.01, 0.01, 0.01)
+    scene.render.fps, scene.frame_start, scene.frame_end = 30, 1, 60
+    bpy.context.view_layer.update()
+    roles.auto_assign(scene, ob, report=lambda *_: None)
+    roles.arm_swords(scene, report=lambda *_: None)
+    return ob
+
+
+def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
+    from swordblock_addon.core.model.file import bundled_model_path
+    import os
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    _build_mixamo(scene)
+    rates = _drive_and_check(scene)
+    assert rates["strikes"] == 2
+
+
+def test_bad_mapping_and_other_layout_versions_are_refused(scene):
+    import dataclasses
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.scene.take import read_take
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    import os
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    ob = _build_mixamo(scene)
+    model = Model.load(bundled_model_path())
+    row = scene.swordblock.mapping[canonical.JOINT_NAMES.index("LeftForeArm")]
+    row.bone = ""
+    before = np.array([list(pb.matrix_basis) for pb in ob.pose.bones])
+    with pytest.raises(SwordBlockError, match="misses joints the model needs: LeftForeArm"):
+        LiveDrive(scene, model, frame_start=1, frame_end=10)
+    np.testing.assert_array_equal(np.array([list(pb.matrix_basis) for pb in ob.pose.bones]),
+                                  before)
+    row.bone = "mixamorig:LeftForeArm"
+    model.layout = dataclasses.replace(model.layout, version=0)
+    with pytest.raises(SwordBlockError, match="version 0.*version 1|versions differ"):
+        LiveDrive(scene, model, frame_start=1, frame_end=10)
+
+
+def test_a_non_humanoid_armature_is_refused(scene):
+    import bpy
+    from swordblock_addon.blender.setup import roles
+    arm = bpy.data.armatures.new("Crane")
+    ob = bpy.data.objects.new("Crane", arm)
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode='EDIT')
+    for i, name in enumerate(("Hips", "Boom", "Hook")):
+        eb = arm.edit_bones.new(name)
+        eb.head, eb.tail = (0, 0, i), (0, 0, i + 1)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    with pytest.raises(SwordBlockError, match="does not look like a humanoid"):
+        roles.auto_assign(scene, ob)
+    assert scene.swordblock.armature is None
