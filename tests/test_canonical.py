@@ -271,7 +271,7 @@ def test_a_non_humanoid_armature_is_refused(scene):
     scene.collection.objects.link(ob)
     bpy.context.view_layer.objects.active = ob
     bpy.ops.object.mode_set(mode='EDIT')
-    for i, name in enumerate(("Hips", "Boom", "Hook")):
+    for i, name in enumerate(("Hips", "Spine", "Head", "Boom")):
         eb = arm.edit_bones.new(name)
         eb.head, eb.tail = (0, 0, i), (0, 0, i + 1)
     bpy.ops.object.mode_set(mode='OBJECT')
