@@ -309,8 +309,8 @@ def _live_figures(scene, model, frames, repeat, prefix=""):
 
 def live(repeat, as_json):
     """``bench live``: the live step and the bake of the bundled model (hidden 256) on the
-    generated character and its strikes (``bundled_``), and of a hidden-512 network on the
-    bench rig; 24 joints, K = 8, one onnxruntime thread."""
+    generated character and its strikes (``bundled_``) and on the shared CMU rig (100 bones,
+    retargeted: ``cmu_``), and of a hidden-512 network on the bench rig; 24 joints, K = 8, one onnxruntime thread."""
     from .blender.data.sparring import build_session
     from .core.generate.sparring import generate_session
     frames = 300
@@ -322,6 +322,13 @@ def live(repeat, as_json):
         build_session(take, scene, info=info, report=console.quiet)
         figures.update(_live_figures(scene, Model.load(bundled_model_path()), frames, repeat,
                                      prefix="bundled_"))
+        clip = mocap_folder() / "cmu_02_07_swordplay.bvh"
+        if clip.is_file():                    # retargeted onto a 100-bone rig
+            scene = mocap_import.import_scene([clip], os.path.join(tempfile.gettempdir(),
+                                              "swordblock_bench_cmu.blend"), report=console.quiet)
+            scene.render.fps, scene.render.fps_base = 30, 1.0
+            figures.update(_live_figures(scene, Model.load(bundled_model_path()), frames,
+                                         repeat, prefix="cmu_"))
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     build_bench_scene(scene, frames=frames)
