@@ -324,8 +324,10 @@ def live(repeat, as_json):
                                      prefix="bundled_"))
         clip = mocap_folder() / "cmu_02_07_swordplay.bvh"
         if clip.is_file():                    # retargeted onto a 100-bone rig
-            scene = mocap_import.import_scene([clip], os.path.join(tempfile.gettempdir(),
-                                              "swordblock_bench_cmu.blend"), report=console.quiet)
+            bpy.ops.wm.read_homefile(use_empty=True)
+            scene = bpy.context.scene
+            with contextlib.redirect_stdout(sys.stderr):    # the importer's notes: not --json
+                mocap_import.import_mocap(scene, [clip], report=console.quiet, swords=True)
             scene.render.fps, scene.render.fps_base = 30, 1.0
             figures.update(_live_figures(scene, Model.load(bundled_model_path()), frames,
                                          repeat, prefix="cmu_"))
