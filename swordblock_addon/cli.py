@@ -34,6 +34,9 @@ def _add_export(sub):
     p.add_argument("--fps", type=float,
                    help="model frame rate (default: the scene's model fps, 30 for mocap)")
     p.add_argument("--hand", help="sword hand bone for mocap without a sword (default: auto)")
+    p.add_argument("--attackers", nargs="+", default=(), metavar="ATTACK",
+                   help="attack clips (.bvh/.fbx) whose recorded blade paths meet each block "
+                        "(instead of synthesised strikes)")
     p.set_defaults(run=_export)
 
 
@@ -134,7 +137,8 @@ def _blender():
 def _export(args):
     _blender()
     from .blender.data.export import export_files
-    export_files(args.inputs, args.out, append=args.append, fps=args.fps, hand=args.hand)
+    export_files(args.inputs, args.out, append=args.append, fps=args.fps, hand=args.hand,
+                 attackers=args.attackers)
 
 
 def _sample(args):

@@ -311,7 +311,8 @@ def synthesize_attacker(scene, roles=None, report=console.report):
         obj = _attacker_object(roles)
         take = read_take(scene, roles, fps=scene_fps(scene), report=console.quiet)
         marks = [int(np.argmin(np.abs(take.frames - f))) for f in block_markers(scene)]
-        rows = synthesis.detect_blocks(take.sword, take.fps, markers=marks)
+        rows = synthesis.detect_blocks(take.sword, take.fps, markers=marks,
+                                         ahead=synthesis.hilt_ahead(take))
         if not rows:
             raise SwordBlockError(
                 f"No blocks found in the character sword's motion of '{roles.armature}': add "

@@ -103,10 +103,24 @@ CLASSES = (SWORDBLOCK_OT_export_dataset,)
 # ---------------------------------------------------------------- command line
 
 
-def mocap_scene(path, *, hand=None, report=console.report):
-    """A fresh scene holding the mocap file at ``path`` with roles auto-assigned, a sword on
-    the hand (``hand``: the bone, default the auto-detected one) and an attacker sword
-    synthesized from the character's blocks."""
+def recorded_sword(scene):
+    """Make the sword hand bone itself the character sword (kind 'BONE': head hilt, tail tip)
+    when the mocap recorded the blade as a joint named ``sword`` under that hand (Blender's
+    BVH importer then runs the hand bone from the grip to the tip, as in the Reallusion
+    fighter); returns whether it did."""
+    s = scene.swordblock
+    bone = s.armature.data.bones.get(s.hand) if s.armature and s.hand else None
+    if bone is None or not any(c.name.lower() == "sword" for c in bone.children):
+        return False
+    s.sword.kind, s.sword.object, s.sword.bone, s.sword.length = 'BONE', s.armature, s.hand, 0.0
+    return True
+
+
+def mocap_scene(path, *, hand=None, attack=None, report=console.report):
+    """A fresh scene holding the mocap file at ``path`` with roles auto-assigned, the
+    recorded sword (``recorded_sword``) or a sword added to the hand (``hand``: the bone,
+    default the auto-detected one) and an attacker sword synthesized from the character's
+    blocks (``attack`` False: none, for an attacker clip)."""
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     armature = mocap_import.import_mocap(scene, [str(path)], report=report)[0]
@@ -118,12 +132,24 @@ def mocap_scene(path, *, hand=None, report=console.report):
         scene.swordblock.hand = hand
         if hand not in {j.name for j in scene.swordblock.joints}:
             scene.swordblock.joints.add().name = hand
-    roles.add_sword_to_hand(scene, report=report)
-    strikes.synthesize_attacker(scene, report=report)
+    if recorded_sword(scene):
+        report({'INFO'}, f"Using the recorded sword: bone '{scene.swordblock.hand}' (hilt to tip)")
+    else:
+        roles.add_sword_to_hand(scene, report=report)
+    if attack is False:
+        roles.add_attacker_sword(scene, report=console.quiet)
+        return scene
+    try:
+        strikes.synthesize_attacker(scene, report=report)
+    except SwordBlockError as err:
+        if scene.swordblock.attacker.object is not None:
+            raise
+        roles.add_attacker_sword(scene, report=console.quiet)
+        report({'WARNING'}, f"{err}; the attacker sword stands idle in front of the character")
     return scene
 
 
-def _input_take(path, fps, hand, report):
+def _input_take(path, fps, hand, report, attack=None):
     path = pathlib.Path(path)
     if not path.is_file():
         raise SwordBlockError(f"input {path} not found")
@@ -136,7 +162,7 @@ def _input_take(path, fps, hand, report):
                                   f"({str(err).strip().splitlines()[-1]})") from None
         scene = bpy.context.scene
     elif ext in MOCAP_EXTENSIONS:
-        scene = mocap_scene(path, hand=hand, report=report)
+        scene = mocap_scene(path, hand=hand, attack=attack, report=report)
     else:
         raise SwordBlockError(f"input {path.name}: expected a .blend, .bvh or .fbx file")
     result = scene_take(scene, fps=fps, report=report)
@@ -144,16 +170,41 @@ def _input_take(path, fps, hand, report):
     return result
 
 
-def export_files(inputs, out, *, append=False, fps=None, hand=None, report=console.report):
+def recorded_attacks(paths, fps=None, report=console.report):
+    """The core Attacks (``core.generate.pairing``) of attacker clips: each fighter's own
+    recorded sword is the attacker's blade."""
+    from ...core.generate.pairing import attack_of
+    return [attack_of(_input_take(p, fps, None, report, attack=False)) for p in paths]
+
+
+def paired_with(result, attacks, *, per_block=3, report=console.report):
+    """Copies of the Take ``result`` whose attacker is a recorded attack meeting each block
+    (``core.generate.pairing.paired_takes``), or ``[result]`` as it is where none pairs."""
+    from ...core.generate import pairing, synthesis
+    rows = synthesis.detect_blocks(result.sword, result.fps, ahead=synthesis.hilt_ahead(result))
+    paired = pairing.paired_takes(result, rows, attacks, per_block=per_block)
+    if not paired:
+        report({'WARNING'}, f"'{result.name}': no block to pair a recorded attack with; kept "
+                            "with its own attacker sword")
+    return paired or [result]
+
+
+def export_files(inputs, out, *, append=False, fps=None, hand=None, attackers=(),
+                 report=console.report):
     """Export .blend scenes (roles set) or mocap files into the dataset ``out`` (the command
-    line's ``export``): a progress line per input, the dataset's size at the end."""
+    line's ``export``): a progress line per input, the dataset's size at the end.
+    ``attackers``: attack clips whose recorded blade paths meet each block (``paired_with``)
+    instead of synthesised strikes."""
+    attacks = recorded_attacks(attackers, fps, report) if attackers else []
     takes = []
     for i, path in enumerate(inputs, 1):
         t0 = time.perf_counter()
         result = _input_take(path, fps, hand, report)
-        takes.append(result)
+        found = paired_with(result, attacks, report=report) if attacks else [result]
+        takes.extend(found)
+        paired = f", {len(found)} pairings with recorded attacks" if attacks else ""
         print(f"[{i}/{len(inputs)}] {pathlib.Path(path).name}: {result.num_frames} frames "
-              f"sampled at {result.fps:g} fps ({result.source['sampling']}, "
+              f"sampled at {result.fps:g} fps ({result.source['sampling']}{paired}, "
               f"{time.perf_counter() - t0:.1f} s)", flush=True)
     ds = export_takes(takes, out, append=append, report=report)
     print(f"wrote {out}: {len(ds)} examples from {len(ds.takes)} take(s), "

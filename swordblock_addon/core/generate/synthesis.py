@@ -2,7 +2,10 @@
 blocks in the character sword's motion and make an attacker sword whose strikes meet the
 blade there, so that the take pairs like a recorded one. No bpy.
 
-A block is a fast move of the blade that settles (or a row the user marked). At a block row
+A block is a fast move of the blade that settles against an incoming path (or a row the user
+marked): the tip slows to a stop and holds there, the hilt kept in front of the body, not
+reached out. An attack swing does neither: its follow-through keeps moving or ends at arm's
+length. At a block row
 the attacker's blade crosses the character's blade at right angles, ``REACH`` of the way along
 its own length, coming from the open side (away from the character's centre) and from in
 front, after a minimum-jerk wind-up and swing (``core.strikes``); it bounces off and
@@ -18,10 +21,12 @@ from ..motion.features import root_frames
 from ..motion.skeleton import normalized, orthonormal_frame
 from .strikes import BLADE, CONTACT_FRACTION, Segment, evaluate, idle_pose, minimum_jerk, rotation_exp, rotation_log
 
-MIN_SPEED = 1.5      # m/s: a blade tip slower than this is not moving into a block
+MIN_SPEED = 4.0      # m/s: a blade tip slower than this is not moving into a block
 SETTLE = 0.35        # the move has settled when the tip is this much slower than its peak
 SETTLE_TIME = 0.4    # seconds from the peak to the settle, at most
 MIN_GAP = 0.6        # seconds between two blocks, at least
+HOLD = 0.1           # seconds the settled blade stays slow (below SETTLE of the peak), at least
+AHEAD = (0.0, 0.25)  # metres the hilt is ahead of the centre joint at a block: in front, not reached out
 REACH = 0.65         # where along the attacker blade it meets the character's
 SWING = 0.45         # seconds of the (full) swing
 WINDUP = 0.4
@@ -38,15 +43,25 @@ def tip_speed(sword, fps):
     return np.convolve(np.pad(speed, 1, mode="edge"), np.ones(3) / 3.0, "valid")
 
 
-def detect_blocks(sword, fps, *, markers=None):
+def hilt_ahead(take):
+    """(T,) how far (m) the character's hilt is ahead of the centre joint, in the root frame."""
+    root = root_frames(take)
+    offset = np.asarray(take.sword[:, 0], np.float64) - take.joints[:, take.roles["centre"], :3, 3]
+    return np.einsum("ti,ti->t", offset, root[:, :3, 1])
+
+
+def detect_blocks(sword, fps, *, markers=None, ahead=None):
     """Rows where the character's blade arrives in a block: after a tip speed peak above
     ``MIN_SPEED``, the first row slower than ``SETTLE`` of the peak, at most ``SETTLE_TIME``
-    later; blocks at least ``MIN_GAP`` apart. ``markers`` (rows the user marked), when not
-    empty, are taken instead."""
+    later, from which the tip stays that slow for ``HOLD``; with ``ahead``
+    (``hilt_ahead``), the hilt then within ``AHEAD`` ahead of the centre. Blocks at
+    least ``MIN_GAP`` apart. ``markers`` (rows the user marked), when not empty, are taken
+    instead."""
     T = len(sword)
     if markers:
         return sorted({int(r) for r in markers if 0 <= int(r) < T})
     speed = tip_speed(sword, fps)
+    hold = max(1, int(round(HOLD * fps)))
     window = max(1, int(round(0.1 * fps)))
     rows, last = [], -np.inf
     for t in range(window, T - 1):
@@ -58,6 +73,10 @@ def detect_blocks(sword, fps, *, markers=None):
         if not settle.size:
             continue
         row = t + int(settle[0])
+        if row + hold > T or np.any(speed[row:row + hold] >= SETTLE * speed[t]):
+            continue
+        if ahead is not None and not AHEAD[0] <= ahead[row] <= AHEAD[1]:
+            continue
         if row - last >= MIN_GAP * fps:
             rows.append(row)
             last = row
