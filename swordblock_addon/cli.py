@@ -73,6 +73,15 @@ def _add_train(sub):
                         "direction network's parameter count)")
     p.add_argument("--sets", type=int, help="weight sets K of the direction network (default 8)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, help="mini-batch size (default: from the data's size)")
+    p.add_argument("--patience", type=int,
+                   help="stop after this many epochs without improvement (default 6)")
+    p.add_argument("--rollouts", type=int,
+                   help="self-rollouts an epoch (default: up to half the recorded rows' worth; "
+                        "0: none)")
+    p.add_argument("--init", metavar="MODEL",
+                   help="fine-tune this model file (.onnx, the same layout) instead of "
+                        "starting afresh")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     p.add_argument("--stdin-cancel", action="store_true",
                    help="stop cleanly when standard input closes (the Blender training job)")
@@ -157,7 +166,10 @@ def _strikes(args):
 
 def _train(args):
     from .core.model.train import TrainConfig, train_file
-    options = {k: getattr(args, k) for k in ("epochs", "hidden", "sets") if getattr(args, k)}
+    options = {k: getattr(args, k) for k in ("epochs", "hidden", "sets", "batch", "patience",
+                                             "init") if getattr(args, k)}
+    if args.rollouts is not None:
+        options["rollouts"] = args.rollouts
     config = TrainConfig(arch=args.arch, seed=args.seed, **options)
     return train_file(args.dataset, args.out, config, resume=args.resume,
                       stdin_cancel=args.stdin_cancel)

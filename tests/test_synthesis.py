@@ -76,17 +76,18 @@ def _paired(scene):
     return take, dist
 
 
-def test_bandai_blocks_get_strikes(scene, bandai_bvh):
+def test_bandai_slash_has_no_blocks(scene, bandai_bvh):
+    """An attack swing (Bandai's slash, a sword on either hand) is not a block."""
     from swordblock_addon.blender.strikes import synthesize_attacker
-    _bandai_scene(scene, bandai_bvh)
-    assert scene.swordblock.attacker.object is None
-    obj = synthesize_attacker(scene, report=lambda *a: None)
-    assert scene.swordblock.attacker.object == obj
-    take, dist = _paired(scene)
-    rows = synthesis.detect_blocks(take.sword, take.fps)
-    assert len(rows) >= 2
-    for r in rows:
-        assert dist[r] < 0.02
+    for hand in ("Hand_R", "Hand_L"):
+        scene.swordblock.armature = None
+        _bandai_scene(scene, bandai_bvh)
+        scene.swordblock.hand = hand
+        from swordblock_addon.blender.setup.roles import add_sword_to_hand
+        add_sword_to_hand(scene, hand_bone=hand, report=lambda *a: None)
+        with pytest.raises(SwordBlockError, match="No blocks found"):
+            synthesize_attacker(scene, report=lambda *a: None)
+        assert scene.swordblock.attacker.object is None
 
 
 def test_bandai_markers(scene, bandai_bvh):
@@ -120,7 +121,9 @@ def test_no_blocks_leaves_the_scene_as_it_was(scene):
 def test_operator_synthesizes_attacks_like_the_function(scene, bandai_bvh):
     import bpy
     _bandai_scene(scene, bandai_bvh)
+    for frame in (60, 150):
+        scene.timeline_markers.new("block", frame=frame)
     assert bpy.ops.swordblock.synthesize_attacks() == {'FINISHED'}
     take, dist = _paired(scene)
-    rows = synthesis.detect_blocks(take.sword, take.fps)
-    assert rows and all(dist[r] < 0.02 for r in rows)
+    rows = [int(np.argmin(np.abs(take.frames - f))) for f in (60, 150)]
+    assert all(dist[r] < 0.02 for r in rows)

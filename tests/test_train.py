@@ -23,7 +23,7 @@ def small_dataset(minutes=1.5):
 
 
 SMALL = TrainConfig(hidden=48, sets=4, epochs=6, batch=64, block=100, lr=2e-3, dropout=0.1,
-                    rollouts=6, rollout_steps=8)
+                    rollouts=6, rollout_steps=8, min_steps=1)
 
 
 @pytest.fixture(scope="module")

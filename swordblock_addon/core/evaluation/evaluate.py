@@ -28,6 +28,30 @@ FORMAT = "swordblock-evaluation"
 VERSION = 1
 WINDOW_S = 3.0          # autoregressive error windows, restarted from the recorded pose
 MIN_SEGMENT_ROWS = 16   # shorter held-out runs are not replayed
+FEW_STRIKES = 20        # an evaluation of fewer strikes says its block rate is uncertain
+
+
+def trained_on(model, dataset):
+    """Whether ``model`` records ``dataset``'s fingerprint as its training data's."""
+    from ..motion.dataset import fingerprint
+    recorded = ((getattr(model, "meta", None) or {}).get("training") or {}).get(
+        "dataset_fingerprint")
+    return recorded is not None and recorded == fingerprint(dataset)
+
+
+def whole_takes(dataset):
+    """Every take of ``dataset`` whole, as the segments to replay."""
+    return [t for t in dataset.takes if t.num_frames >= MIN_SEGMENT_ROWS]
+
+
+def few_strikes_note(fig):
+    """A sentence when ``fig`` (an ``evaluate`` dict) counts fewer than ``FEW_STRIKES``
+    strikes, else None."""
+    n = fig.get("strikes") or 0
+    if n >= FEW_STRIKES:
+        return None
+    return (f"only {n} strike(s) evaluated: the block rate needs at least {FEW_STRIKES} to "
+            "mean much (key more strikes, or evaluate a longer dataset)")
 
 
 def validation_mask(dataset, model=None):
@@ -102,9 +126,11 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
 
 
 def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.report):
-    """Figures of ``model`` on ``dataset``'s held-out segments (or on ``takes``, a list of
-    Take, instead) as a JSON-serialisable dict: one-step and rollout errors (cm, degrees),
-    block rate overall and per direction bin, jitter, sword-in-hand error (mm).
+    """Figures of ``model`` on ``dataset`` (or on ``takes``, a list of Take, instead) as a
+    JSON-serialisable dict: one-step and rollout errors (cm, degrees), block rate overall and
+    per direction bin, jitter, sword-in-hand error (mm). The model's own training data
+    (``trained_on``) is evaluated on its held-out segments, any other dataset whole
+    (``"part"`` says which); fewer than ``FEW_STRIKES`` strikes add a ``"note"``.
 
     ``model``: any predictor with ``.layout`` and ``.predict(X, direction)``.
     """
@@ -115,10 +141,15 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.re
         problem = layout.mismatch(dataset.layout, "the model", "the dataset")
         if problem:
             raise SwordBlockError(f"the model does not fit the dataset: {problem}")
-        takes = held_out_segments(dataset, validation_mask(dataset, model))
+        own = trained_on(model, dataset)
+        part = "held-out" if own else "whole"
+        takes = (held_out_segments(dataset, validation_mask(dataset, model)) if own
+                 else whole_takes(dataset))
         if not takes:
             raise SwordBlockError("the dataset has no held-out frames to evaluate on (it is "
                                   "too short for a validation block)")
+    else:
+        part = "takes"
     for take in takes:
         problem = layout.mismatch(Layout.for_take(take), "the model", f"take '{take.name}'")
         if problem:
@@ -129,6 +160,7 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.re
                f"{take.num_frames} rows")
         parts.append(segment_figures(model, take, window_s=window_s))
     fig = {"format": FORMAT, "version": VERSION, "arch": getattr(model, "arch", None),
+           "part": part,
            "segments": [{"take": t.name, "frames": [float(t.frames[0]), float(t.frames[-1])],
                          "rows": t.num_frames} for t in takes],
            "frames": int(sum(t.num_frames for t in takes)), "rollout_window_s": float(window_s)}
@@ -155,6 +187,9 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.re
     fig["one_step_sword_in_hand_mm_mean"] = raw["mean"]
     fig["one_step_sword_in_hand_mm_max"] = raw["max"]
     fig["held_frames"] = int(sum(p["free"]["held"] for p in parts))
+    fig["note"] = few_strikes_note(fig)
+    if fig["note"]:
+        report({'WARNING'}, f"evaluate: {fig['note']}")
     return fig
 
 
@@ -369,7 +404,8 @@ def format_summary(fig):
     def f(v, fmt):
         return "-" if v is None else fmt.format(v)
 
-    lines = [f"held-out: {len(fig['segments'])} segment(s), {fig['frames']} frames",
+    lines = [f"{fig.get('part', 'held-out')}: {len(fig['segments'])} segment(s), "
+             f"{fig['frames']} frames",
              f"block rate: {f(fig['block_rate'], '{:.1%}')} of {fig['strikes']} strikes"]
     per = ", ".join(f"{int(d)}deg {f(r, '{:.0%}')} ({n})" for d, r, n in zip(
         fig["direction_bin_degrees"], fig["block_rate_by_direction"], fig["strikes_by_direction"]))
@@ -382,6 +418,8 @@ def format_summary(fig):
     lines.append(f"sword in hand, mean (mm): {f(fig['sword_in_hand_mm_mean'], '{:.2f}')}")
     if fig.get("held_frames"):
         lines.append(f"frames held by the controller's safety checks: {fig['held_frames']}")
+    if fig.get("note"):
+        lines.append(f"note: {fig['note']}")
     return lines
 
 

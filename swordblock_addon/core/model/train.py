@@ -1,6 +1,8 @@
 """The trainer: mini-batch Adam on a dataset, early stopping, checkpoints, ONNX export.
 
-Defaults, for about 26,000 frames (15 minutes at 30 fps): batch 256, learning rate 2e-3
+Defaults, for about 26,000 frames (15 minutes at 30 fps): batch 256 (smaller data: a batch of
+about a sixteenth of the training rows, at least 16), at least ``min_steps`` Adam steps an
+epoch (small data passes over its rows several times), learning rate 2e-3
 halved when the validation loss has not improved for 3 epochs, dropout 0.05 on each layer's
 input, no weight decay (dropout and early stopping regularise; the sets start equal, see
 network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the MSE in
@@ -13,11 +15,19 @@ controller (core/runtime/controller, the code the add-on runs) with the current 
 ``rollouts`` random training rows for ``rollout_steps`` frames against the recorded attacker
 sword, and adds every input it built, paired with the recorded next frame as the target, to
 that epoch's examples (DAgger-style, the recording as the expert): the network learns to
-pull its own drift back to the data. The targets are expressed in the controller's root
+pull its own drift back to the data. Their rows are bounded to ``rollout_share`` of the
+epoch's recorded rows, so that on minutes of data they do not outweigh the recording. The targets are expressed in the controller's root
 frame, which stays where the drive started (``features.output_vectors``), not in each row's
 root(t), because that is the frame the controller predicts in. Targets come from training
 rows only; validation stays one-step on recorded frames. All rollouts step together with
 one batched prediction a frame (``controller.step_together``).
+
+The saved model is chosen by the one-step validation loss plus a closed-loop one: the
+controller driven from validation rows for up to ``rollout_steps`` frames, its predictions
+against the recorded next frames (normalised MSE, the same units).
+
+``init``: a model file of the same layout whose weights (and normalisation) training starts
+from, to fine-tune it on new data.
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
@@ -29,7 +39,8 @@ improvement exports the best model (atomic), so a cancel or crash leaves the las
 A finished run removes its checkpoint and writes the report (report.py).
 
 Progress: one JSON object per line on stdout (``emit``): ``epoch, epochs, train_loss,
-val_loss, best_val_loss, samples_per_s, eta_s``; at the end ``{"done": true, ...}``.
+val_loss, closed_loop_loss, best_val_loss (the best selection score), samples_per_s,
+eta_s``; a ``{"warning": ...}`` first when the data is small; at the end ``{"done": true, ...}``.
 """
 
 import dataclasses
@@ -56,16 +67,19 @@ CHECKPOINT_VERSION = 1
 class TrainConfig:
     """Training settings; None for ``hidden`` / ``sets`` takes the architecture's default.
 
-    ``rollouts``, ``rollout_steps``, ``rollout_from``: self-rollouts per epoch (0: none; a
-    dataset without ``takes`` gets none), their length in frames, and the first epoch (1 is
-    the first) that adds them (see the module docstring).
+    ``batch`` None: from the data's size (``batch_for``). ``rollouts``, ``rollout_steps``,
+    ``rollout_from``: self-rollouts per epoch (None: as many as ``rollout_share`` allows, at
+    most 200; 0: none; a dataset without ``takes`` gets none), their length in frames, and
+    the first epoch (1 is the first) that adds them (see the module docstring). ``init``: a
+    model file to start from.
     """
 
     arch: str = "direction"
     hidden: int = None
     sets: int = None
     epochs: int = 30
-    batch: int = 256
+    batch: int = None
+    min_steps: int = 100     # Adam steps an epoch, at least
     lr: float = 2e-3
     dropout: float = 0.05
     patience: int = 6
@@ -74,10 +88,34 @@ class TrainConfig:
     block: int = 240         # rows per time block
     gap: int = 8             # rows left out of training on each side of a validation block
     seed: int = 0
-    rollouts: int = 200
+    rollouts: int = None
     rollout_steps: int = 30
     rollout_from: int = 2
+    rollout_share: float = 0.5   # self-rollout rows per recorded training row, at most
+    val_rollouts: int = 32       # closed-loop validation runs
+    init: str = None
 
+
+MAX_ROLLOUTS = 200
+ENOUGH_FRAMES = 9000   # 5 minutes at 30 fps: below this the data is small
+
+
+def batch_for(rows):
+    """The default batch size for ``rows`` training rows: 256, or for small data the power
+    of two nearest a sixteenth of them (at least 16)."""
+    return int(min(256, max(16, 2 ** round(math.log2(max(rows, 1) / 16)))))
+
+
+def small_data_message(frames, fps):
+    """A warning (str) when ``frames`` recorded rows at ``fps`` are too few to train a
+    blocker on alone, saying how much is needed; None when there are enough."""
+    if frames >= ENOUGH_FRAMES:
+        return None
+    have, need = frames / fps, ENOUGH_FRAMES / 30.0
+    return (f"the dataset holds {have:.0f} s of motion ({frames} frames); a blocker trained "
+            f"on it alone needs about {need / 60:.0f} minutes ({ENOUGH_FRAMES} frames at 30 "
+            "fps): record more blocks, add recorded attackers (export --attackers), or "
+            "fine-tune a model trained on more data (train --init)")
 
 def checkpoint_path(model_path):
     """Where the checkpoint of a training run that writes ``model_path`` lives."""
@@ -188,6 +226,8 @@ class Trainer:
         self.net = Network(cfg.arch, X.shape[1], Y.shape[1], hidden=cfg.hidden, sets=cfg.sets,
                            x_mean=dataset.x_mean, x_std=dataset.x_std, y_mean=dataset.y_mean,
                            y_std=dataset.y_std, seed=cfg.seed)
+        if cfg.init:
+            self._init_from(cfg.init)
         direction = np.asarray(dataset.direction, np.float32)
         self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
         self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
@@ -197,9 +237,14 @@ class Trainer:
         self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
                                      float(Y[:, 0].sum())], np.float64)
         self.takes = getattr(dataset, "takes", None)
+        from ..motion.dataset import fingerprint
+        self.dataset_fingerprint = fingerprint(dataset)
         self.ex_take = np.asarray(dataset.take)
         self.ex_row = np.asarray(dataset.row)
-        self.rollout_starts = self._rollout_starts(cfg.rollout_steps)
+        self.batch = cfg.batch or batch_for(len(self.train_idx))
+        self.passes = max(1, math.ceil(cfg.min_steps * self.batch / len(self.train_idx)))
+        self.rollout_starts = self._rollout_starts(cfg.rollout_steps, self.train_idx)
+        self.val_starts, self.val_steps = self._val_rollout_starts()
         mean = self.Yn[self.train_idx].mean(axis=0)
         self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
         self.adam = _Adam(self.net.parameters(), cfg.lr)
@@ -218,11 +263,46 @@ class Trainer:
         if resume:
             self._load_checkpoint()
 
-    def _rollout_starts(self, steps):
-        """Training examples i whose next ``steps`` examples i .. i+steps-1 are the
-        consecutive training rows of the same take (a self-rollout's targets)."""
+    def _init_from(self, path):
+        """Start from the weights and normalisation of the model file ``path``."""
+        from .file import Model
+        model = Model.load(path)
+        problem = model.layout.mismatch(self.layout, "the --init model", "the dataset")
+        if problem:
+            raise SwordBlockError(f"cannot fine-tune {os.path.basename(path)}: {problem}")
+        net = self.net
+        if (model.arch, model.sets, model.hidden) != (net.arch, net.K, net.hidden):
+            raise SwordBlockError(
+                f"cannot fine-tune {os.path.basename(path)}: it is a {model.arch} network "
+                f"(sets {model.sets}, hidden {model.hidden}); train with --arch {model.arch} "
+                f"--sets {model.sets} --hidden {model.hidden}")
+        arrays = model.initializers()
+        state = {}
+        for l in range(len(net.W)):
+            W, b = net.sets(l)
+            state[f"W{l}"] = arrays[f"W{l}"].reshape(W.shape)
+            state[f"b{l}"] = arrays[f"b{l}"].reshape(b.shape)
+        net.load_weights(state)
+        for k in ("x_mean", "x_std", "y_mean", "y_std"):
+            setattr(net, k, np.asarray(arrays[k], np.float32).reshape(-1))
+
+    def _val_rollout_starts(self):
+        """Validation examples that start the closed-loop runs (evenly spread, at most
+        ``val_rollouts``) and their length: ``rollout_steps`` or the longest run of
+        consecutive validation rows that the data has, at least 2."""
+        for steps in (self.config.rollout_steps, 15, 8, 4, 2):
+            starts = self._rollout_starts(steps, self.val_idx)
+            if len(starts):
+                pick = np.unique(np.linspace(0, len(starts) - 1, self.config.val_rollouts)
+                                 .round().astype(int))
+                return starts[pick], steps
+        return np.array([], int), 0
+
+    def _rollout_starts(self, steps, pool):
+        """Examples i of ``pool`` whose next ``steps`` examples i .. i+steps-1 are
+        consecutive rows of ``pool`` of the same take (a rollout's targets)."""
         train = np.zeros(len(self.ex_row), bool)
-        train[self.train_idx] = True
+        train[pool] = True
         ok = train.copy()
         for k in range(1, steps):
             nxt = np.zeros_like(ok)
@@ -255,16 +335,18 @@ class Trainer:
         train_time = time.perf_counter() - t0
         train_loss = total / (seen * self.Yn.shape[1])
         val_loss = self.validation_loss()
+        closed = self.closed_loop_loss()
         self.epoch += 1
-        improved = self._keep_best(val_loss)
+        improved = self._keep_best(val_loss + (closed or 0.0))
         self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
-                             "lr": self.adam.lr})
+                             "closed_loop_loss": closed, "lr": self.adam.lr})
         self.epoch_times.append(time.perf_counter() - t0)
         if self.epoch >= cfg.epochs or self.bad_epochs >= cfg.patience:
             self.done = True
         self._save_checkpoint()
         record = {"epoch": self.epoch, "epochs": cfg.epochs, "train_loss": train_loss,
-                  "val_loss": val_loss, "best_val_loss": self.best_val, "improved": improved,
+                  "val_loss": val_loss, "closed_loop_loss": closed,
+                  "best_val_loss": self.best_val, "improved": improved,
                   "samples_per_s": seen / train_time,
                   "eta_s": 0.0 if self.done else float(np.median(self.epoch_times))
                   * (cfg.epochs - self.epoch)}
@@ -276,7 +358,8 @@ class Trainer:
     def _epoch_rows(self):
         """This epoch's normalised rows ``(Xn, Yn, seg, coef, pool)``: the recorded ones and
         the self-rollouts', ``pool`` the training rows among them."""
-        Xn, Yn, seg, coef, pool = self.Xn, self.Yn, self.seg, self.coef, self.train_idx
+        Xn, Yn, seg, coef = self.Xn, self.Yn, self.seg, self.coef
+        pool = np.tile(self.train_idx, self.passes)
         extra = self._self_rollouts()
         if extra is not None:
             Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
@@ -291,10 +374,10 @@ class Trainer:
         cfg, net = self.config, self.net
         order = self.rng.permutation(pool)
         total, seen = 0.0, 0
-        for start in range(0, len(order), cfg.batch):
+        for start in range(0, len(order), self.batch):
             if self._cancel.is_set():
                 return None
-            idx = order[start:start + cfg.batch]
+            idx = order[start:start + self.batch]
             idx = idx[np.argsort(seg[idx], kind="stable")]
             y = net.forward(Xn[idx], seg[idx], coef[idx], dropout=cfg.dropout,
                             rng=self.rng, keep=True)
@@ -309,7 +392,7 @@ class Trainer:
         return total, seen
 
     def _keep_best(self, val_loss):
-        """Keep and export the network when ``val_loss`` improves; else count the epoch
+        """Keep and export the network when ``val_loss`` (the selection score) improves; else count the epoch
         against the patience and halve the learning rate after ``lr_patience`` epochs
         without improvement. Returns whether it improved."""
         cfg = self.config
@@ -332,17 +415,36 @@ class Trainer:
         each input it builds paired with the recorded next frame as the target, expressed in
         the controller's root frame (fixed at the rollout's start, see core/controller)."""
         cfg = self.config
-        if cfg.rollouts <= 0 or self.epoch + 1 < cfg.rollout_from or self.takes is None:
+        bound = int(cfg.rollout_share * len(self.train_idx) * self.passes / cfg.rollout_steps)
+        count = min(MAX_ROLLOUTS if cfg.rollouts is None else cfg.rollouts, bound)
+        if count <= 0 or self.epoch + 1 < cfg.rollout_from or not len(self.rollout_starts):
+            return None
+        return self._rollouts(self.rng.choice(self.rollout_starts, size=count),
+                              cfg.rollout_steps)
+
+    def closed_loop_loss(self):
+        """Normalised MSE of the current weights' predictions along closed-loop runs from
+        validation rows against the recorded next frames; None without takes."""
+        if not len(self.val_starts):
+            return None
+        runs = self._rollouts(self.val_starts, self.val_steps)
+        if runs is None:
+            return None
+        Xn, Yn, seg, coef = runs
+        order = np.argsort(seg, kind="stable")
+        err = self.net.forward(Xn[order], seg[order], coef[order]) - Yn[order]
+        return float(np.mean(err ** 2))
+
+    def _rollouts(self, starts, steps):
+        """(Xn, Yn, seg, coef) of controller runs from examples ``starts`` for ``steps``
+        frames with the recorded attacker, or None (see ``_self_rollouts``)."""
+        if self.takes is None:
             return None
         from ..runtime.controller import Controller, step_together
         from ..motion.features import output_vectors, root_frames
-        steps = cfg.rollout_steps
-        starts = self.rollout_starts
-        if not len(starts):
-            return None
         predictor = _Predictor(self.net, self.layout)
         runs = []                                   # (take, row, controller, inputs)
-        for i in self.rng.choice(starts, size=cfg.rollouts):
+        for i in starts:
             take, row = self.takes[int(self.ex_take[i])], int(self.ex_row[i])
             runs.append((take, row, Controller.from_take(
                 predictor, take, row, max_feature_z=ROLLOUT_FEATURE_Z), []))
@@ -403,6 +505,7 @@ class Trainer:
         """The final figures (JSON-able): losses, per output group errors of the best epoch."""
         from .report import group_errors
         figures = {"arch": self.net.arch, "sets": self.net.K, "hidden": self.net.hidden,
+                   "batch": self.batch, "passes_per_epoch": self.passes,
                    "parameters": self.net.num_parameters(), "epochs_run": self.epoch,
                    "best_epoch": self.best_epoch, "best_val_loss": self.best_val,
                    "mean_predictor_val_loss": self.mean_val_loss,
@@ -420,7 +523,8 @@ class Trainer:
                 "train_loss": self.history[-1]["train_loss"] if self.history else None,
                 "train_examples": int(len(self.train_idx)),
                 "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
-                "dataset": self.source, "config": dataclasses.asdict(self.config)}
+                "dataset": self.source, "dataset_fingerprint": self.dataset_fingerprint,
+                "config": dataclasses.asdict(self.config)}
         try:
             export_onnx(Network.from_state(self.best_state), self.layout, self.out, meta)
         except OSError as err:
@@ -545,6 +649,10 @@ def train_file(dataset_path, out, config, *, resume=False, stdin_cancel=False):
     ds = Dataset.load(dataset_path)
     trainer = Trainer(ds, out, config, resume=resume, emit=_print_json,
                       source=os.path.basename(dataset_path))
+    warning = small_data_message(len(ds), float(ds.layout.fps))
+    if warning:
+        _print_json({"warning": warning})
+        print(f"swordblock train: warning: {warning}", file=sys.stderr, flush=True)
     if stdin_cancel:
         _watch_stdin(trainer)
     if hasattr(signal, "SIGTERM") and threading.current_thread() is threading.main_thread():

@@ -204,6 +204,18 @@ class Dataset:
                    arrays["row"], takes, meta, stats)
 
 
+def fingerprint(dataset):
+    """A hex digest of a dataset's examples (X, Y, direction, take, row): the same data gives
+    the same fingerprint wherever it is stored; a model records its training data's."""
+    import hashlib
+    h = hashlib.sha256()
+    for key in ("X", "Y", "direction", "take", "row"):
+        a = np.ascontiguousarray(getattr(dataset, key))
+        h.update(f"{key}{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:32]
+
+
 def _rows_fit(take, row, takes):
     """Whether every example's take index and row are example rows of a stored take."""
     if take.min() < 0 or take.max() >= len(takes):
