@@ -213,11 +213,13 @@ class SWORDBLOCK_PG_training_status(bpy.types.PropertyGroup):
     best_val_loss: FloatProperty(name="Best validation loss")
     eta_s: FloatProperty(name="Time left", unit='TIME_ABSOLUTE')
     message: StringProperty(name="Status")
+    warning: StringProperty(name="Warning", description="What the trainer said of the data")
 
 
 def _update_status(status, job):
     status.running = job.running
     status.progress = job.progress
+    status.warning = next((r["warning"] for r in job.records if "warning" in r), "")
     rec = job.latest
     if rec:
         status.epoch, status.epochs = rec["epoch"], rec["epochs"]
@@ -423,6 +425,8 @@ class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
         row.prop(s, "hidden")
         row.prop(s, "seed")
         col.prop(s, "resume")
+        if status.warning:
+            layout.label(text=status.warning, icon='ERROR')
         if status.running:
             text = (f"Epoch {status.epoch}/{status.epochs}, {status.eta_s:.0f} s left"
                     if status.epoch else "Starting...")

@@ -39,7 +39,7 @@ improvement exports the best model (atomic), so a cancel or crash leaves the las
 A finished run removes its checkpoint and writes the report (report.py).
 
 Progress: one JSON object per line on stdout (``emit``): ``epoch, epochs, train_loss,
-val_loss, closed_loop_loss, best_val_loss (the best selection score), samples_per_s,
+val_loss, closed_loop_loss, best_val_loss (of the model kept), samples_per_s,
 eta_s``; a ``{"warning": ...}`` first when the data is small; at the end ``{"done": true, ...}``.
 """
 
@@ -251,6 +251,7 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.epoch = 0
         self.best_val = math.inf
+        self.best_score = math.inf
         self.best_epoch = 0
         self.best_state = None
         self.bad_epochs = 0
@@ -337,7 +338,7 @@ class Trainer:
         val_loss = self.validation_loss()
         closed = self.closed_loop_loss()
         self.epoch += 1
-        improved = self._keep_best(val_loss + (closed or 0.0))
+        improved = self._keep_best(val_loss + (closed or 0.0), val_loss)
         self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
                              "closed_loop_loss": closed, "lr": self.adam.lr})
         self.epoch_times.append(time.perf_counter() - t0)
@@ -391,12 +392,14 @@ class Trainer:
             net.sync()
         return total, seen
 
-    def _keep_best(self, val_loss):
-        """Keep and export the network when ``val_loss`` (the selection score) improves; else count the epoch
+    def _keep_best(self, score, val_loss):
+        """Keep and export the network (its ``val_loss`` the best) when ``score`` (one-step
+        plus closed-loop validation loss) improves; else count the epoch
         against the patience and halve the learning rate after ``lr_patience`` epochs
         without improvement. Returns whether it improved."""
         cfg = self.config
-        if val_loss < self.best_val:
+        if score < self.best_score:
+            self.best_score = score
             self.best_val, self.best_epoch, self.bad_epochs, self.since_lr = \
                 val_loss, self.epoch, 0, 0
             self.best_state = self.net.state()
@@ -550,6 +553,7 @@ class Trainer:
                   "config": np.array(json.dumps(dataclasses.asdict(self.config))),
                   "progress": np.array(json.dumps({
                       "epoch": self.epoch, "best_val": self.best_val, "best_epoch": self.best_epoch,
+                      "best_score": self.best_score,
                       "bad_epochs": self.bad_epochs, "since_lr": self.since_lr,
                       "history": self.history, "epoch_times": self.epoch_times,
                       "adam_t": self.adam.t, "lr": self.adam.lr, "done": self.done,
@@ -600,6 +604,7 @@ class Trainer:
             self.adam.v[i][...] = adam[f"v{i}"]
         self.adam.t, self.adam.lr = progress["adam_t"], progress["lr"]
         self.epoch, self.best_val = progress["epoch"], progress["best_val"]
+        self.best_score = progress.get("best_score", self.best_val)
         self.best_epoch, self.bad_epochs = progress["best_epoch"], progress["bad_epochs"]
         self.since_lr, self.history = progress["since_lr"], progress["history"]
         self.epoch_times = progress["epoch_times"]
