@@ -1,7 +1,9 @@
 """``python -m swordblock_addon ...``: the headless pipeline (see cli.py)."""
 
+import os
 import sys
 
 from .cli import main
 
-sys.exit(main())
+python = os.path.splitext(os.path.basename(sys.executable))[0] or "python"
+sys.exit(main(prog=f"{python} -m {__package__}"))

@@ -4,14 +4,66 @@
 Each subcommand has a handler here that turns the parsed arguments into one call of the
 function the panel's operator also uses. A handler imports what it runs when it runs, so
 that ``train`` and ``evaluate`` work without bpy (in Blender's own Python, as the trainer
-subprocess does); it returns an exit code, and a SwordBlockError becomes one line on stderr
-and exit code 1.
+subprocess does); it returns an exit code.
+
+Streams, the same for every command: standard output carries the command's results only
+(what it wrote, with its figures; ``train``'s JSON lines, which the Blender training job
+reads; ``evaluate``'s and ``bench``'s figures, one JSON object with ``--json``), so that it
+can be piped; standard error carries progress, notes, warnings and errors, and Blender's own
+lines (reading and saving files, rendering) are kept out of both.
+
+Errors: a SwordBlockError, or a usage error (an option's value out of range, a missing
+argument), is one line on stderr, ``<command>: error: <cause>``, and exit code 1; outputs are
+checked before anything is read or written, so a failed command leaves every file as it was.
+``--help`` exits 0, a cancel (Ctrl+C) 130. No option falls back to another value than the one
+given.
 """
 
 import argparse
 import sys
 
 from .core.errors import SwordBlockError
+
+BLENDER_PROG = "blender --command swordblock"
+
+
+class _UsageError(Exception):
+    """A usage error, already worded as its one line (``prog: error: cause``)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors as one line and exit code 1 (``main`` prints them)."""
+
+    def error(self, message):
+        raise _UsageError(f"{self.prog}: error: {message.removeprefix('argument ')}")
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the examples' lines as written."""
+
+
+def _whole(low):
+    """An argparse type: a whole number of at least ``low``."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, not '{text}'") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, not {value}")
+        return value
+    return parse
+
+
+def _positive(text):
+    """An argparse type: a number above 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, not '{text}'") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be above 0, not {text}")
+    return value
 
 
 def _frames(text):
@@ -22,84 +74,133 @@ def _frames(text):
     except ValueError:
         raise argparse.ArgumentTypeError(f"frames must look like 1-250, not '{text}'") from None
     if end < start:
-        raise argparse.ArgumentTypeError(f"frame range {text} ends before it starts")
+        raise argparse.ArgumentTypeError(f"{text} ends before it starts")
     return start, end
 
 
+COUNT, SEED = _whole(1), _whole(0)
+
+
+def _command(sub, name, help, examples):
+    """A subcommand's parser with its one-line help and examples (``%(prog)s`` is the
+    command as typed)."""
+    lines = "\n".join(f"  %(prog)s {e}" for e in examples)
+    return sub.add_parser(name, help=help, description=help[0].upper() + help[1:] + ".",
+                          epilog=f"examples:\n{lines}", formatter_class=_Formatter)
+
+
 def _add_export(sub):
-    p = sub.add_parser("export", help="write a training dataset (.npz) from scenes or mocap files")
-    p.add_argument("inputs", nargs="+", help=".blend files with roles set, or .bvh/.fbx mocap")
+    p = _command(sub, "export", "write a training dataset (.npz) from scenes or mocap files", (
+        "clip.bvh --out data.npz",
+        "scene.blend take2.blend --out data.npz --append",
+        "clip.bvh --out data.npz --hand RightHand --fps 30"))
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help=".blend files with roles set, or .bvh/.fbx mocap")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
-    p.add_argument("--append", action="store_true", help="add the takes to an existing dataset")
-    p.add_argument("--fps", type=float,
+    p.add_argument("--append", action="store_true",
+                   help="add the takes to an existing dataset (default: replace it)")
+    p.add_argument("--fps", type=_positive,
                    help="model frame rate (default: the scene's model fps, 30 for mocap)")
-    p.add_argument("--hand", help="sword hand bone for mocap without a sword (default: auto)")
+    p.add_argument("--hand", help="sword hand bone for mocap without a sword "
+                                  "(default: guessed from the bone names)")
     p.set_defaults(run=_export)
 
 
 def _add_sample(sub):
-    p = sub.add_parser("sample", help="generate a synthetic sparring session")
-    p.add_argument("--minutes", type=float, default=15.0, help="length in minutes (default 15)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--fps", type=float, default=30.0)
+    p = _command(sub, "sample", "generate a synthetic sparring session", (
+        "--out session.blend --dataset data.npz",
+        "--minutes 5 --seed 3 --dataset data.npz"))
+    p.add_argument("--minutes", type=_positive, default=15.0,
+                   help="length in minutes (default %(default)g)")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed (default %(default)s)")
+    p.add_argument("--fps", type=_positive, default=30.0,
+                   help="frame rate (default %(default)g)")
     p.add_argument("--out", help="write the session as a .blend")
     p.add_argument("--dataset", help="write its training features (.npz)")
     p.set_defaults(run=_sample)
 
 
 def _add_strikes(sub):
-    p = sub.add_parser("strikes", help="key a random strike sequence on a blend's attacker sword")
+    p = _command(sub, "strikes", "key a random strike sequence on a blend's attacker sword", (
+        "scene.blend --out keyed.blend",
+        "scene.blend --count 20 --seed 4 --start 100 --out keyed.blend"))
     p.add_argument("blend", help="scene with roles set")
-    p.add_argument("--count", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--start", type=int, help="first frame (default: scene start)")
-    p.add_argument("--tolerance", type=float, default=0.015,
-                   help="how far the keyed blade tip may stray from the exact path, metres")
+    p.add_argument("--count", type=COUNT, default=10,
+                   help="number of strikes (default %(default)s)")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed (default %(default)s)")
+    p.add_argument("--start", type=int, help="first frame (default: the scene's start)")
+    p.add_argument("--tolerance", type=_positive, default=0.015,
+                   help="how far the keyed blade tip may stray from the exact path, in "
+                        "metres (default %(default)g)")
     p.add_argument("--out", required=True, help=".blend to write")
     p.set_defaults(run=_strikes)
 
 
 def _add_train(sub):
-    p = sub.add_parser("train", help="train a model on a dataset and export it as .onnx")
+    from .core.model.network import DEFAULT_HIDDEN, DEFAULT_SETS
+    from .core.model.train import TrainConfig
+    p = _command(sub, "train", "train a model on a dataset and export it as .onnx", (
+        "data.npz --out model.onnx",
+        "data.npz --out model_mlp.onnx --arch mlp --epochs 20",
+        "data.npz --out model.onnx --resume"))
     p.add_argument("dataset", help="dataset file (.npz)")
-    p.add_argument("--out", required=True, help="model file to write (.onnx)")
-    p.add_argument("--arch", choices=("direction", "mlp"), default="direction")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--hidden", type=int,
-                   help="hidden width (default 512; for mlp: the width matching the default "
-                        "direction network's parameter count)")
-    p.add_argument("--sets", type=int, help="weight sets K of the direction network (default 8)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="model file to write (.onnx); its report "
+                   "and checkpoint go beside it")
+    p.add_argument("--arch", choices=("direction", "mlp"), default=TrainConfig.arch,
+                   help="the direction-functioned network or the MLP baseline "
+                        "(default %(default)s)")
+    p.add_argument("--epochs", type=COUNT, default=TrainConfig.epochs,
+                   help="most epochs; training stops early when the validation loss stops "
+                        "improving (default %(default)s)")
+    p.add_argument("--hidden", type=COUNT,
+                   help=f"hidden width (default {DEFAULT_HIDDEN}; for mlp: the width matching "
+                        "the default direction network's parameter count)")
+    p.add_argument("--sets", type=COUNT,
+                   help=f"weight sets K of the direction network (default {DEFAULT_SETS})")
+    p.add_argument("--seed", type=SEED, default=TrainConfig.seed,
+                   help="random seed (default %(default)s)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    p.add_argument("--stdin-cancel", action="store_true",
-                   help="stop cleanly when standard input closes (the Blender training job)")
+    # The Blender training job's: stop cleanly when standard input closes.
+    p.add_argument("--stdin-cancel", action="store_true", help=argparse.SUPPRESS)
     p.set_defaults(run=_train)
 
 
 def _add_bake(sub):
-    p = sub.add_parser("bake", help="simulate the character's blocks and bake them to an action")
+    p = _command(sub, "bake", "simulate the character's blocks and bake them to an action", (
+        "keyed.blend --model model.onnx --out baked.blend",
+        "keyed.blend --model model.onnx --frames 1-250 --out baked.blend --nla"))
     p.add_argument("blend", help="scene with roles set and an animated attacker sword")
     p.add_argument("--model", required=True, help="model file (.onnx)")
-    p.add_argument("--frames", type=_frames, help="A-B (default: the scene's range)")
+    p.add_argument("--frames", type=_frames,
+                   help="A-B, inside the scene's range (default: the scene's range)")
     p.add_argument("--out", required=True, help=".blend to write")
-    p.add_argument("--nla", action="store_true", help="push the baked action to an NLA strip")
+    p.add_argument("--nla", action="store_true",
+                   help="push the baked action to an NLA strip (default: assign it)")
     p.set_defaults(run=_bake)
 
 
 def _add_evaluate(sub):
-    p = sub.add_parser("evaluate", help="measure how well a model blocks on a dataset's takes")
+    p = _command(sub, "evaluate", "measure how well a model blocks on a dataset's takes", (
+        "model.onnx data.npz",
+        "model.onnx data.npz --json --report evaluation/"))
     p.add_argument("model", help="model file (.onnx)")
     p.add_argument("dataset", help="dataset file (.npz) whose held-out takes are replayed")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--report", help="folder for the evaluation report (JSON and pictures)")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (default: a summary)")
+    p.add_argument("--report", metavar="DIR",
+                   help="folder for the evaluation report (JSON and pictures)")
     p.set_defaults(run=_evaluate)
 
 
 def _add_demo(sub):
-    p = sub.add_parser("demo", help="the whole pipeline on the bundled generated session")
-    p.add_argument("--out", required=True, help="folder for demo.blend, model and reports")
-    p.add_argument("--quick", action="store_true", help="a small, fast version (for tests)")
-    p.add_argument("--seed", type=int, default=0)
+    p = _command(sub, "demo", "the whole pipeline on the bundled generated session", (
+        "--out out/demo",
+        "--out /tmp/quick --quick"))
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for demo.blend, model and reports")
+    p.add_argument("--quick", action="store_true",
+                   help="a small, fast version, about a minute (for tests)")
+    p.add_argument("--seed", type=SEED, default=0, help="random seed (default %(default)s)")
     p.set_defaults(run=_demo)
 
 
@@ -107,18 +208,22 @@ BENCHES = ("export", "live", "sample", "train")
 
 
 def _add_bench(sub):
-    p = sub.add_parser("bench", help="print speed figures (medians)")
-    p.add_argument("what", choices=BENCHES)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--repeat", type=int, default=5, help="repetitions (median is reported)")
+    p = _command(sub, "bench", "print speed figures (medians)", (
+        "live", "train --json --repeat 3"))
+    p.add_argument("what", choices=BENCHES, help="what to measure")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (default: a line a figure)")
+    p.add_argument("--repeat", type=COUNT, default=5,
+                   help="repetitions, of which the median is reported (default %(default)s)")
     p.set_defaults(run=_bench)
 
 
-def build_parser():
-    """The argparse parser of every subcommand."""
-    parser = argparse.ArgumentParser(
-        prog="swordblock", description="SwordBlock: a character that blocks sword strikes.")
-    sub = parser.add_subparsers(dest="command", required=True)
+def build_parser(prog="swordblock"):
+    """The argparse parser of every subcommand; ``prog``: the command as it is typed."""
+    parser = _Parser(prog=prog, formatter_class=_Formatter,
+                     description="SwordBlock: a character that blocks sword strikes.",
+                     epilog=f"'{prog} COMMAND --help' shows a command's options and examples.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_export, _add_sample, _add_strikes, _add_train, _add_bake, _add_evaluate,
                 _add_demo, _add_bench):
         add(sub)
@@ -153,8 +258,11 @@ def _strikes(args):
 
 def _train(args):
     from .core.model.train import TrainConfig, train_file
-    options = {k: getattr(args, k) for k in ("epochs", "hidden", "sets") if getattr(args, k)}
-    config = TrainConfig(arch=args.arch, seed=args.seed, **options)
+    if args.sets is not None and args.arch != "direction":
+        raise SwordBlockError(f"--sets is for the direction network; --arch {args.arch} has "
+                              "one weight set")
+    config = TrainConfig(arch=args.arch, seed=args.seed, epochs=args.epochs,
+                         hidden=args.hidden, sets=args.sets)
     return train_file(args.dataset, args.out, config, resume=args.resume,
                       stdin_cancel=args.stdin_cancel)
 
@@ -179,17 +287,36 @@ def _demo(args):
 def _bench(args):
     _blender()
     from .bench import BENCHES as run
-    run[args.what](max(1, args.repeat), args.json)
+    run[args.what](args.repeat, args.json)
 
 
-def main(argv=None):
-    """Run one subcommand; returns the exit code."""
-    args = build_parser().parse_args(argv)
+def _typed_prog():
+    """The command as typed: ``blender --command swordblock`` inside Blender (where ``bpy``
+    knows its binary), else ``swordblock`` (a call of ``main`` from Python; ``__main__``
+    passes ``python -m swordblock_addon``)."""
+    bpy = sys.modules.get("bpy")
+    return BLENDER_PROG if getattr(getattr(bpy, "app", None), "binary_path", "") \
+        else "swordblock"
+
+
+def main(argv=None, *, prog=None):
+    """Run one subcommand (``argv``: its arguments, default ``sys.argv[1:]``); returns the
+    exit code. ``prog``: the command as typed, for usage and error lines (default: see
+    ``_typed_prog``)."""
+    parser = build_parser(prog or _typed_prog())
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as err:
+        print(err, file=sys.stderr, flush=True)
+        return 1
+    except SystemExit as done:              # --help
+        return done.code if isinstance(done.code, int) else 0
+    name = f"{parser.prog} {args.command}"
     try:
         return int(args.run(args) or 0)
     except SwordBlockError as err:
-        print(f"swordblock {args.command}: error: {err}", file=sys.stderr)
+        print(f"{name}: error: {err}", file=sys.stderr, flush=True)
         return 1
     except KeyboardInterrupt:
-        print(f"swordblock {args.command}: cancelled", file=sys.stderr)
+        print(f"{name}: cancelled", file=sys.stderr, flush=True)
         return 130

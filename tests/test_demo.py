@@ -22,10 +22,16 @@ def demo_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     done = _run("demo", "--out", str(out), "--quick")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    lines = [line for line in done.stdout.splitlines() if line.startswith("demo: ")]
-    assert any("train direction: epoch 1/" in line for line in lines)
-    assert any("train mlp: done" in line for line in lines)
-    assert lines[-1].startswith("demo: wrote evaluation.json")
+    progress, results = done.stderr.splitlines(), done.stdout.splitlines()
+    # every line is the demo's own: no render lines, temporary file names or EGL warnings
+    for line in progress + results:
+        assert line.startswith("demo: "), line
+    assert any("train direction: epoch 1/" in line and "s left in the demo" in line
+               for line in progress)
+    assert any("train mlp: done" in line for line in progress)
+    assert any(line.startswith("demo: block rate") for line in results)
+    assert any(line.startswith("demo: test sequence:") for line in results)
+    assert results[-1].startswith("demo: wrote demo.blend") and str(out) in results[-1]
     return out
 
 
@@ -124,5 +130,5 @@ def test_demo_refuses_a_file_as_out_folder(tmp_path):
     target = tmp_path / "file.txt"
     target.write_text("x")
     done = _run("demo", "--out", str(target), "--quick")
-    assert done.returncode == 1 and "is a file" in done.stderr
+    assert done.returncode == 1 and "is a file" in done.stderr and done.stderr.count("\n") == 1
     assert target.read_text() == "x"

@@ -221,7 +221,9 @@ def test_export_needs_npz_path(scene, tmp_path):
 def test_cli_on_mocap_synthesizes_the_attacker(scene, bandai_bvh, tmp_path, capsys):
     out = tmp_path / "bandai.npz"
     assert cli.main(["export", str(bandai_bvh), "--out", str(out), "--hand", "Hand_L"]) == 0
-    assert "frames sampled at 30 fps" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "frames sampled at 30 fps" in printed.err          # progress
+    assert printed.out.startswith(f"wrote {out}: ")           # the result
     ds = Dataset.load(out)
     assert ds.takes[0].joint_names[ds.takes[0].roles["hand"]] == "Hand_L"
     assert ds.meta["takes"][0]["source"]["file"] == str(bandai_bvh.resolve())

@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 
@@ -59,6 +60,12 @@ COLOURS = {"body": (0.75, 0.72, 0.66, 1.0), "sword": (0.15, 0.35, 0.95, 1.0),
 
 
 def _progress(message):
+    """A progress line (stderr)."""
+    print(f"demo: {message}", file=sys.stderr, flush=True)
+
+
+def _result(message):
+    """A result line (stdout): a figure the demo measured, or what it wrote."""
     print(f"demo: {message}", flush=True)
 
 
@@ -67,22 +74,123 @@ def _report(_kinds, message):
     _progress(message)
 
 
-def train_model(dataset, path, config, *, label, report=_report):
-    """Train ``config`` on ``dataset`` into ``path`` with one progress line an epoch."""
+def train_model(dataset, path, config, *, label, report=_report, time_left=None):
+    """Train ``config`` on ``dataset`` into ``path`` with one progress line an epoch.
+    ``time_left(trainer)``: the seconds left of the whole job, for those lines (default:
+    of this training, ``Trainer.eta_s``)."""
     def emit(record):
         if record.get("done"):
             report({'INFO'}, f"{label}: done after {record['epochs_run']} epochs, best validation loss "
                    f"{record['best_val_loss']:.4f} (predicting the mean: "
                    f"{record['mean_predictor_val_loss']:.4f})")
         else:
+            left = time_left(trainer) if time_left else record["eta_s"]
             report({'INFO'}, f"{label}: epoch {record['epoch']}/{record['epochs']}, train loss "
                    f"{record['train_loss']:.4f}, validation {record['val_loss']:.4f}, "
-                   f"{record['samples_per_s']:.0f} samples/s, about {record['eta_s']:.0f} s left")
+                   f"{record['samples_per_s']:.0f} samples/s; about {left:.0f} s left"
+                   + (" in the demo" if time_left else ""))
 
-    final = Trainer(dataset, path, config, emit=emit, source="dataset.npz").run()
+    trainer = Trainer(dataset, path, config, emit=emit, source="dataset.npz")
+    final = trainer.run()
     if final.get("model") is None:
         raise SwordBlockError(f"{label}: training ended without a model")
     return Model.load(path)
+
+
+class TimeLeft:
+    """The seconds left of the whole demo, for its progress lines; ``configs``: {arch:
+    TrainConfig} in the order they train.
+
+    - The training that runs: its trainer's estimate (``Trainer.eta_s``).
+    - A training still to come: the same estimate (``epochs_time``) at the last training's
+      rates, scaled by the two networks' parameter counts (``work``).
+    - The steps after the trainings, mostly controller steps: the evaluation's rollouts of
+      each model (its windows and its free rollout: two steps a held-out row, at
+      ``EVALUATE_COST`` rollout steps each for the metrics around them), the robustness
+      rollout, the bake and its core twin (``BAKE_COST`` steps a frame), each at the seconds
+      a step that the model file took after its first epochs (``probe``: ``PROBE_STEPS``
+      steps of the recorded session, the median of three; a model still to train: the last
+      one probed), then the renders (``RENDER_S`` each) and ``FIXED_S`` for building,
+      saving and plotting.
+    """
+
+    # Measured on the full demo's models (15-minute session), against a probe of the same
+    # model: the evaluation 1.5 probe steps a step (its metrics), the robustness rollout, the
+    # bake and its core twin about 1; a Workbench render 0.3-0.4 s; the rest 4-5 s.
+    PROBE_STEPS = 100
+    EVALUATE_COST = 1.5
+    BAKE_COST = 1.0
+    RENDER_S = 0.4
+    FIXED_S = 5.0
+
+    def __init__(self, dataset, take, configs, settings, sequence):
+        from ..core.generate.strikes import last_offset
+        self.take, self.configs = take, dict(configs)
+        self.dims = dataset.layout.in_dim, dataset.layout.out_dim
+        segments = core_evaluate.held_out_segments(dataset,
+                                                   core_evaluate.validation_mask(dataset))
+        evaluated = self.EVALUATE_COST * sum(
+            2 * (s.num_frames - 1 - features.HISTORY[-1]) for s in segments)
+        frames = last_offset(sequence, take.fps) + 1
+        self.steps = {arch: evaluated for arch in self.configs}
+        first = next(iter(self.configs))
+        self.steps[first] += (round(settings.robust_minutes * 60.0 * take.fps)
+                              + (1.0 + self.BAKE_COST) * frames)
+        self.after = self.RENDER_S * len(sequence) + self.FIXED_S
+        self.step_s = {}                # arch -> seconds a controller step, by the probes
+        self._probes = {}               # arch -> seconds a step of each probe
+        self.last = None                # (arch, fit, rollout rates, train examples, rollouts)
+
+    def work(self, arch):
+        """The trained parameters of a network of ``configs[arch]``: what an epoch's time
+        per example follows (every step's gradients and Adam update touch each of them);
+        the multiply-adds do not (the MLP of the direction network's parameter count does
+        twice as many, and its epochs took 1 to 1.3 times as long in the full demo)."""
+        from ..core.model.network import DEFAULT_SETS
+        cfg, (n_in, n_out) = self.configs[arch], self.dims
+        if arch == "direction":
+            sets, hidden = cfg.sets or DEFAULT_SETS, cfg.hidden or DEFAULT_HIDDEN
+        else:
+            sets, hidden = 1, cfg.hidden or mlp_hidden_for(n_in, n_out)
+            n_in += 2
+        return sets * (n_in * hidden + hidden + hidden * hidden + hidden + hidden * n_out + n_out)
+
+    def probe(self, arch, path):
+        """Time ``PROBE_STEPS`` controller steps of the model file ``path`` (after each of
+        a training's first three epochs; the later ones keep those)."""
+        if len(self._probes.get(arch, ())) >= 3:
+            return
+        model = Model.load(path)
+        row = features.HISTORY[-1]
+        core_evaluate.rollout(model, self.take, row, 2)    # onnxruntime's first run is slow
+        start = time.perf_counter()
+        core_evaluate.rollout(model, self.take, row, self.PROBE_STEPS)
+        self._probes.setdefault(arch, []).append((time.perf_counter() - start) / self.PROBE_STEPS)
+        self.step_s[arch] = float(np.median(self._probes[arch]))
+
+    def seconds(self, trainer=None):
+        """Seconds left while ``trainer`` trains (None: after the trainings)."""
+        from ..core.model.train import epochs_time
+        archs = list(self.configs)
+        later = archs
+        left = 0.0
+        if trainer is not None:
+            arch = trainer.config.arch
+            later = archs[archs.index(arch) + 1:]
+            left += trainer.eta_s()
+            rates = trainer.rates()
+            if rates is not None:
+                self.last = (arch, *rates, len(trainer.train_idx), trainer.rollouts_per_epoch)
+        if later and trainer is not None and self.last is not None:
+            arch, fit, rollout, examples, rollouts = self.last
+            for other in later:
+                scale = self.work(other) / self.work(arch)
+                left += epochs_time(self.configs[other], 0, examples, rollouts, fit * scale,
+                                    rollout * scale)
+        probed = list(self.step_s.values())
+        for arch, steps in self.steps.items():
+            left += steps * self.step_s.get(arch, probed[-1] if probed else 0.0)
+        return left + self.after
 
 
 # ------------------------------------------------------------------ the scene
@@ -141,7 +249,9 @@ def setup_render(scene, root):
 
 
 def render_frames(scene, frames, folder):
-    """Render ``frames`` to PNGs in ``folder``; returns the images as (H, W, 4) float arrays."""
+    """Render ``frames`` to PNGs in ``folder``; returns the images as (H, W, 4) float arrays.
+    Blender's render lines (and the EGL warnings of headless Workbench) stay out of the
+    output."""
     import matplotlib.image
 
     images = []
@@ -149,7 +259,8 @@ def render_frames(scene, frames, folder):
         scene.frame_set(int(round(frame)))
         path = os.path.join(folder, f"frame_{len(images):03d}.png")
         scene.render.filepath = path
-        bpy.ops.render.render(write_still=True)
+        with console.silenced():
+            bpy.ops.render.render(write_still=True)
         images.append(matplotlib.image.imread(path))
     return images
 
@@ -228,12 +339,29 @@ def bake_block_rate(scene, sequence):
 
 
 
+MODEL_FILES = {"direction": "model.onnx", "mlp": "model_mlp.onnx"}
+
+
+def output_names():
+    """Every file the demo writes into its folder (the models' reports and checkpoints
+    included), for the check before it starts."""
+    from ..core.model.report import report_paths
+    from ..core.model.train import checkpoint_path
+    names = ["dataset.npz", "demo.blend", "contact_sheet.png", *core_evaluate.REPORT_FILES]
+    for name in MODEL_FILES.values():
+        names += [name, checkpoint_path(name), *report_paths(name).values()]
+    return names
+
+
 def run_demo(out, settings, *, seed=0):
-    """The demo with ``settings`` (QUICK, FULL or another DemoSettings) into folder ``out``."""
+    """The demo with ``settings`` (QUICK, FULL or another DemoSettings) into folder ``out``:
+    progress on stderr (with the time left of the whole demo), the figures and what it
+    wrote on stdout. SwordBlockError, before anything is written, when ``out`` or a file
+    the demo writes in it cannot be written."""
+    from ..core.files import check_folder
     started = time.perf_counter()
     out = os.path.abspath(out)
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise SwordBlockError(f"--out {out} is a file, not a folder")
+    check_folder(out, "--out", output_names())
     os.makedirs(out, exist_ok=True)
 
     take, info = core_session.generate_session(settings.minutes, seed)
@@ -243,49 +371,60 @@ def run_demo(out, settings, *, seed=0):
     dataset = Dataset.load(os.path.join(out, "dataset.npz"))   # train on what the file holds
     _progress(f"exported {len(dataset)} training examples to dataset.npz")
 
-    models = {}
     hidden = settings.hidden or DEFAULT_HIDDEN
     widths = {"direction": hidden,   # the MLP gets the direction network's parameter count
               "mlp": mlp_hidden_for(dataset.layout.in_dim, dataset.layout.out_dim, hidden)}
-    for arch, name in (("direction", "model.onnx"), ("mlp", "model_mlp.onnx")):
-        config = TrainConfig(arch=arch, seed=seed, hidden=widths[arch],
-                             epochs=settings.epochs or TrainConfig.epochs)
-        _progress(f"training the {arch} network into {name}")
-        models[arch] = train_model(dataset, os.path.join(out, name), config,
-                                   label=f"train {arch}")
+    configs = {arch: TrainConfig(arch=arch, seed=seed, hidden=widths[arch],
+                                 epochs=settings.epochs or TrainConfig.epochs)
+               for arch in MODEL_FILES}
+    sequence = core_evaluate.demo_strikes()
+    clock = TimeLeft(dataset, take, configs, settings, sequence)
 
+    def time_left(trainer):
+        clock.probe(trainer.config.arch, trainer.out)
+        return clock.seconds(trainer)
+
+    models = {}
+    for arch, name in MODEL_FILES.items():
+        _progress(f"training the {arch} network into {name}")
+        models[arch] = train_model(dataset, os.path.join(out, name), configs[arch],
+                                   label=f"train {arch}", time_left=time_left)
+
+    _progress(f"evaluating both models on the held-out blocks; about {clock.seconds():.0f} s "
+              "left in the demo")
     comparison = core_evaluate.compare(models, dataset, report=_report)
     for line in core_evaluate.format_table(comparison):
-        _progress(line)
+        _result(line)
+    _progress(f"robustness: a {settings.robust_minutes:g}-minute rollout of random strikes")
     robust = core_evaluate.robustness(models["direction"], take,
                                       minutes=settings.robust_minutes, seed=seed,
-                                      report=_report)
+                                      report=console.quiet)
+    _result(f"robustness ({robust['strikes']} strikes over {robust['minutes']:g} minutes): "
+            + ("ok" if robust["ok"] else "; ".join(robust["problems"])))
 
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
-    sequence = core_evaluate.demo_strikes()
     guard = take.slice(0, GUARD_ROWS)
     root, _end = build_demo_scene(scene, guard, models["direction"], sequence)
     scene.swordblock.model_path = os.path.join(out, "model.onnx")
     scene.swordblock.dataset_path = os.path.join(out, "dataset.npz")
     rates, moments = bake_block_rate(scene, sequence)
-    _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
+    _result(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
     core_rates = core_evaluate.sequence_block_rate(models["direction"], take, sequence)
-    _progress(f"test sequence without Blender (core controller): {core_rates['block_rate']:.0%} "
-              f"of {core_rates['strikes']} strikes blocked")
+    _result(f"test sequence without Blender (core controller): {core_rates['block_rate']:.0%} "
+            f"of {core_rates['strikes']} strikes blocked")
 
     setup_render(scene, root)
     scene.swordblock.sword.object.color = COLOURS["sword"]
     scene.swordblock.attacker.object.color = COLOURS["attacker"]
+    _progress(f"rendering {len(moments)} frames for contact_sheet.png")
     with tempfile.TemporaryDirectory() as folder:
         images = render_frames(scene, [m["frame"] for m in moments], folder)
     titles = [f"{_direction_name(math.radians(m['theta_deg']), m['stab'])}: {m['outcome']} "
               f"(frame {m['frame']:.0f})" for m in moments]
     contact_sheet(images, titles, os.path.join(out, "contact_sheet.png"))
-    _progress(f"rendered contact_sheet.png ({len(images)} frames)")
     scene.frame_set(scene.frame_start)
     save_blend(os.path.join(out, "demo.blend"))
-    _progress("saved demo.blend")
 
     report = {"format": "swordblock-demo", "settings": dataclasses.asdict(settings),
               "seed": seed, "comparison": comparison,
@@ -296,6 +435,7 @@ def run_demo(out, settings, *, seed=0):
                            comparison["table"]["block_rate_by_direction"].items()}},
                        os.path.join(out, "evaluation_directions.png"))
     write_text(os.path.join(out, "evaluation.json"), json.dumps(report, indent=1))
-    _progress(f"wrote evaluation.json and evaluation_directions.png; done in "
-              f"{time.perf_counter() - started:.0f} s: {out}")
+    _result(f"wrote demo.blend, the models and their reports, dataset.npz, contact_sheet.png, "
+            f"evaluation.json and evaluation_directions.png in "
+            f"{time.perf_counter() - started:.0f} s: {out}")
     return 0

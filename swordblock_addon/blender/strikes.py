@@ -508,17 +508,19 @@ def unregister():
 
 def strikes_file(blend, out, *, count, seed, start=None, tolerance):
     """Key ``count`` random strikes on the attacker sword of the scene file ``blend`` and save
-    it as ``out`` (the command line's ``strikes``)."""
-    import os
-    if not os.path.isfile(blend):
-        raise SwordBlockError(f"no such file: {blend}")
+    it as ``out`` (the command line's ``strikes``): the keys' summary on stdout."""
+    from .scene.blendfile import open_blend
+    from ..core.files import check_writable
     if count < 1:
         raise SwordBlockError("--count must be at least 1")
-    bpy.ops.wm.open_mainfile(filepath=blend)
+    check_writable(out, "--out")
+    if not out.lower().endswith(".blend"):
+        raise SwordBlockError(f"--out must be a .blend file, not '{out}'")
+    open_blend(blend, "scene file")
     scene = bpy.context.scene
     start = scene.frame_start if start is None else start
     first, last = strike_sequence(scene, count, seed, start, tolerance=tolerance)
     if last > scene.frame_end:
         scene.frame_end = last
     save_blend(out)
-    print(f"SwordBlock: keyed {count} strikes, frames {first}-{last}; wrote {out}")
+    print(f"SwordBlock: keyed {count} strikes, frames {first}-{last}; wrote {out}", flush=True)

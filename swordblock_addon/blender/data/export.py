@@ -24,6 +24,8 @@ from ...core.motion.take import Take
 from ..setup import mocap_import, roles
 from .. import strikes
 from ..scene import take
+from ..scene.blendfile import open_blend
+from ...core.files import check_writable
 from ..scene.animation import key_columns, new_action
 from ...core import console
 
@@ -130,11 +132,7 @@ def _input_take(path, fps, hand, report):
         raise SwordBlockError(f"input {path} not found")
     ext = path.suffix.lower()
     if ext == ".blend":
-        try:
-            bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
-        except RuntimeError as err:
-            raise SwordBlockError(f"{path.name} could not be opened as a .blend "
-                                  f"({str(err).strip().splitlines()[-1]})") from None
+        open_blend(path)
         scene = bpy.context.scene
     elif ext in MOCAP_EXTENSIONS:
         scene = mocap_scene(path, hand=hand, report=report)
@@ -147,7 +145,10 @@ def _input_take(path, fps, hand, report):
 
 def export_files(inputs, out, *, append=False, fps=None, hand=None, report=console.report):
     """Export .blend scenes (roles set) or mocap files into the dataset ``out`` (the command
-    line's ``export``): a progress line per input, the dataset's size at the end."""
+    line's ``export``): a progress line per input on stderr, the dataset's size on stdout."""
+    check_writable(out, "--out")
+    if not os.fspath(out).lower().endswith(".npz"):
+        raise SwordBlockError(f"dataset file {out} must end in .npz")
     takes = []
     for i, path in enumerate(inputs, 1):
         t0 = time.perf_counter()
@@ -155,7 +156,7 @@ def export_files(inputs, out, *, append=False, fps=None, hand=None, report=conso
         takes.append(result)
         print(f"[{i}/{len(inputs)}] {pathlib.Path(path).name}: {result.num_frames} frames "
               f"sampled at {result.fps:g} fps ({result.source['sampling']}, "
-              f"{time.perf_counter() - t0:.1f} s)", flush=True)
+              f"{time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
     ds = export_takes(takes, out, append=append, report=report)
     print(f"wrote {out}: {len(ds)} examples from {len(ds.takes)} take(s), "
           f"{ds.layout.in_dim} inputs, {ds.layout.out_dim} outputs", flush=True)

@@ -126,21 +126,31 @@ def _progress(message):
 
 def sample_files(*, minutes, seed, fps, out=None, dataset=None):
     """Generate a sparring session and write it as a .blend (``out``) and/or a dataset
-    (``dataset``): the command line's ``sample``."""
+    (``dataset``): the command line's ``sample``. Progress on stderr, what it wrote on
+    stdout; both outputs are checked before anything is generated."""
+    from ...core.files import check_writable
     if not out and not dataset:
         raise SwordBlockError("sample needs --out FILE.blend and/or --dataset FILE.npz")
-    if out and not out.lower().endswith(".blend"):
-        raise SwordBlockError(f"--out must be a .blend file, not '{out}'")
+    for option, path, ext in (("--out", out, ".blend"), ("--dataset", dataset, ".npz")):
+        if path:
+            check_writable(path, option)
+            if not path.lower().endswith(ext):
+                raise SwordBlockError(f"{option} must be a {ext} file, not '{path}'")
     start = time.perf_counter()
     take, info = core_session.generate_session(minutes, seed, fps)
     _progress(f"generated {take.num_frames} frames, {len(info.strikes)} strikes "
               f"in {time.perf_counter() - start:.1f} s")
+    written = []
     if dataset:
         from ...core.motion.dataset import Dataset
-        Dataset.from_takes([take], report=console.quiet).save(dataset)
-        _progress(f"wrote {dataset}")
+        ds = Dataset.from_takes([take], report=console.quiet)
+        ds.save(dataset)
+        written.append(f"{dataset} ({len(ds)} examples)")
     if out:
         bpy.ops.wm.read_homefile(use_empty=True)
         build_session(take, bpy.context.scene, info=info, report=console.quiet)
         save_blend(out)
-        _progress(f"wrote {out}")
+        written.append(out)
+    print(f"SwordBlock: a {minutes:g}-minute session ({take.num_frames} frames at {fps:g} fps, "
+          f"{len(info.strikes)} strikes, seed {seed}); wrote {' and '.join(written)}",
+          flush=True)

@@ -182,14 +182,24 @@ CLASSES = (SWORDBLOCK_OT_bake,)
 
 def bake_file(blend, model_path, out, *, frames=None, nla=False):
     """Bake the scene file ``blend`` with the model file ``model_path`` over ``frames``
-    (start, end; default the scene's range) and save it as ``out`` (the command line's
-    ``bake``)."""
+    (start, end; default the scene's range, and inside it) and save it as ``out`` (the
+    command line's ``bake``): the bake's summary on stdout, its report on stderr."""
+    from ...core.files import check_writable
+    from ..scene.blendfile import open_blend
+    check_writable(out, "--out")
+    if not out.lower().endswith(".blend"):
+        raise SwordBlockError(f"--out must be a .blend file, not '{out}'")
     if not os.path.isfile(blend):
         raise SwordBlockError(f"scene file {blend} does not exist")
     model = Model.load(model_path)
-    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(blend))
+    open_blend(blend, "scene file")
     scene = bpy.context.scene
     start, end = frames if frames else (scene.frame_start, scene.frame_end)
-    bake(scene, model, start, end, nla=nla, report=console.report)
+    if start < scene.frame_start or end > scene.frame_end:
+        raise SwordBlockError(
+            f"--frames {start}-{end} is outside the scene's frame range "
+            f"{scene.frame_start}-{scene.frame_end} ({os.path.basename(blend)})")
+    action = bake(scene, model, start, end, nla=nla, report=console.report)
     save_blend(out)
-    print(f"SwordBlock: wrote {out}")
+    print(f"SwordBlock: baked frames {start}-{end} into action '{action.name}'; wrote {out}",
+          flush=True)

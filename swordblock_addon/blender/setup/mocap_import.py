@@ -4,6 +4,7 @@ roles guessed when the scene has none. A failed import leaves the scene as it wa
 
 import math
 import os
+import re
 from dataclasses import dataclass
 
 import bpy
@@ -16,6 +17,7 @@ from . import roles
 from ...core import console
 
 EXTENSIONS = (".bvh", ".fbx")
+CHANNELS = {f"{axis}{kind}" for axis in "xyz" for kind in ("position", "rotation")}
 _DATA = ("objects", "armatures", "actions", "meshes", "materials", "images", "collections",
          "cameras", "lights", "curves", "node_groups", "textures")
 
@@ -75,16 +77,26 @@ def read_bvh_header(path):
     joints, points, stack, channels = [], [], [], 0  # stack: positions of open joints
     root_channels = None
     pending, motion = None, None
+    expect = []      # the lines that must come next: Blender's importer reads them by position
     for n, (k, tok) in enumerate(tokens[1:], start=1):
         key = tok[0].upper()
+        if expect:
+            if key != expect[0]:
+                line = " ".join(tok)
+                raise bad(k, f"expected {expect[0]} here, not '{line[:40]}'")
+            expect.pop(0)
         if key in ("ROOT", "JOINT"):
             if len(tok) < 2:
                 raise bad(k, f"{tok[0]} without a name")
             if key == "JOINT" and not stack:
                 raise bad(k, "JOINT outside ROOT")
             pending = " ".join(tok[1:])
+            expect = ["{", "OFFSET", "CHANNELS"]
         elif key == "END":
+            if len(tok) < 2 or tok[1].lower() != "site":
+                raise bad(k, "'End' without 'Site'")
             pending = ""
+            expect = ["{", "OFFSET"]
         elif key == "{":
             if pending is None:
                 raise bad(k, "'{' without ROOT, JOINT or End Site")
@@ -113,6 +125,15 @@ def read_bvh_header(path):
                 raise bad(k, "CHANNELS needs a count") from None
             if len(tok) != count + 2:
                 raise bad(k, f"CHANNELS {count} lists {len(tok) - 2} channels")
+            names = [c.lower() for c in tok[2:]]
+            unknown = [c for c, low in zip(tok[2:], names) if low not in CHANNELS]
+            if unknown:
+                raise bad(k, f"unknown channel '{unknown[0]}'")
+            if len(set(names)) != len(names):
+                raise bad(k, "a channel is listed twice")
+            rotations = sum(low.endswith("rotation") for low in names)
+            if rotations not in (0, 3):
+                raise bad(k, f"{rotations} rotation channels (a joint has all three or none)")
             if root_channels is None:
                 root_channels = [c.lower() for c in tok[2:]]
             channels += count
@@ -184,10 +205,11 @@ def _import_one(context, path, first, report):
         header = read_bvh_header(path)
         if first:
             _set_fps(scene, 1.0 / header.frame_time)
-        bpy.ops.import_anim.bvh(
-            filepath=path, target='ARMATURE', global_scale=header.scale, frame_start=1,
-            use_fps_scale=not first, update_scene_fps=False, update_scene_duration=False,
-            rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y')
+        with console.silenced():
+            bpy.ops.import_anim.bvh(
+                filepath=path, target='ARMATURE', global_scale=header.scale, frame_start=1,
+                use_fps_scale=not first, update_scene_fps=False, update_scene_duration=False,
+                rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y')
         units = {1.0: "m", 0.01: "cm", 0.001: "mm"}[header.scale]
         note = f"{units} (scale {header.scale:g}), {1.0 / header.frame_time:.6g} fps in the file"
         if header.root_relative:
@@ -198,9 +220,10 @@ def _import_one(context, path, first, report):
             note += ", root positions relative to its OFFSET"
     else:
         fps = (scene.render.fps, scene.render.fps_base)
-        bpy.ops.import_scene.fbx(
-            filepath=path, use_anim=True, automatic_bone_orientation=False,
-            ignore_leaf_bones=False, global_scale=1.0, use_custom_props=True)
+        with console.silenced():
+            bpy.ops.import_scene.fbx(
+                filepath=path, use_anim=True, automatic_bone_orientation=False,
+                ignore_leaf_bones=False, global_scale=1.0, use_custom_props=True)
         if not first and (scene.render.fps, scene.render.fps_base) != fps:
             report({'WARNING'}, f"'{os.path.basename(path)}' has another frame rate than the "
                                 "scene; its keys keep their frame numbers")
@@ -224,6 +247,15 @@ def _import_one(context, path, first, report):
     report({'INFO'}, f"Imported '{os.path.basename(path)}': {', '.join(a.name for a in new)}, "
                      f"{note}")
     return new
+
+
+def _importer_error(err):
+    """The cause in a failed Blender operator's error (its last line that is not the
+    operator's "Location: .../bpy/ops.py" and without the exception's type name)."""
+    lines = [line.strip() for line in str(err).strip().splitlines()
+             if line.strip() and not line.strip().startswith("Location:")]
+    text = lines[-1] if lines else type(err).__name__
+    return re.sub(r"^(Error: )?(Python: )?(\w+(Error|Exception): )?", "", text) or text
 
 
 def _context_for(context_or_scene):
@@ -279,9 +311,8 @@ def import_mocap(context_or_scene, paths, report=console.report):
             context.view_layer.objects.active = active
             if isinstance(err, SwordBlockError):
                 raise
-            text = str(err).strip().splitlines()
             raise SwordBlockError(
-                f"Could not import '{os.path.basename(path)}': {text[-1] if text else err}"
+                f"Could not import '{os.path.basename(path)}': {_importer_error(err)}"
             ) from err
         if scene.swordblock.armature is None and armatures:
             try:

@@ -12,7 +12,6 @@ import dataclasses
 import json
 import math
 import os
-import sys
 
 import numpy as np
 
@@ -315,7 +314,7 @@ TABLE = (("block_rate", "block rate", "{:.1%}"),
          ("rollout_hand_cm", "rollout sword hand (cm)", "{:.2f}"),
          ("rollout_sword_tip_cm", "rollout sword tip (cm)", "{:.2f}"),
          ("jitter_rollout", "jitter (m/s^2)", "{:.2f}"),
-         ("jitter_ratio", "jitter vs mocap", "{:.2f}"),
+         ("jitter_ratio", "jitter vs mocap (times)", "{:.2f}"),
          ("sword_in_hand_mm_max", "sword in hand, max (mm)", "{:.2f}"),
          ("one_step_sword_in_hand_mm_mean", "network's own hilt off the hand (mm)", "{:.1f}"))
 
@@ -383,6 +382,9 @@ def format_summary(fig):
     return lines
 
 
+REPORT_FILES = ("evaluation.json", "evaluation_directions.png")   # write_evaluation_report's
+
+
 def write_evaluation_report(fig, folder, *, name="evaluation"):
     """Write ``folder``/name.json and name_directions.png (polar block rates) atomically;
     returns the paths. ``fig`` is an ``evaluate`` or ``compare`` dict."""
@@ -399,18 +401,18 @@ def write_evaluation_report(fig, folder, *, name="evaluation"):
 
 
 def evaluate_files(model_path, dataset_path, *, as_json=False, report_dir=None):
-    """Evaluate the model file on the dataset file and print the figures (one JSON object
-    with ``as_json``, progress then on stderr); ``report_dir``: write the report there."""
+    """Evaluate the model file on the dataset file and print the figures on stdout (one JSON
+    object with ``as_json``), progress on stderr; ``report_dir``: write the report there
+    (checked before the evaluation runs)."""
+    from ..files import check_folder
     from ..motion.dataset import Dataset
     from ..model.file import Model
 
+    if report_dir:
+        check_folder(report_dir, "--report", REPORT_FILES)
     model = Model.load(model_path)
     dataset = Dataset.load(dataset_path)
-
-    def report(_kinds, message):
-        print(message, file=sys.stderr if as_json else sys.stdout, flush=True)
-
-    fig = evaluate(model, dataset, report=report)
+    fig = evaluate(model, dataset, report=console.report)
     if report_dir:
         write_evaluation_report(fig, report_dir)
     if as_json:

@@ -41,7 +41,10 @@ improvement exports the best model (atomic), so a cancel or crash leaves the las
 A finished run removes its checkpoint and writes the report (report.py).
 
 Progress: one JSON object per line on stdout (``emit``): ``epoch, epochs, train_loss,
-val_loss, best_val_loss, samples_per_s, eta_s``; at the end ``{"done": true, ...}``.
+val_loss, best_val_loss, samples_per_s, rollout_examples, epoch_s, eta_s``; at the end
+``{"done": true, ...}``. ``eta_s`` (``Trainer.eta_s``) prices the epochs left at the rates
+measured so far, each with as many self-rollouts as an epoch can make: an epoch's rollouts
+lengthen as the network learns, so the epochs so far would make the estimate fall short.
 """
 
 import dataclasses
@@ -89,6 +92,30 @@ class TrainConfig:
     rollouts: int = 200
     rollout_steps: int = 30
     rollout_from: int = 2
+
+
+# A self-rollout step costs about this many trained examples (the controller's work for one
+# rollout; 1.5-2 measured on the bundled configuration), until an epoch has measured it.
+ROLLOUT_COST = 2.0
+RATE_EPOCHS = 5
+
+
+def epochs_time(config, done, train_examples, rollouts, fit_s, rollout_s):
+    """Seconds that epochs ``done`` + 1 .. ``config.epochs`` should take: each trains on
+    ``train_examples`` and, from ``config.rollout_from`` on, steps and trains on ``rollouts``
+    self-rollout examples, at ``fit_s`` seconds per trained example and ``rollout_s`` per
+    rollout step (``Trainer.rates``).
+
+    ``rollouts`` is the most an epoch can add (``Trainer.rollouts_per_epoch``): the count
+    rises as the network learns to keep its rollouts going (in the bundled configuration
+    from 800 of 6,000 in the second epoch to 4,000 by the fourth), and the epochs' time with
+    it, so the estimate takes the most rather than the count so far; early stopping makes it
+    too long, never too short."""
+    total = 0.0
+    for epoch in range(done + 1, config.epochs + 1):
+        extra = rollouts if epoch >= config.rollout_from else 0
+        total += fit_s * (train_examples + extra) + rollout_s * extra
+    return total
 
 
 def checkpoint_path(model_path):
@@ -224,6 +251,7 @@ class Trainer:
         self.since_lr = 0
         self.history = []
         self.epoch_times = []
+        self.epoch_costs = []     # per epoch: rollout seconds, rollout examples, examples, seconds
         self.done = False
         self.cancelled = False
         self.final = None
@@ -252,6 +280,37 @@ class Trainer:
     def checkpoint(self):
         return checkpoint_path(self.out)
 
+    # ---- time left ----
+    def rates(self):
+        """(fit, rollout): the seconds an epoch spends per example it trains on and per
+        controller step of its self-rollouts (each rollout's last step, the one that ended
+        it, counted as one), medians of the last ``RATE_EPOCHS`` epochs (so that they follow
+        a machine that other work slows down or frees); None before the first epoch, and
+        ``ROLLOUT_COST`` fits a step before the first epoch with rollouts."""
+        costs = self.epoch_costs[-RATE_EPOCHS:]
+        if not costs:
+            return None
+        fit = float(np.median([(t - r) / max(n, 1) for r, _, n, t in costs]))
+        rolled = [r / (k + self.config.rollouts) for r, k, _, _ in costs if k]
+        return fit, float(np.median(rolled)) if rolled else ROLLOUT_COST * fit
+
+    @property
+    def rollouts_per_epoch(self):
+        """The most self-rollout examples an epoch can add (0 where it makes none)."""
+        cfg = self.config
+        if cfg.rollouts <= 0 or self.takes is None or not len(self.rollout_starts):
+            return 0
+        return cfg.rollouts * cfg.rollout_steps
+
+    def eta_s(self):
+        """Seconds the remaining epochs should take (``epochs_time`` at ``rates``); 0 when
+        the run is over."""
+        rates = self.rates()
+        if self.done or rates is None:
+            return 0.0
+        return epochs_time(self.config, self.epoch, len(self.train_idx),
+                           self.rollouts_per_epoch, *rates)
+
     # ---- one epoch ----
     def step(self):
         """Train one epoch, validate, checkpoint, export on improvement; return the record,
@@ -262,6 +321,8 @@ class Trainer:
         t0 = time.perf_counter()
         Xn, Yn, seg, coef, pool = self.Xn, self.Yn, self.seg, self.coef, self.train_idx
         extra = self._self_rollouts()
+        rollout_time, rollout_examples = time.perf_counter() - t0, 0 if extra is None \
+            else len(extra[0])
         if extra is not None:
             Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
             seg, coef = np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]])
@@ -301,14 +362,14 @@ class Trainer:
         self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
                              "lr": self.adam.lr})
         self.epoch_times.append(time.perf_counter() - t0)
+        self.epoch_costs.append([rollout_time, rollout_examples, seen, self.epoch_times[-1]])
         if self.epoch >= cfg.epochs or self.bad_epochs >= cfg.patience:
             self.done = True
         self._save_checkpoint()
         record = {"epoch": self.epoch, "epochs": cfg.epochs, "train_loss": train_loss,
                   "val_loss": val_loss, "best_val_loss": self.best_val, "improved": improved,
-                  "samples_per_s": seen / train_time,
-                  "eta_s": 0.0 if self.done else float(np.median(self.epoch_times))
-                  * (cfg.epochs - self.epoch)}
+                  "samples_per_s": seen / train_time, "rollout_examples": rollout_examples,
+                  "epoch_s": self.epoch_times[-1], "eta_s": self.eta_s()}
         self.emit(record)
         if self.done:
             self._stop(cancelled=False)
@@ -437,6 +498,7 @@ class Trainer:
                       "epoch": self.epoch, "best_val": self.best_val, "best_epoch": self.best_epoch,
                       "bad_epochs": self.bad_epochs, "since_lr": self.since_lr,
                       "history": self.history, "epoch_times": self.epoch_times,
+                      "epoch_costs": self.epoch_costs,
                       "adam_t": self.adam.t, "lr": self.adam.lr, "done": self.done,
                       "rng": self.rng.bit_generator.state}))}
         for k, v in self.net.state().items():
@@ -488,6 +550,7 @@ class Trainer:
         self.best_epoch, self.bad_epochs = progress["best_epoch"], progress["bad_epochs"]
         self.since_lr, self.history = progress["since_lr"], progress["history"]
         self.epoch_times = progress["epoch_times"]
+        self.epoch_costs = progress.get("epoch_costs", [])
         self.rng.bit_generator.state = progress["rng"]
         if self.epoch >= self.config.epochs or self.bad_epochs >= self.config.patience:
             self.done = True
@@ -554,8 +617,14 @@ def train_file(dataset_path, out, config, *, resume=False, stdin_cancel=False):
     line's ``train``). Returns 130 when cancelled (the best model so far is kept), else 0."""
     import signal
 
+    from ..files import check_writable
     from ..motion.dataset import Dataset
+    from .report import report_paths
 
+    for path in (out, checkpoint_path(out), *report_paths(out).values()):
+        check_writable(path, "--out")
+    if not os.fspath(out).lower().endswith(".onnx"):
+        raise SwordBlockError(f"model file {out} must end in .onnx")
     ds = Dataset.load(dataset_path)
     trainer = Trainer(ds, out, config, resume=resume, emit=_print_json,
                       source=os.path.basename(dataset_path))

@@ -321,8 +321,8 @@ class Controller:
             if not math.isfinite(moved):
                 message = "the predicted pose is not finite"
             elif moved > self.max_step:
-                message = (f"a joint jumped {moved:.3g} in one frame (limit "
-                           f"{self.max_step:.3g}); the prediction is exploding")
+                message = (f"a joint jumped {moved:.3g} m in one frame (limit "
+                           f"{self.max_step:.3g} m per frame); the prediction is exploding")
         held = bool(message)
         if held:
             self.held_count += 1
