@@ -48,7 +48,13 @@ def test_header_facts_by_hand(tmp_path):
 
 
 @pytest.mark.parametrize("old, new, message", [
-    ("  JOINT spine", "  JOINT spine\n  garbage here", r"line 7: unexpected 'garbage'"),
+    ("  JOINT spine", "  JOINT spine\n  garbage here", r"line 7: expected \{ here, not 'garb"),
+    ("    End Site", "    garbage here\n    End Site", r"line 10: unexpected 'garbage'"),
+    ("    End Site", "    End Sight", r"line 10: 'End' without 'Site'"),
+    ("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 2 Zrotation Xrotation",
+     r"line 9: 2 rotation channels"),
+    ("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation Xrotation",
+     r"line 9: a channel is listed twice"),
     ("CHANNELS 3 Zrotation", "CHANNELS 4 Zrotation", r"line 9: CHANNELS 4 lists 3 channels"),
     ("CHANNELS 3 Zrotation Xrotation", "CHANNELS 3 Zrotation Wrotation",
      r"line 9: unknown channel 'Wrotation'"),

@@ -4,6 +4,7 @@ roles guessed when the scene has none. A failed import leaves the scene as it wa
 
 import math
 import os
+import re
 
 import bpy
 from bpy.props import CollectionProperty, StringProperty
@@ -47,10 +48,11 @@ def _import_one(context, path, first, report):
         header = read_bvh_header(path)
         if first:
             _set_fps(scene, 1.0 / header.frame_time)
-        bpy.ops.import_anim.bvh(
-            filepath=path, target='ARMATURE', global_scale=header.scale, frame_start=1,
-            use_fps_scale=not first, update_scene_fps=False, update_scene_duration=False,
-            rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y')
+        with console.silenced():
+            bpy.ops.import_anim.bvh(
+                filepath=path, target='ARMATURE', global_scale=header.scale, frame_start=1,
+                use_fps_scale=not first, update_scene_fps=False, update_scene_duration=False,
+                rotate_mode='NATIVE', axis_forward='-Z', axis_up='Y')
         units = {1.0: "m", 0.01: "cm", 0.001: "mm"}[header.scale]
         note = f"{units} (scale {header.scale:g}), {1.0 / header.frame_time:.6g} fps in the file"
         if header.root_relative:
@@ -64,9 +66,10 @@ def _import_one(context, path, first, report):
         note = f"{scene.render.fps / scene.render.fps_base:g} fps"
     else:
         fps = (scene.render.fps, scene.render.fps_base)
-        bpy.ops.import_scene.fbx(
-            filepath=path, use_anim=True, automatic_bone_orientation=False,
-            ignore_leaf_bones=False, global_scale=1.0, use_custom_props=True)
+        with console.silenced():
+            bpy.ops.import_scene.fbx(
+                filepath=path, use_anim=True, automatic_bone_orientation=False,
+                ignore_leaf_bones=False, global_scale=1.0, use_custom_props=True)
         if not first and (scene.render.fps, scene.render.fps_base) != fps:
             report({'WARNING'}, f"'{os.path.basename(path)}' has another frame rate than the "
                                 "scene; its keys keep their frame numbers")
@@ -90,6 +93,15 @@ def _import_one(context, path, first, report):
     report({'INFO'}, f"Imported '{os.path.basename(path)}': {', '.join(a.name for a in new)}, "
                      f"{note}")
     return new
+
+
+def _importer_error(err):
+    """The cause in a failed Blender operator's error (its last line that is not the
+    operator's "Location: .../bpy/ops.py" and without the exception's type name)."""
+    lines = [line.strip() for line in str(err).strip().splitlines()
+             if line.strip() and not line.strip().startswith("Location:")]
+    text = lines[-1] if lines else type(err).__name__
+    return re.sub(r"^(Error: )?(Python: )?(\w+(Error|Exception): )?", "", text) or text
 
 
 def _context_for(context_or_scene):
@@ -147,9 +159,8 @@ def import_mocap(context_or_scene, paths, report=console.report, swords=False):
             context.view_layer.objects.active = active
             if isinstance(err, SwordBlockError):
                 raise
-            text = str(err).strip().splitlines()
             raise SwordBlockError(
-                f"Could not import '{os.path.basename(path)}': {text[-1] if text else err}"
+                f"Could not import '{os.path.basename(path)}': {_importer_error(err)}"
             ) from err
         if scene.swordblock.armature is None and armatures:
             try:
@@ -167,7 +178,11 @@ def import_scene(paths, out, *, report=console.report):
     roles and the bone mapping guessed), the rig's own sword found or one added to the
     sword hand, an attacker sword added, saved as ``out``, ready for ``strikes`` and
     ``bake``. SwordBlockError (nothing written) when the first rig is not a humanoid."""
+    from ...core.files import check_writable
     from ..scene.blendfile import save_blend
+    check_writable(out, "--out")
+    if not os.fspath(out).lower().endswith(".blend"):
+        raise SwordBlockError(f"--out must be a .blend file, not '{out}'")
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     armatures = import_mocap(scene, paths, report=report, swords=True)

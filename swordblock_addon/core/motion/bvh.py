@@ -58,8 +58,8 @@ class _Hierarchy:
 def read_bvh_header(path):
     """Check a BVH file's structure and read its header; SwordBlockError naming the file and
     the problem (not a BVH, unbalanced braces, a bad OFFSET/CHANNELS line, no MOTION, frame
-    lines with the wrong number of values or values that are not numbers, unknown
-    channels)."""
+    lines with the wrong number of values or values that are not numbers, unknown or
+    repeated channels, lines out of the order Blender's importer reads them in)."""
     name = os.path.basename(path)
     tokens = _tokens(path, name)
     tree = _hierarchy(tokens, name)
@@ -108,8 +108,13 @@ def _hierarchy(tokens, name):
     """Walk the HIERARCHY section: joints, rest positions, channel counts, braces."""
     tree = _Hierarchy([], [], 0, [], -1)
     stack, pending, root_seen = [], None, False     # stack: each open joint's position
+    expect = []         # the lines that must come next: Blender's importer reads them by position
     for n, (k, tok) in enumerate(tokens[1:], start=1):
         key = tok[0].upper()
+        if expect:
+            if key != expect[0]:
+                raise _bad(name, k, f"expected {expect[0]} here, not '{' '.join(tok)[:40]}'")
+            expect.pop(0)
         if key in ("ROOT", "JOINT"):
             if len(tok) < 2:
                 raise _bad(name, k, f"{tok[0]} without a name")
@@ -118,10 +123,14 @@ def _hierarchy(tokens, name):
                            else "a second ROOT inside or after the first")
             root_seen = True
             pending = " ".join(tok[1:])
+            expect = ["{", "OFFSET", "CHANNELS"]
         elif key == "END":
+            if len(tok) < 2 or tok[1].lower() != "site":
+                raise _bad(name, k, "'End' without 'Site'")
             if not stack:
                 raise _bad(name, k, "End Site outside a joint")
             pending = ""
+            expect = ["{", "OFFSET"]
         elif key == "{":
             if pending is None:
                 raise _bad(name, k, "'{' without ROOT, JOINT or End Site")
@@ -147,10 +156,17 @@ def _hierarchy(tokens, name):
                 raise _bad(name, k, "CHANNELS needs a count") from None
             if len(tok) != count + 2:
                 raise _bad(name, k, f"CHANNELS {count} lists {len(tok) - 2} channels")
-            unknown = [c for c in tok[2:] if c.lower() not in _CHANNELS]
+            names = [c.lower() for c in tok[2:]]
+            unknown = [c for c, low in zip(tok[2:], names) if low not in _CHANNELS]
             if unknown:
                 raise _bad(name, k, f"unknown channel '{unknown[0]}' (BVH channels are "
                                     "X/Y/Z position and rotation)")
+            if len(set(names)) != len(names):
+                raise _bad(name, k, "a channel is listed twice")
+            rotations = sum(low.endswith("rotation") for low in names)
+            if rotations not in (0, 3):
+                raise _bad(name, k, f"{rotations} rotation channels (a joint has all three "
+                                    "or none)")
             if not tree.channels:
                 tree.root_channels = [c.lower() for c in tok[2:]]
             tree.channels += count
