@@ -83,6 +83,9 @@ def _add_bake(sub):
     p.add_argument("--frames", type=_frames, help="A-B (default: the scene's range)")
     p.add_argument("--out", required=True, help=".blend to write")
     p.add_argument("--nla", action="store_true", help="push the baked action to an NLA strip")
+    p.add_argument("--no-contact", dest="contact", action="store_false",
+                   help="let the keyed attacker sword go on through the character's blade "
+                        "(no contact response)")
     p.set_defaults(run=_bake)
 
 
@@ -162,7 +165,8 @@ def _train(args):
 def _bake(args):
     _blender()
     from .blender.drive.bake import bake_file
-    bake_file(args.blend, args.model, args.out, frames=args.frames, nla=args.nla)
+    bake_file(args.blend, args.model, args.out, frames=args.frames, nla=args.nla,
+              contact=args.contact)
 
 
 def _evaluate(args):

@@ -350,3 +350,90 @@ def test_bench_live_prints_its_figures(scene, capsys):
         keys += ["bundled_" + k for k in keys]
     assert all(figures[k] > 0 for k in keys), figures
     assert (figures["joints"], figures["hidden"], figures["sets"]) == (24, 512, 8)
+
+
+class Deaf(Wobble):
+    """Wobble that does not look at the attacker (the character moves the same whatever the
+    attacker does)."""
+
+    def predict(self, x, direction):
+        x = np.array(x, dtype=np.float64)
+        x[0, self.layout.group("inputs", "attacker_tips")] = 0.0
+        return super().predict(x, np.zeros_like(direction))
+
+
+def _key_crossing_attacker(scene, layout):
+    """Keys the attacker sword (a new user action 'AttackerKeys', linear) to sweep straight
+    across the middle of the character's blade where ``Deaf`` has it at the middle frame;
+    returns the sweep direction and the blade's middle (world)."""
+    from mathutils import Matrix
+    from swordblock_addon.blender.drive.live import LiveDrive
+    drive = LiveDrive(scene, Deaf(layout), frame_start=1, frame_end=FRAMES, contact=False)
+    hilt, tip = drive.simulate()[FRAMES // 2].sword
+    drive.restore()
+    d = (tip - hilt) / np.linalg.norm(tip - hilt)
+    middle = 0.5 * (hilt + tip)
+    e = np.cross(d, [0.0, 0.0, 1.0])
+    e /= np.linalg.norm(e)
+    w = np.cross(d, e)
+    att = scene.swordblock.attacker.object
+    att.animation_data_clear()
+    rot = np.stack([np.cross(e, w), e, w], axis=1)            # local Y along e
+    for frame, side in ((1, -0.6), (2 * (FRAMES // 2) + 1, 0.6)):
+        world = np.eye(4)
+        world[:3, :3], world[:3, 3] = rot, middle - 0.45 * e + side * w
+        att.matrix_world = Matrix(world.tolist())
+        att.keyframe_insert("location", frame=frame)
+        att.keyframe_insert("rotation_euler", frame=frame)
+    att.animation_data.action.name = "AttackerKeys"
+    for layer in att.animation_data.action.layers:
+        for strip in layer.strips:
+            for bag in strip.channelbags:
+                for fc in bag.fcurves:
+                    for key in fc.keyframe_points:
+                        key.interpolation = 'LINEAR'
+    return w, middle
+
+
+def test_bake_keys_the_attackers_contact_response_and_keeps_its_action(scene):
+    from swordblock_addon.blender.drive.bake import PREVIOUS_TRACK, bake
+    ob, layout = make_scene(scene, user_action=False)
+    w, middle = _key_crossing_attacker(scene, layout)
+    att = scene.swordblock.attacker.object
+    user = att.animation_data.action
+    user_keys = keys_of(user)
+    keyed = []
+    for frame in range(1, FRAMES + 1):
+        scene.frame_set(frame)
+        keyed.append(np.array(att.matrix_world))
+    keyed = np.array(keyed)
+    bake(scene, Deaf(layout), 1, FRAMES, report=lambda *_: None)
+    assert att.animation_data.action not in (None, user)
+    assert att.animation_data.action.name.endswith("_SwordBlock_contact")
+    track = att.animation_data.nla_tracks[PREVIOUS_TRACK]
+    assert track.mute and track.strips[0].action == user
+    for key, co in keys_of(user).items():
+        np.testing.assert_array_equal(co, user_keys[key])
+    got = []
+    for frame in range(1, FRAMES + 1):
+        scene.frame_set(frame)
+        got.append(np.array(att.matrix_world))
+    got = np.array(got)
+    side = (got[:, :3, 3] - middle) @ w                       # across the character's blade
+    keyed_side = (keyed[:, :3, 3] - middle) @ w
+    first = int(np.argmax(np.abs(got[:, :3, 3] - keyed[:, :3, 3]).max(axis=1) > 1e-4))
+    assert 0 < first < FRAMES - 5
+    np.testing.assert_allclose(got[:first], keyed[:first], atol=1e-4)   # the keys until contact
+    assert keyed_side.max() > 0.5 and side.max() < 0.02               # it never goes through
+    assert np.all(np.diff(side[first:first + 4]) < 0)                  # it rebounds
+
+
+def test_bake_without_contact_leaves_the_attacker_alone(scene):
+    from swordblock_addon.blender.drive.bake import bake
+    ob, layout = make_scene(scene, user_action=False)
+    _key_crossing_attacker(scene, layout)
+    att = scene.swordblock.attacker.object
+    user = att.animation_data.action
+    scene.swordblock.contact = False
+    bake(scene, Deaf(layout), 1, FRAMES, report=lambda *_: None)
+    assert att.animation_data.action == user and not att.animation_data.nla_tracks

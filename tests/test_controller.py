@@ -164,7 +164,7 @@ def test_exploding_pose_is_refused():
     y[layout.group("outputs", "joint_pos")][:3] += 50.0     # the root flies 50 m
     ctl = Controller.from_take(Constant(layout, y), take, 6)
     res = ctl.step(*take.attacker[6])
-    assert res.held and "jumped" in res.message
+    assert res.held and "exploding" in res.message and "m/frame" in res.message
     np.testing.assert_array_equal(res.joints, take.joints[6])
 
 

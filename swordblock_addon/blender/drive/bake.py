@@ -8,6 +8,11 @@ at the start frame, which the baked rotations assume). Keys go in with
 ``keyframe_points.add`` + ``foreach_set``. The user's actions are never modified: the
 armature's previous action moves to a muted NLA track named "SwordBlock: previous" (where
 it keeps a user and can be brought back), and the bake gets a new name.
+
+With the blades' contact response on (the drive's ``contact``), an attacker sword object
+whose path the response changed gets the path it was stepped with as a new action too
+(keyed at every model frame of the range, its rotation turned with the blade), its own
+action kept in a muted NLA track the same way; an attacker bone keeps its keys.
 """
 
 import os
@@ -20,9 +25,10 @@ from ...core import console
 from ...core.motion import features
 from ...core.errors import SwordBlockError
 from ...core.model.file import Model
-from ...core.motion.skeleton import orthonormal_frame, rotation_channels
+from ...core.motion.skeleton import normalized, orthonormal_frame, rotation_channels
 from ..scene.animation import add_slot, key_columns, new_action
 from ..scene.blendfile import save_blend
+from ..scene.take import read_matrices
 from .handlers import stop_interactive, stop_playback
 from .live import LiveDrive, load_model, scene_model_path
 
@@ -86,6 +92,45 @@ def _key_sword(action, drive, poses, frames):
     return slot
 
 
+def _turn(a, b):
+    """Rotations (N, 3, 3) turning unit vectors ``a`` onto ``b`` (N, 3) the shortest way."""
+    v, c = np.cross(a, b), np.sum(a * b, axis=-1)
+    K = np.zeros(a.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    return np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
+
+
+def _key_attacker(drive, frames, report):
+    """The attacker sword object's responded path as a new action (the contact response),
+    assigned to it; None when no contact changed its path or it is a bone."""
+    response = drive.response
+    if response is None or not response.contacts:
+        return None
+    role = drive.roles.attacker
+    if role.kind == 'BONE':
+        report({'WARNING'}, "SwordBlock: the attacker sword is a bone: its keys are left as "
+               "they are (the character met the contact response)")
+        return None
+    obj = drive.scene.objects[role.object]
+    path = np.array(response.path)
+    keyed = drive.attacker[:len(path)]
+    world = read_matrices(drive.scene, role, frames[:len(path)], report=report)
+    turn = _turn(normalized(keyed[:, 1] - keyed[:, 0]), normalized(path[:, 1] - path[:, 0]))
+    world[:, :3, :3] = turn @ world[:, :3, :3]
+    world[:, :3, 3] = path[:, 0]
+    if obj.parent is not None:
+        parent = np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
+        world = np.linalg.inv(parent) @ world
+    action = bpy.data.actions.new(f"{obj.name}_SwordBlock_contact")
+    slot, bag = add_slot(action, obj)
+    key_columns(bag, "location", frames[:len(path)], world[:, :3, 3], group="Object Transforms")
+    prop, values = rotation_channels(_pure_rotation(world), obj.rotation_mode)
+    key_columns(bag, prop, frames[:len(path)], values, group="Object Transforms")
+    _assign(obj, action, slot, frames[0], False)
+    return action
+
+
 def _assign(obj, action, slot, frame_start, nla):
     """Make the bake the object's animation; the previous action goes to a muted track."""
     anim = obj.animation_data_create()
@@ -108,18 +153,20 @@ def _assign(obj, action, slot, frame_start, nla):
         anim.action_slot = slot
 
 
-def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
+def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, contact=None,
          report=console.report):
     """Simulate ``frame_start``..``frame_end`` (default the scene range) with ``model`` and
     write the result into a new action assigned to the character (and a free character
-    sword); ``nla``: put it in an NLA strip instead. Returns the action. Raises
+    sword); ``nla``: put it in an NLA strip instead; ``contact``: the blades' contact
+    response (default: the scene's setting; the attacker's responded path becomes its
+    action, see the module's docstring). Returns the action. Raises
     SwordBlockError, changing nothing, when the roles are incomplete or the model does not
     fit the character."""
     current, sub = scene.frame_current, scene.frame_subframe
     stop_playback(scene)
     stop_interactive(scene)
     drive = LiveDrive(scene, model, frame_start=frame_start, frame_end=frame_end,
-                      report=report)
+                      contact=contact, report=report)
     try:
         poses = drive.simulate()
     finally:
@@ -135,12 +182,15 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
     _assign(drive.arm, action, arm_slot, frames[0], nla)
     if sword_slot is not None:
         _assign(drive.sword_obj, action, sword_slot, frames[0], nla)
+    _key_attacker(drive, frames, report)
     scene.frame_set(current, subframe=sub)
     held = len(drive.messages)
     report({'WARNING'} if held else {'INFO'},
            f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
            f"'{action.name}'" + (f"; {held} unsafe predictions were held, first: "
-                                 f"{drive.messages[0]}" if held else ""))
+                                 f"{drive.messages[0]}" if held else "")
+           + (f"; the attacker met the blade {len(drive.response.contacts)} times"
+              if drive.response is not None else ""))
     return action
 
 
@@ -180,7 +230,7 @@ class SWORDBLOCK_OT_bake(bpy.types.Operator):
 CLASSES = (SWORDBLOCK_OT_bake,)
 
 
-def bake_file(blend, model_path, out, *, frames=None, nla=False):
+def bake_file(blend, model_path, out, *, frames=None, nla=False, contact=True):
     """Bake the scene file ``blend`` with the model file ``model_path`` over ``frames``
     (start, end; default the scene's range) and save it as ``out`` (the command line's
     ``bake``)."""
@@ -190,6 +240,6 @@ def bake_file(blend, model_path, out, *, frames=None, nla=False):
     bpy.ops.wm.open_mainfile(filepath=os.path.abspath(blend))
     scene = bpy.context.scene
     start, end = frames if frames else (scene.frame_start, scene.frame_end)
-    bake(scene, model, start, end, nla=nla, report=console.report)
+    bake(scene, model, start, end, nla=nla, contact=contact, report=console.report)
     save_blend(out)
     print(f"SwordBlock: wrote {out}")

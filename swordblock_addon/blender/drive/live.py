@@ -6,6 +6,9 @@ model fits, detaches the character's own actions while it drives (keyed channels
 overwrite the written pose) and puts everything back in ``restore``. It steps the model
 file's own graph (core/model/file.Model, one onnxruntime thread), so a step depends only on
 the pose and the attacker sword: the interactive drive, playback and the bake agree.
+With ``contact`` (the scene's Blade contact setting by default) the keyed attacker track
+meets the character's blade with core/runtime/contact's response (playback and the bake);
+the interactive drive takes the attacker sword where the user puts it.
 """
 
 import hashlib
@@ -18,6 +21,7 @@ from mathutils import Matrix, Vector
 
 from ...core import console
 from ...core.motion import features
+from ...core.runtime.contact import Contact
 from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
 from ...core.model.file import Model, bundled_model_path
@@ -109,12 +113,14 @@ class LiveDrive:
     the frame whose pose the drive starts from. The scene is sampled at its Model fps
     setting. Raises SwordBlockError, before changing anything, when the roles are
     incomplete or the model does not fit the character (joints, parents, roles, fps, layout
-    version).
+    version). ``contact``: the blades' contact response on the attacker's track (default:
+    the scene's setting); ``response`` then holds the path stepped with.
     """
 
-    def __init__(self, scene, model, *, frame_start=None, frame_end=None,
+    def __init__(self, scene, model, *, frame_start=None, frame_end=None, contact=None,
                  report=console.report):
         self.scene, self.report = scene, report
+        self.contact = bool(scene.swordblock.contact if contact is None else contact)
         self.roles = roles = read_roles(scene)
         fps = roles.fps                 # the scene's model rate: a model at another is refused
         start = scene.frame_start if frame_start is None else int(frame_start)
@@ -212,6 +218,9 @@ class LiveDrive:
                                      rigid_sword=self.rigid)
         self.cache = [self.controller.current()]
         self.messages = []
+        self.response = Contact(self.attacker, self.model.layout.fps,
+                                t.joints[0, t.roles["centre"], :3, 3]) \
+            if self.contact else None
 
     def index(self, frame):
         """The model step shown at scene ``frame`` (clamped to the range)."""
@@ -221,7 +230,12 @@ class LiveDrive:
     def pose_at(self, k):
         """The PoseResult of model step ``k`` of the attacker's track (cached)."""
         while len(self.cache) <= k:
-            res = self.controller.step(*self.attacker[len(self.cache) - 1])
+            n = len(self.cache) - 1
+            segment = self.attacker[n]
+            if self.response is not None:
+                now = self.cache[n].sword
+                segment = self.response.at(n, self.cache[max(n - 1, 0)].sword, now)
+            res = self.controller.step(*segment)
             if res.held:
                 self.messages.append(res.message)
             self.cache.append(res)

@@ -31,6 +31,7 @@ class SWORDBLOCK_PT_preview(Section, bpy.types.Panel):
                         icon='PAUSE' if running else 'PLAY')
         if running and drive.messages:
             layout.label(text=f"{len(drive.messages)} unsafe predictions held", icon='ERROR')
+        layout.prop(scene.swordblock, "contact")
         layout.operator(SWORDBLOCK_OT_preview_interactive.bl_idname, icon='HAND')
         layout.operator("swordblock.bake", icon='ACTION')
 

@@ -502,6 +502,12 @@ def read_track(scene, params, frames, what="attacker", *, method="auto",
     return segment
 
 
+def read_matrices(scene, params, frames, what="attacker", *, report=console.report):
+    """World matrices (N, 4, 4) of the sword of ``params`` (a roles.SwordParams) at scene
+    ``frames`` (N,), read as ``read_track`` reads them (the current frame is kept)."""
+    return _read(scene, frames, None, (), [_sword(scene, params, what)], "auto", report)[2][0]
+
+
 def read_take(scene, roles, *, frame_start=None, frame_end=None, fps=None, method="auto",
               report=console.report):
     """Sample the scene into a validated Take at the model rate (``roles.fps`` unless ``fps``).

@@ -3,8 +3,8 @@ model path that export, training, evaluation and preview share; stored in the .b
 they survive save and reload."""
 
 import bpy
-from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty,
-                       PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, PointerProperty, StringProperty)
 
 
 def _is_armature(_self, obj):
@@ -60,6 +60,11 @@ class SWORDBLOCK_PG_settings(bpy.types.PropertyGroup):
         name="Model", subtype='FILE_PATH',
         description="Model file (.onnx). Training writes it (empty: model.onnx beside the "
                     ".blend); Evaluate reads it; Preview reads it (empty: the bundled model)")
+    contact: BoolProperty(
+        name="Blade contact", default=True,
+        description="A keyed attacker sword stops where it meets the character's blade and "
+                    "rebounds (playback and bake; the bake keys the rebound on the attacker, "
+                    "its own action kept in a muted NLA track)")
 
 
 CLASSES = (SWORDBLOCK_PG_joint, SWORDBLOCK_PG_sword, SWORDBLOCK_PG_settings)

@@ -19,7 +19,7 @@ import numpy as np
 from .. import console
 from . import metrics
 from ..generate import strikes
-from ..runtime.controller import Controller
+from ..runtime.controller import Controller, model_speeds
 from ..errors import SwordBlockError
 from ..motion.features import HISTORY, Layout, root_frames
 from ..files import write_text
@@ -28,6 +28,8 @@ FORMAT = "swordblock-evaluation"
 VERSION = 1
 WINDOW_S = 3.0          # autoregressive error windows, restarted from the recorded pose
 MIN_SEGMENT_ROWS = 16   # shorter held-out runs are not replayed
+WHIP_MARGIN = 1.2       # a sword tip moving this many times its fastest in the data whips
+SPEED_FACTORS = (0.7, 0.85, 1.0, 1.17, 1.4)   # test strike speeds, times the session median
 
 
 def validation_mask(dataset, model=None):
@@ -62,12 +64,23 @@ def held_out_segments(dataset, mask):
     return segments
 
 
-def rollout(model, take, row, steps, attacker=None):
+def rollout(model, take, row, steps, attacker=None, *, contact=False):
     """Drive the controller from the recorded pose at ``row`` of ``take`` for ``steps``
     frames with the recorded attacker sword (or ``attacker`` (steps, 2, 3) world hilt and
-    tip, one per step); returns Controller.run's dict for rows row+1 .. row+steps."""
+    tip, one per step), with the blades' contact response when ``contact``; returns
+    Controller.run's dict for rows row+1 .. row+steps."""
     ctrl = Controller.from_take(model, take, row)
-    return ctrl.run(take.attacker[row:row + steps] if attacker is None else attacker)
+    return ctrl.run(take.attacker[row:row + steps] if attacker is None else attacker,
+                    contact=contact)
+
+
+def whip_limit(model, take):
+    """Metres per frame that the character's sword tip never moves in the data: the model's
+    training ``speed_limits`` (else ``take``'s own recorded motion) times ``WHIP_MARGIN``."""
+    speeds = model_speeds(model)
+    fastest = speeds["sword_tip_max_m"] if speeds else float(np.linalg.norm(
+        np.diff(take.sword[:, 1], axis=0), axis=-1).max(initial=0.0))
+    return WHIP_MARGIN * fastest
 
 
 def segment_figures(model, take, *, window_s=WINDOW_S):
@@ -82,29 +95,37 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
         truth = slice(row + 1, row + 1 + steps)
         out["windows"].append(metrics.pose_errors(run["joints"], run["sword"],
                                                   take.joints[truth], take.sword[truth]))
-    free = rollout(model, take, first, T - 1 - first)
+    free = rollout(model, take, first, T - 1 - first, contact=True)
     # the free rollout's motion, with the recorded start row in front
     joints = np.concatenate([take.joints[first:first + 1], free["joints"]])
     sword = np.concatenate([take.sword[first:first + 1], free["sword"]])
     rows = slice(first, T)
     out["free"] = {"joints": joints, "sword": sword, "held": int(np.sum(free["held"]))}
+    out["whips"] = metrics.whips(sword[:, 1], whip_limit(model, take))
     out["jitter_rollout"] = metrics.jitter(joints[:, :, :3, 3], take.fps)
     out["jitter_mocap"] = metrics.jitter(take.joints[rows, :, :3, 3], take.fps)
     hand = take.roles["hand"]
     offset = metrics.grip_offset(take.joints[first], take.sword[first], hand)
     out["sword_in_hand_m"] = metrics.sword_in_hand(free["joints"], free["sword"], hand, offset)
-    recorded = take.slice(first, T)
-    found = metrics.detect_strikes(recorded)
+    recorded = dataclasses.replace(take.slice(first, T), attacker=np.concatenate(
+        [take.attacker[first:first + 1], free["attacker"]]))
+    found = metrics.detect_strikes(take.slice(first, T))
     out["strike_theta"] = np.array([s["theta"] for s in found])
     out["strike_stab"] = np.array([s["stab"] for s in found], dtype=bool)
-    out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, found)
+    out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, found) & ~(
+        metrics.whipped(sword[:, 1], whip_limit(model, take),
+                        [(s["start"], s["stop"]) for s in found]))
     return out
 
 
-def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.report):
+def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, guard=None,
+             report=console.report):
     """Figures of ``model`` on ``dataset``'s held-out segments (or on ``takes``, a list of
     Take, instead) as a JSON-serialisable dict: one-step and rollout errors (cm, degrees),
-    block rate overall and per direction bin, jitter, sword-in-hand error (mm).
+    block rate overall and per direction bin, jitter, sword-in-hand error (mm), whips (frames
+    whose sword tip moved farther than ``whip_limit``), and ``speed_bands``: keyed test
+    strikes at 0.7 to 1.4 times the session's speed from ``guard`` (take, row) (default:
+    the dataset's first take at its first row with history; none for ``takes`` alone).
 
     ``model``: any predictor with ``.layout`` and ``.predict(X, direction)``.
     """
@@ -155,7 +176,47 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, report=console.re
     fig["one_step_sword_in_hand_mm_mean"] = raw["mean"]
     fig["one_step_sword_in_hand_mm_max"] = raw["max"]
     fig["held_frames"] = int(sum(p["free"]["held"] for p in parts))
+    fig["whips"] = int(sum(p["whips"] for p in parts))
+    if guard is None and dataset is not None:
+        guard = (dataset.takes[0], HISTORY[-1])
+    if guard is not None:
+        report({'INFO'}, "evaluate: test strikes at " + ", ".join(
+            f"{f:g}x" for f in SPEED_FACTORS) + " the session's median speed")
+        fig["speed_bands"] = speed_bands(model, *guard)
     return fig
+
+
+def band_strikes(factor, *, gap=0.9, start=0.5):
+    """Test strikes at ``factor`` times the generated session's median swing speed
+    (core/strikes.random_spec's swing times: median 0.585 s): 16 cuts (8 directions, turned
+    by a band's own offset so that the bands cover 40 directions, at two heights) and 4
+    stabs (four heights), as [(start s, StrikeSpec)]."""
+    duration = 0.585 / float(factor)
+    turn = math.radians(9.0) * SPEED_FACTORS.index(factor) if factor in SPEED_FACTORS else 0.0
+    specs = [strikes.StrikeSpec(kind="cut", theta=(k * math.pi / 4 + turn) % (2 * math.pi),
+                                height=h, duration=duration)
+             for h in (0.06, -0.1) for k in range(8)]
+    specs += [strikes.StrikeSpec(kind="stab", height=h, duration=duration, reach=0.8)
+              for h in (0.08, 0.0, -0.06, -0.12)]
+    out, t = [], start
+    for spec in specs:
+        out.append((t, spec))
+        t += spec.total + gap
+    return out
+
+
+def speed_bands(model, take, row=HISTORY[-1], *, factors=SPEED_FACTORS, contact=True):
+    """``sequence_block_rate`` of ``band_strikes`` at each speed factor, from the guard pose
+    at ``row`` of ``take``: [{"speed", "block_rate_cut", "block_rate_stab", "block_rate",
+    "whips", "held_frames"}]."""
+    out = []
+    for factor in factors:
+        r = sequence_block_rate(model, take, band_strikes(factor), row=row, contact=contact)
+        out.append({"speed": float(factor), "block_rate": r["block_rate"],
+                    "block_rate_cut": r["block_rate_cut"], "cuts": r["strikes"] - r["stabs"],
+                    "block_rate_stab": r["block_rate_stab"], "stabs": r["stabs"],
+                    "whips": r["whips"], "held_frames": r["held_frames"]})
+    return out
 
 
 GUARD_CM = 5.0          # back in guard: mean joint distance from the starting guard pose
@@ -228,21 +289,30 @@ def _driven(take, row, run, attacker):
         frames=np.arange(steps + 1, dtype=np.float64))
 
 
-def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1]):
-    """Block rates (``metrics.block_rates``) of ``model`` driven from the pose at ``row`` of
-    ``take`` (a guard) against a strike ``sequence`` [(start s, StrikeSpec)] keyed as
-    core/strikes' unblocked paths: what a bake of the same strikes gives, without Blender."""
+def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1], contact=True):
+    """Block rates (``metrics.block_rates``, with "block_rate_cut") of ``model`` driven from
+    the pose at ``row`` of ``take`` (a guard) against a strike ``sequence`` [(start s,
+    StrikeSpec)] keyed as core/strikes' unblocked paths, with the blades' contact response
+    (``contact``): what a bake of the same strikes gives, without Blender; also "whips"
+    (``whip_limit``), "held_frames" and "contacts"."""
     root = root_frames(take.slice(row, row + 1))[0]
     centre = take.joints[row, take.roles["centre"], :3, 3]
     blade = float(np.linalg.norm(take.attacker[row, 1] - take.attacker[row, 0]))
     _, hilt, rot = strikes.world_path(sequence, root, centre, take.fps, blade=blade)
     attacker = np.stack([hilt, hilt + blade * rot[:, :, 1]], axis=1)
-    run = rollout(model, take, row, len(attacker), attacker)
-    driven = _driven(take, row, run, attacker)
+    run = rollout(model, take, row, len(attacker), attacker, contact=contact)
+    driven = _driven(take, row, run, run["attacker"])
     found = metrics.sequence_strikes(sequence, take.fps)
-    blocked = [o[0] for o in metrics.strike_results(driven, [(s["start"], s["stop"])
-                                                            for s in found])]
-    return metrics.block_rates([s["theta"] for s in found], blocked, [s["stab"] for s in found])
+    windows = [(s["start"], s["stop"]) for s in found]
+    whipped = metrics.whipped(driven.sword[:, 1], whip_limit(model, take), windows)
+    blocked = [o[0] and not w for o, w in zip(metrics.strike_results(driven, windows), whipped)]
+    stab = np.array([s["stab"] for s in found], bool)
+    out = metrics.block_rates([s["theta"] for s in found], blocked, stab)
+    out["block_rate_cut"] = metrics._mean(np.asarray(blocked, bool)[~stab])
+    out["whips"] = metrics.whips(driven.sword[:, 1], whip_limit(model, take))
+    out["held_frames"] = int(np.sum(run["held"]))
+    out["contacts"] = len(run["contacts"])
+    return out
 
 
 def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=console.report):
@@ -264,7 +334,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=con
     local = strike_track(sequence, centre, times, blade=blade)
     attacker = local @ root[:3, :3].T + root[:3, 3]
     report({'INFO'}, f"robustness: {len(sequence)} strikes over {minutes:g} minutes ({steps} steps)")
-    run = rollout(model, take, row, steps, attacker)
+    run = rollout(model, take, row, steps, attacker, contact=True)
     joints = np.concatenate([take.joints[row:row + 1], run["joints"]])   # rows 0..steps
     heads = joints[:, :, :3, 3]
     finite = bool(np.all(np.isfinite(joints)) and np.all(np.isfinite(run["sword"])))
@@ -279,7 +349,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=con
     settled = np.flatnonzero(guard[end_row:] < GUARD_CM)
     windows = [(s["start"], min(s["stop"], steps + 1)) for s in metrics.sequence_strikes(
         [(t, spec) for t, spec, _ in sequence], fps)]
-    moved = _driven(take, row, run, attacker)
+    moved = _driven(take, row, run, run["attacker"])
     blocked = [o[0] for o in metrics.strike_results(moved, windows)]
     fig = {"minutes": float(minutes), "seed": int(seed), "steps": steps,
            "strikes": len(sequence),
@@ -290,6 +360,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=con
            "guard_distance_cm": float(guard[check_row]) if finite else None,
            "back_in_guard_s": (float(settled[0] / fps) if settled.size else None),
            "held_frames": int(np.sum(run["held"])),
+           "whips": metrics.whips(moved.sword[:, 1], whip_limit(model, take)),
            "block_rate": float(np.mean(blocked)) if blocked else None}
     problems = []
     if not finite:
@@ -378,8 +449,13 @@ def format_summary(fig):
         lines.append(f"{label}: {f(fig.get(key), fmt)}")
     lines.append(f"jitter of the mocap (m/s^2): {f(fig['jitter_mocap'], '{:.2f}')}")
     lines.append(f"sword in hand, mean (mm): {f(fig['sword_in_hand_mm_mean'], '{:.2f}')}")
-    if fig.get("held_frames"):
-        lines.append(f"frames held by the controller's safety checks: {fig['held_frames']}")
+    lines.append(f"frames held by the controller's safety checks: {fig.get('held_frames', 0)}")
+    lines.append(f"whips (sword tip faster than the data, a failure): {fig.get('whips', 0)}")
+    for b in fig.get("speed_bands") or ():
+        lines.append(f"test strikes at {b['speed']:g}x speed: cuts "
+                     f"{f(b['block_rate_cut'], '{:.0%}')} of {b['cuts']}, stabs "
+                     f"{f(b['block_rate_stab'], '{:.0%}')} of {b['stabs']}, whips {b['whips']}, "
+                     f"held {b['held_frames']}")
     return lines
 
 

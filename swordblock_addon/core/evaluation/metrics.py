@@ -175,6 +175,21 @@ def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
     return np.array([o[0] for o in outcomes], dtype=bool)
 
 
+def whips(tips, limit):
+    """How many frames of a sword tip track (T, 3) move it farther than ``limit`` metres
+    (a whip: faster than the recorded motion ever moves it)."""
+    step = np.linalg.norm(np.diff(np.asarray(tips, np.float64), axis=0), axis=-1)
+    return int(np.sum(step > float(limit)))
+
+
+def whipped(tips, limit, windows):
+    """(S,) bool: whether the sword tip track (T, 3) whips (``whips``) inside each window
+    (start, stop) of rows: a failure of that strike, blocked or not."""
+    step = np.linalg.norm(np.diff(np.asarray(tips, np.float64), axis=0), axis=-1) > limit
+    return np.array([bool(step[max(int(a) - 1, 0):max(int(b) - 1, 0)].any())
+                     for a, b in windows], dtype=bool)
+
+
 def polar_plot(rates, path, *, title="Block rate by strike direction", labels=None):
     """Write a polar bar plot (PNG, atomically) of block rates per direction bin.
 

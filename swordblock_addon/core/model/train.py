@@ -47,6 +47,7 @@ from ..errors import SwordBlockError
 from ..files import atomic_path
 from .network import Network
 from .onnx_export import export_onnx
+from ..runtime.controller import speed_limits
 
 CHECKPOINT_SUFFIX = ".ckpt.npz"
 CHECKPOINT_VERSION = 1
@@ -421,6 +422,8 @@ class Trainer:
                 "train_examples": int(len(self.train_idx)),
                 "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
                 "dataset": self.source, "config": dataclasses.asdict(self.config)}
+        if self.takes:
+            meta["speeds"] = speed_limits(self.takes)
         try:
             export_onnx(Network.from_state(self.best_state), self.layout, self.out, meta)
         except OSError as err:

@@ -15,9 +15,14 @@ rebuilds a rigid pose from it (the PoseResult gives it in world space too):
   normal come from the prediction (or, for a sword rigidly parented to the hand, from the
   hand).
 
-A step whose input or output is non-finite, whose features lie far outside the training
-range, or whose joints move implausibly far is refused: the last good pose is held and the
-result says why (``held``, ``message``; ``Controller.held_count``).
+Speeds come from the training data (``speed_limits``, stored in the model file): a step
+that moves a joint or the sword tip farther in one frame than the data does, times a margin,
+is slowed down to that limit (the prediction moved back towards the current pose:
+``Controller.slowed_count``), so the sword never whips. A step whose input or output is
+non-finite, whose features lie far outside the training range, or that moves a joint
+``HOLD_RATIO`` times past its limit is refused: the last good pose is held and the result
+says why (``held``, ``message``; ``Controller.held_count``). Models without data speeds
+take a rule of body heights per second for the joints and no sword tip limit.
 
 The predictor is any object with ``.layout`` (features.Layout) and
 ``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)``: the model file
@@ -29,11 +34,16 @@ import math
 import numpy as np
 
 from ..motion import features
+from .contact import Contact
 from ..errors import SwordBlockError
 from ..motion.skeleton import normalized, orthonormal_frame
 
 TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
-MAX_HEIGHTS_PER_S = 12.0  # a joint moving faster (body heights per second) is an explosion
+MAX_HEIGHTS_PER_S = 12.0  # without data limits: faster (body heights per second) is an explosion
+SPEED_MARGIN = 1.5        # a joint may move this many times its fastest move in the data ...
+SPEED_SLACK = 0.02        # ... plus this (metres per frame)
+TIP_MARGIN = 1.1          # the sword tip: this many times its fastest move in the data
+HOLD_RATIO = 3.0          # a move this many times over its limit is an explosion: held
 # Off by default: the stds are averaged inside each feature group, so one joint's fast but
 # legitimate move lies tens of them out, and refusing it would freeze the character.
 MAX_FEATURE_Z = None
@@ -126,6 +136,30 @@ def _chains(parents):
     return root_of, ancestry
 
 
+def speed_limits(takes):
+    """How far the joints and the sword tip of recorded ``takes`` (of one rig, at one fps)
+    move in one frame, in metres per frame: {"unit": "m/frame", "fps", "joint_p50_m",
+    "joint_p99_m", "joint_max_m" (J,) per joint, "sword_tip_p99_m", "sword_tip_max_m"}
+    (the controller's safety limits and the evaluation's whip threshold)."""
+    joints = [np.linalg.norm(np.diff(t.joints[:, :, :3, 3], axis=0), axis=-1) for t in takes]
+    tips = [np.linalg.norm(np.diff(t.sword[:, 1], axis=0), axis=-1) for t in takes]
+    joints, tips = np.concatenate(joints), np.concatenate(tips)
+
+    def per_joint(q):
+        return [round(float(v), 5) for v in np.percentile(joints, q, axis=0)]
+    return {"unit": "m/frame", "fps": float(takes[0].fps), "joint_p50_m": per_joint(50),
+            "joint_p99_m": per_joint(99), "joint_max_m": per_joint(100),
+            "sword_tip_p99_m": float(np.percentile(tips, 99)),
+            "sword_tip_max_m": float(tips.max())}
+
+
+def model_speeds(model):
+    """The ``speed_limits`` a model file was trained with (its training metadata), or None
+    (older files, the trainer's own network)."""
+    meta = getattr(model, "meta", None) or {}
+    return (meta.get("training") or {}).get("speeds")
+
+
 def _history(tips, fallback, what):
     if tips is None:
         return np.repeat(np.asarray(fallback, dtype=np.float64)[None], TIP_FRAMES, axis=0)
@@ -151,7 +185,10 @@ class Controller:
         attacker: (2, 3) attacker hilt and tip at t, for the default attacker history.
         rigid_sword: the sword is parented to the hand and turns with it (its direction is
             not taken from the prediction).
-        max_heights_per_s: joint speed limit in body heights per second.
+        speeds: ``speed_limits`` of the training data (default: the model's, from its
+            training metadata); each joint's limit is ``SPEED_MARGIN`` times its fastest
+            move plus ``SPEED_SLACK`` m/frame.
+        max_heights_per_s: the limit without ``speeds``, in body heights per second.
         max_feature_z: refuse inputs this many training standard deviations from the mean
             (when the model has ``x_mean``/``x_std``); None (the default) checks only that
             they are finite.
@@ -159,7 +196,8 @@ class Controller:
 
     def __init__(self, model, joints, root_frame, sword, sword_normal, *, prev_joints=None,
                  sword_history=None, attacker_history=None, attacker=None, rigid_sword=False,
-                 max_heights_per_s=MAX_HEIGHTS_PER_S, max_feature_z=MAX_FEATURE_Z):
+                 speeds=None, max_heights_per_s=MAX_HEIGHTS_PER_S,
+                 max_feature_z=MAX_FEATURE_Z):
         self.model = model
         self.layout = layout = model.layout
         J = layout.num_joints
@@ -185,7 +223,16 @@ class Controller:
         self._root_of, self._ancestry = _chains(self.parents)
         heads = joints[:, :3, 3]
         self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
-        self.max_step = max_heights_per_s * self.height / layout.fps
+        speeds = model_speeds(model) if speeds is None else speeds
+        if speeds and len(speeds.get("joint_max_m", ())) == J \
+                and float(speeds.get("fps", 0)) == float(layout.fps):
+            self.max_step = SPEED_MARGIN * np.asarray(speeds["joint_max_m"], np.float64) \
+                + SPEED_SLACK
+        else:
+            self.max_step = np.full(J, max_heights_per_s * self.height / layout.fps)
+        self._max_step_sq = self.max_step ** 2
+        self.max_tip_step = TIP_MARGIN * float(speeds["sword_tip_max_m"]) if speeds \
+            and float(speeds.get("fps", 0)) == float(layout.fps) else math.inf
 
         sword = np.array(sword, dtype=np.float64)
         hand_inv = np.linalg.inv(joints[self.hand])
@@ -197,6 +244,7 @@ class Controller:
 
         self.frame = 0
         self.held_count = 0
+        self.slowed_count = 0
         # the state, in the root frame
         R, o = self.root[:3, :3], self.root[:3, 3]
         self._local = np.zeros((J, 4, 4))
@@ -281,6 +329,32 @@ class Controller:
             sword_frame = frames[-1]
         return local, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
 
+    def _speed(self, heads, tip):
+        """How far a new pose moves past the speed limits: ``(ratio, what, metres)``, the
+        largest move of a joint head (or the sword tip) over its limit, which one and how far
+        it moved (a ratio over 1 breaks a limit; NaN or infinite when the pose is not)."""
+        step = heads - self._heads
+        ratios = np.add.reduce(step * step, axis=1) / self._max_step_sq
+        worst = int(np.argmax(ratios))
+        ratio = float(ratios[worst])
+        tip_move = float(np.linalg.norm(tip - self._sword[1]))
+        if not math.isfinite(ratio) or not math.isfinite(tip_move):
+            return math.inf, "", math.inf
+        if tip_move / self.max_tip_step > math.sqrt(ratio):
+            return tip_move / self.max_tip_step, "the sword tip", tip_move
+        return math.sqrt(ratio), f"joint '{self.layout.joint_names[worst]}'", \
+            math.sqrt(float(np.dot(step[worst], step[worst])))
+
+    def _towards(self, y, a):
+        """The raw prediction ``y`` moved back towards the current pose: the read axes and
+        root positions a share ``a`` of the way from the current ones (a slower step)."""
+        y = y.copy()
+        axes = np.concatenate([self._axes, self._sword_frame[:, :2].T[None]])
+        y[self._axes_index] = axes + a * (y[self._axes_index] - axes)
+        roots = self._heads[self._root_of]
+        y[self._root_head] = roots + a * (y[self._root_head] - roots)
+        return y
+
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
         attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
@@ -313,16 +387,22 @@ class Controller:
                 message = "the model predicted NaN or infinite values"
         if not message:
             local, frames, sword, sword_frame = self._pose(y)
-            heads = local[:, :3, 3]
-            # the rotations are orthonormal by construction and the sword follows the hand:
-            # only the heads can be non-finite, and then ``moved`` is NaN or infinite
-            step = heads - self._heads
-            moved = math.sqrt(float(np.add.reduce(step * step, axis=1).max()))
-            if not math.isfinite(moved):
+            ratio, worst, moved = self._speed(local[:, :3, 3], sword[1])
+            if not math.isfinite(ratio):
                 message = "the predicted pose is not finite"
-            elif moved > self.max_step:
-                message = (f"a joint jumped {moved:.3g} in one frame (limit "
-                           f"{self.max_step:.3g}); the prediction is exploding")
+            elif ratio > HOLD_RATIO:
+                message = (f"{worst} moved {moved:.2f} m in one frame (limit "
+                           f"{moved / ratio:.2f} m/frame); the prediction is exploding")
+            elif ratio > 1.0:
+                # a fast but sane move: slowed down to the data's speed
+                self.slowed_count += 1
+                for _ in range(4):
+                    y = self._towards(y, 1.0 / ratio)
+                    local, frames, sword, sword_frame = self._pose(y)
+                    ratio = self._speed(local[:, :3, 3], sword[1])[0]
+                    if ratio <= 1.0 + 1e-3:
+                        break
+            heads = local[:, :3, 3]
         held = bool(message)
         if held:
             self.held_count += 1
@@ -345,11 +425,25 @@ class Controller:
         return PoseResult(self.root, self._local, self._sword, self._sword_frame, held,
                           message, self.frame, self._start)
 
-    def run(self, attacker):
+    def run(self, attacker, *, contact=False):
         """Step through attacker segments (N, 2, 3) (frames t..t+N-1); returns a dict of
         stacked results: joints (N, J, 4, 4), sword (N, 2, 3), sword_normal (N, 3), held (N,)
-        bool, messages (list of the non-empty messages)."""
-        out = [self.step(a[0], a[1]) for a in np.asarray(attacker, dtype=np.float64)]
+        bool, messages (list of the non-empty messages), attacker (N, 2, 3) the segments
+        stepped with and contacts (frames where a contact began). ``contact``: the keyed
+        segments meet the character's blade with core/runtime/contact's response."""
+        attacker = np.asarray(attacker, dtype=np.float64)
+        out = []
+        if contact:
+            response = Contact(attacker, self.layout.fps, self.current().joints[self.centre, :3, 3])
+            prev = now = self.current().sword
+            for k in range(len(attacker)):
+                seg = response.at(k, prev, now)
+                out.append(self.step(seg[0], seg[1]))
+                prev, now = now, out[-1].sword
+            used, contacts = np.array(response.path).reshape(-1, 2, 3), response.contacts
+        else:
+            out = [self.step(a[0], a[1]) for a in attacker]
+            used, contacts = attacker, []
         if out:
             joints, (sword, normal) = world_joints(out), world_swords(out)
         else:
@@ -357,7 +451,8 @@ class Controller:
                                      np.empty((0, 2, 3)), np.empty((0, 3)))
         return {"joints": joints, "sword": sword, "sword_normal": normal,
                 "held": np.array([r.held for r in out], dtype=bool),
-                "messages": [r.message for r in out if r.message]}
+                "messages": [r.message for r in out if r.message],
+                "attacker": used, "contacts": contacts}
 
 
 def step_together(model, controllers, attackers):
