@@ -104,8 +104,10 @@ def _turn(a, b):
 def _key_attacker(drive, frames, report):
     """The attacker sword object's responded path as a new action (the contact response),
     assigned to it; None when no contact changed its path or it is a bone."""
-    response = drive.response
-    if response is None or not response.contacts:
+    if drive.response is None:
+        return None
+    path = drive.attacker_path()
+    if not drive.response.contacts:
         return None
     role = drive.roles.attacker
     if role.kind == 'BONE':
@@ -113,9 +115,8 @@ def _key_attacker(drive, frames, report):
                "they are (the character met the contact response)")
         return None
     obj = drive.scene.objects[role.object]
-    path = np.array(response.path)
-    keyed = drive.attacker[:len(path)]
-    world = read_matrices(drive.scene, role, frames[:len(path)], report=report)
+    keyed = drive.attacker
+    world = read_matrices(drive.scene, role, frames, report=report)
     turn = _turn(normalized(keyed[:, 1] - keyed[:, 0]), normalized(path[:, 1] - path[:, 0]))
     world[:, :3, :3] = turn @ world[:, :3, :3]
     world[:, :3, 3] = path[:, 0]
@@ -124,9 +125,9 @@ def _key_attacker(drive, frames, report):
         world = np.linalg.inv(parent) @ world
     action = bpy.data.actions.new(f"{obj.name}_SwordBlock_contact")
     slot, bag = add_slot(action, obj)
-    key_columns(bag, "location", frames[:len(path)], world[:, :3, 3], group="Object Transforms")
+    key_columns(bag, "location", frames, world[:, :3, 3], group="Object Transforms")
     prop, values = rotation_channels(_pure_rotation(world), obj.rotation_mode)
-    key_columns(bag, prop, frames[:len(path)], values, group="Object Transforms")
+    key_columns(bag, prop, frames, values, group="Object Transforms")
     _assign(obj, action, slot, frames[0], False)
     return action
 

@@ -246,6 +246,18 @@ class LiveDrive:
         self.pose_at(len(self.frames) - 1)
         return self.cache[:len(self.frames)]
 
+    def attacker_path(self):
+        """The attacker segments (N, 2, 3) world, one per model frame of the range, that the
+        drive steps with: the contact response's path (simulated to the end), or the keyed
+        track without ``contact``."""
+        if self.response is None:
+            return self.attacker
+        cache = self.simulate()
+        while len(self.response.path) < len(cache):
+            n = len(self.response.path)
+            self.response.at(n, cache[max(n - 1, 0)].sword, cache[n].sword)
+        return np.array(self.response.path)
+
     def refresh_track(self):
         """Re-read the attacker's track if its keys or transform changed; True if it did."""
         digest = self._hash_attacker()

@@ -74,13 +74,12 @@ def rollout(model, take, row, steps, attacker=None, *, contact=False):
                     contact=contact)
 
 
-def whip_limit(model, take):
+def whip_limit(model):
     """Metres per frame that the character's sword tip never moves in the data: the model's
-    training ``speed_limits`` (else ``take``'s own recorded motion) times ``WHIP_MARGIN``."""
+    training ``speed_limits`` times ``WHIP_MARGIN``; infinite for a model without them
+    (older files, hand-made predictors: no whip is counted)."""
     speeds = model_speeds(model)
-    fastest = speeds["sword_tip_max_m"] if speeds else float(np.linalg.norm(
-        np.diff(take.sword[:, 1], axis=0), axis=-1).max(initial=0.0))
-    return WHIP_MARGIN * fastest
+    return WHIP_MARGIN * float(speeds["sword_tip_max_m"]) if speeds else math.inf
 
 
 def segment_figures(model, take, *, window_s=WINDOW_S):
@@ -101,7 +100,7 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
     sword = np.concatenate([take.sword[first:first + 1], free["sword"]])
     rows = slice(first, T)
     out["free"] = {"joints": joints, "sword": sword, "held": int(np.sum(free["held"]))}
-    out["whips"] = metrics.whips(sword[:, 1], whip_limit(model, take))
+    out["whips"] = metrics.whips(sword[:, 1], whip_limit(model))
     out["jitter_rollout"] = metrics.jitter(joints[:, :, :3, 3], take.fps)
     out["jitter_mocap"] = metrics.jitter(take.joints[rows, :, :3, 3], take.fps)
     hand = take.roles["hand"]
@@ -113,7 +112,7 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
     out["strike_theta"] = np.array([s["theta"] for s in found])
     out["strike_stab"] = np.array([s["stab"] for s in found], dtype=bool)
     out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, found) & ~(
-        metrics.whipped(sword[:, 1], whip_limit(model, take),
+        metrics.whipped(sword[:, 1], whip_limit(model),
                         [(s["start"], s["stop"]) for s in found]))
     return out
 
@@ -304,12 +303,12 @@ def sequence_block_rate(model, take, sequence, *, row=HISTORY[-1], contact=True)
     driven = _driven(take, row, run, run["attacker"])
     found = metrics.sequence_strikes(sequence, take.fps)
     windows = [(s["start"], s["stop"]) for s in found]
-    whipped = metrics.whipped(driven.sword[:, 1], whip_limit(model, take), windows)
+    whipped = metrics.whipped(driven.sword[:, 1], whip_limit(model), windows)
     blocked = [o[0] and not w for o, w in zip(metrics.strike_results(driven, windows), whipped)]
     stab = np.array([s["stab"] for s in found], bool)
     out = metrics.block_rates([s["theta"] for s in found], blocked, stab)
     out["block_rate_cut"] = metrics._mean(np.asarray(blocked, bool)[~stab])
-    out["whips"] = metrics.whips(driven.sword[:, 1], whip_limit(model, take))
+    out["whips"] = metrics.whips(driven.sword[:, 1], whip_limit(model))
     out["held_frames"] = int(np.sum(run["held"]))
     out["contacts"] = len(run["contacts"])
     return out
@@ -360,7 +359,7 @@ def robustness(model, take, *, minutes=10.0, seed=0, row=HISTORY[-1], report=con
            "guard_distance_cm": float(guard[check_row]) if finite else None,
            "back_in_guard_s": (float(settled[0] / fps) if settled.size else None),
            "held_frames": int(np.sum(run["held"])),
-           "whips": metrics.whips(moved.sword[:, 1], whip_limit(model, take)),
+           "whips": metrics.whips(moved.sword[:, 1], whip_limit(model)),
            "block_rate": float(np.mean(blocked)) if blocked else None}
     problems = []
     if not finite:
