@@ -272,7 +272,8 @@ def run_demo(out, settings, *, seed=0):
     _progress(f"test sequence: {rates['block_rate']:.0%} of {rates['strikes']} strikes blocked")
     core_rates = core_evaluate.sequence_block_rate(models["direction"], take, sequence)
     _progress(f"test sequence without Blender (core controller): {core_rates['block_rate']:.0%} "
-              f"of {core_rates['strikes']} strikes blocked")
+              f"of {core_rates['strikes']} strikes blocked, {core_rates['whips']} whips, "
+              f"{core_rates['held_frames']} predictions held")
 
     setup_render(scene, root)
     scene.swordblock.sword.object.color = COLOURS["sword"]
