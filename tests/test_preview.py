@@ -266,3 +266,30 @@ def test_preview_operators_say_what_is_missing(scene, tmp_path):
     assert playback_drive(scene) is not None
     assert bpy.ops.swordblock.preview_playback() == {'FINISHED'}       # stops
     assert playback_drive(scene) is None
+
+
+def test_playback_shows_the_attackers_contact_response(scene):
+    """With Blade contact the playback moves the keyed attacker to the response (it never
+    goes through the character's blade); stopped, it is back on its keys."""
+    from test_bake import Deaf, FRAMES, _key_crossing_attacker, make_scene
+    from swordblock_addon.blender.drive.handlers import start_playback, stop_playback
+    ob, layout = make_scene(scene, user_action=False)
+    w, middle = _key_crossing_attacker(scene, layout)
+    att = scene.swordblock.attacker.object
+
+    def sides():
+        out = []
+        for frame in range(1, FRAMES + 1):
+            scene.frame_set(frame)
+            out.append((np.array(att.matrix_world)[:3, 3] - middle) @ w)
+        return np.array(out)
+
+    keyed = sides()
+    start_playback(scene, Deaf(layout), report=lambda *_: None)
+    try:
+        shown = sides()
+    finally:
+        stop_playback(scene)
+    again = sides()
+    assert keyed.max() > 0.5 and shown.max() < 0.02
+    np.testing.assert_allclose(again, keyed, atol=1e-6)

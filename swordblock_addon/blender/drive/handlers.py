@@ -3,7 +3,8 @@
 Every running drive, playback and interactive, is in one registry (``_LIVE``): a
 ``frame_change_pre`` handler shows the playback drive's pose of each frame (cached,
 simulated on from the start frame, so scrubbing back and forth gives the same poses; a
-change of the attacker's keys re-reads its track); the save handlers put each character's
+change of the attacker's keys re-reads its track), a ``frame_change_post`` handler the
+attacker's contact response (over its keyed pose); the save handlers put each character's
 actions back for the save (a detached action has no user and would be lost); a failing
 drive is restored before it is dropped.
 """
@@ -27,6 +28,9 @@ def _end(key):
     if drive is not None:
         try:
             drive.restore()
+            if drive.attacker_moved:    # back on its keys
+                scene = drive.scene
+                scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
         except ReferenceError:          # its objects are gone
             pass
     return drive
@@ -86,6 +90,18 @@ def _on_frame_change(scene, _depsgraph=None):
 
 
 @persistent
+def _on_frame_change_post(scene, _depsgraph=None):
+    # the contact response's attacker pose, once the animation has put it on its keys
+    drive = _LIVE.get(("playback", scene.name))
+    if drive is not None:
+        try:
+            drive.show_attacker()
+        except (SwordBlockError, ReferenceError) as err:
+            _end(("playback", scene.name))
+            print(f"SwordBlock preview stopped: {err}")
+
+
+@persistent
 def _on_save_pre(*_args):
     # a detached action has no user and would not be saved: put everything back for the save
     for key, drive in list(_LIVE.items()):
@@ -120,6 +136,7 @@ CLASSES = ()
 
 def register():
     bpy.app.handlers.frame_change_pre.append(_on_frame_change)
+    bpy.app.handlers.frame_change_post.append(_on_frame_change_post)
     bpy.app.handlers.load_pre.append(_on_load_pre)
     bpy.app.handlers.save_pre.append(_on_save_pre)
     bpy.app.handlers.save_post.append(_on_save_post)
@@ -129,6 +146,7 @@ def unregister():
     for key in list(_LIVE):
         _end(key)
     for handlers, func in ((bpy.app.handlers.frame_change_pre, _on_frame_change),
+                           (bpy.app.handlers.frame_change_post, _on_frame_change_post),
                            (bpy.app.handlers.load_pre, _on_load_pre),
                            (bpy.app.handlers.save_pre, _on_save_pre),
                            (bpy.app.handlers.save_post, _on_save_post)):

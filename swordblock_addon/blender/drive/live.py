@@ -25,7 +25,7 @@ from ...core.runtime.contact import Contact
 from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
 from ...core.model.file import Model, bundled_model_path
-from ...core.motion.skeleton import orthonormal_frame
+from ...core.motion.skeleton import normalized, orthonormal_frame
 from ...core.motion.take import MIN_FRAMES
 from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
 from ..scene.pose import PoseWriter
@@ -121,6 +121,7 @@ class LiveDrive:
                  report=console.report):
         self.scene, self.report = scene, report
         self.contact = bool(scene.swordblock.contact if contact is None else contact)
+        self.attacker_moved = False     # show_attacker moved it off its keys
         self.roles = roles = read_roles(scene)
         fps = roles.fps                 # the scene's model rate: a model at another is refused
         start = scene.frame_start if frame_start is None else int(frame_start)
@@ -233,8 +234,7 @@ class LiveDrive:
             n = len(self.cache) - 1
             segment = self.attacker[n]
             if self.response is not None:
-                now = self.cache[n].sword
-                segment = self.response.at(n, self.cache[max(n - 1, 0)].sword, now)
+                segment = self._responded(n)
             res = self.controller.step(*segment)
             if res.held:
                 self.messages.append(res.message)
@@ -252,11 +252,42 @@ class LiveDrive:
         track without ``contact``."""
         if self.response is None:
             return self.attacker
-        cache = self.simulate()
-        while len(self.response.path) < len(cache):
+        self._responded(len(self.simulate()) - 1)
+        return np.array(self.response.path)
+
+    def _responded(self, k):
+        """The contact response's attacker segment (2, 3) at model step ``k`` (stepped on
+        as far as ``k``; the poses up to ``k`` are simulated first)."""
+        cache = self.cache
+        self.pose_at(k)
+        while len(self.response.path) <= k:
             n = len(self.response.path)
             self.response.at(n, cache[max(n - 1, 0)].sword, cache[n].sword)
-        return np.array(self.response.path)
+        return self.response.path[k]
+
+    def show_attacker(self):
+        """Playback with the contact response: move an animated attacker sword object from
+        its keyed pose at the shown step (``last``) to the response's, its blade turned the
+        short way (after the animation has set it: the ``frame_change_post`` handler); the
+        next frame's animation puts it back on its keys."""
+        role = self.roles.attacker
+        if self.response is None or self.last is None or role.kind == 'BONE':
+            return
+        obj = self.scene.objects.get(role.object)
+        if obj is None or obj.animation_data is None or obj.animation_data.action is None:
+            return                      # moved by hand: it stays where the user put it
+        k = self.last.frame
+        segment, keyed = self._responded(k), self.attacker[k]
+        if np.abs(segment - keyed).max() < 1e-9:
+            return
+        m = _matrix(obj.matrix_world)
+        a, b = (normalized(s[1] - s[0]) for s in (keyed, segment))
+        v, c = np.cross(a, b), float(np.dot(a, b))
+        K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+        m[:3, :3] = (np.eye(3) + K + K @ K / max(1.0 + c, 1e-9)) @ m[:3, :3]
+        m[:3, 3] = segment[0]
+        obj.matrix_world = Matrix(m.tolist())
+        self.attacker_moved = True
 
     def refresh_track(self):
         """Re-read the attacker's track if its keys or transform changed; True if it did."""
@@ -319,7 +350,8 @@ class LiveDrive:
             saved.detach()
 
     def restore(self):
-        """Put the character and its sword back as they were before the drive."""
+        """Put the character and its sword back as they were before the drive (an attacker
+        that ``show_attacker`` moved goes back on its keys at the next frame change)."""
         for saved in self._saved:
             saved.restore()
 
