@@ -6,6 +6,10 @@ split by time blocks); each contiguous run of them becomes a segment, a Take sli
 6 rows of history, that is replayed against the model: one step from the recorded pose,
 autoregressive windows restarted from the recorded pose every few seconds, and one free
 rollout through the whole segment for the block rate, jitter and sword-in-hand figures.
+Keyed strikes (unblocked paths through the body) meet the character's blade with the
+contact response (core/runtime/contact), as in the bake; ``speed_bands`` drives them at 0.7
+to 1.4 times the generated session's swing speed. A strike fails when the sword tip whips
+(moves farther in one frame than the training data ever moves it, ``whip_limit``).
 """
 
 import dataclasses
