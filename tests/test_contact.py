@@ -124,7 +124,7 @@ def test_the_controller_slows_a_fast_step_to_the_data_limit_and_holds_an_explosi
     y[layout.group("outputs", "joint_pos")][:3] += 5.0         # 5 m: an explosion
     ctl = Controller.from_take(Constant(layout, y), take, 6, speeds=speeds)
     res = ctl.step(*take.attacker[6])
-    assert res.held and "m/frame" in res.message and "limit 0.05 m/frame" in res.message
+    assert res.held and "exploding" in res.message and "limits are 0.05-0.05 m/frame" in res.message
 
 
 def test_whips_on_a_hand_made_track():

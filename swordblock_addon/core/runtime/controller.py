@@ -20,7 +20,7 @@ that moves a joint or the sword tip farther in one frame than the data does, tim
 is slowed down to that limit (the prediction moved back towards the current pose:
 ``Controller.slowed_count``), so the sword never whips. A step whose input or output is
 non-finite, whose features lie far outside the training range, or that moves a joint
-``HOLD_RATIO`` times past its limit is refused: the last good pose is held and the result
+farther than the body's height in one frame (``EXPLODED``) is refused: the last good pose is held and the result
 says why (``held``, ``message``; ``Controller.held_count``). Models without data speeds
 take a rule of body heights per second for the joints and no sword tip limit.
 
@@ -39,11 +39,12 @@ from ..errors import SwordBlockError
 from ..motion.skeleton import normalized, orthonormal_frame
 
 TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
-MAX_HEIGHTS_PER_S = 12.0  # without data limits: faster (body heights per second) is an explosion
+MAX_HEIGHTS_PER_S = 12.0  # without data limits: joints slowed to this (body heights per second)
+EXPLODED = 1.0            # a joint moving farther than this many body heights in one frame:
+                          # the prediction explodes (held; slower moves are only slowed)
 SPEED_MARGIN = 1.5        # a joint may move this many times its fastest move in the data ...
 SPEED_SLACK = 0.02        # ... plus this (metres per frame)
 TIP_MARGIN = 1.1          # the sword tip: this many times its fastest move in the data
-HOLD_RATIO = 3.0          # a move this many times over its limit is an explosion: held
 # Off by default: the stds are averaged inside each feature group, so one joint's fast but
 # legitimate move lies tens of them out, and refusing it would freeze the character.
 MAX_FEATURE_Z = None
@@ -188,7 +189,8 @@ class Controller:
         speeds: ``speed_limits`` of the training data (default: the model's, from its
             training metadata); each joint's limit is ``SPEED_MARGIN`` times its fastest
             move plus ``SPEED_SLACK`` m/frame.
-        max_heights_per_s: the limit without ``speeds``, in body heights per second.
+        max_heights_per_s: the joints' limit without ``speeds``, in body heights per
+            second.
         max_feature_z: refuse inputs this many training standard deviations from the mean
             (when the model has ``x_mean``/``x_std``); None (the default) checks only that
             they are finite.
@@ -231,6 +233,7 @@ class Controller:
         else:
             self.max_step = np.full(J, max_heights_per_s * self.height / layout.fps)
         self._max_step_sq = self.max_step ** 2
+        self.max_jump = EXPLODED * self.height          # metres in one frame: held beyond
         self.max_tip_step = TIP_MARGIN * float(speeds["sword_tip_max_m"]) if speeds \
             and float(speeds.get("fps", 0)) == float(layout.fps) else math.inf
 
@@ -330,20 +333,16 @@ class Controller:
         return local, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
 
     def _speed(self, heads, tip):
-        """How far a new pose moves past the speed limits: ``(ratio, what, metres)``, the
-        largest move of a joint head (or the sword tip) over its limit, which one and how far
-        it moved (a ratio over 1 breaks a limit; NaN or infinite when the pose is not)."""
-        step = heads - self._heads
-        ratios = np.add.reduce(step * step, axis=1) / self._max_step_sq
-        worst = int(np.argmax(ratios))
-        ratio = float(ratios[worst])
+        """How far a new pose moves past the speed limits: ``(ratio, jump)``, the largest
+        move of a joint head or the sword tip over its limit (over 1 breaks a limit) and
+        the farthest any joint moved (metres); infinite when the pose is not finite."""
+        step = np.add.reduce((heads - self._heads) ** 2, axis=1)
+        ratio = math.sqrt(float((step / self._max_step_sq).max()))
+        jump = math.sqrt(float(step.max()))
         tip_move = float(np.linalg.norm(tip - self._sword[1]))
-        if not math.isfinite(ratio) or not math.isfinite(tip_move):
-            return math.inf, "", math.inf
-        if tip_move / self.max_tip_step > math.sqrt(ratio):
-            return tip_move / self.max_tip_step, "the sword tip", tip_move
-        return math.sqrt(ratio), f"joint '{self.layout.joint_names[worst]}'", \
-            math.sqrt(float(np.dot(step[worst], step[worst])))
+        if not math.isfinite(ratio + tip_move + jump):
+            return math.inf, math.inf
+        return max(ratio, tip_move / self.max_tip_step), jump
 
     def _towards(self, y, a):
         """The raw prediction ``y`` moved back towards the current pose: the read axes and
@@ -387,12 +386,13 @@ class Controller:
                 message = "the model predicted NaN or infinite values"
         if not message:
             local, frames, sword, sword_frame = self._pose(y)
-            ratio, worst, moved = self._speed(local[:, :3, 3], sword[1])
+            ratio, jump = self._speed(local[:, :3, 3], sword[1])
             if not math.isfinite(ratio):
                 message = "the predicted pose is not finite"
-            elif ratio > HOLD_RATIO:
-                message = (f"{worst} moved {moved:.2f} m in one frame (limit "
-                           f"{moved / ratio:.2f} m/frame); the prediction is exploding")
+            elif jump > self.max_jump:
+                message = (f"a joint moved {jump:.2f} m in one frame (a joint moving over "
+                           f"{self.max_jump:.2f} m/frame is exploding; the data's limits "
+                           f"are {self.max_step.min():.2f}-{self.max_step.max():.2f} m/frame)")
             elif ratio > 1.0:
                 # a fast but sane move: slowed down to the data's speed
                 self.slowed_count += 1
