@@ -198,6 +198,9 @@ def _add_bake(sub):
     p.add_argument("--out", required=True, help=".blend to write")
     p.add_argument("--nla", action="store_true",
                    help="push the baked action to an NLA strip (default: assign it)")
+    p.add_argument("--no-contact", dest="contact", action="store_false",
+                   help="let the keyed attacker sword go on through the character's blade "
+                        "(default: it stops and rebounds where the blades meet)")
     p.set_defaults(run=_bake)
 
 
@@ -301,7 +304,8 @@ def _train(args):
 def _bake(args):
     _blender()
     from .blender.drive.bake import bake_file
-    bake_file(args.blend, args.model, args.out, frames=args.frames, nla=args.nla)
+    bake_file(args.blend, args.model, args.out, frames=args.frames, nla=args.nla,
+              contact=args.contact)
 
 
 def _evaluate(args):

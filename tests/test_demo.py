@@ -91,10 +91,16 @@ def test_demo_blend_opens_with_baked_action_and_attacker_keys(demo_dir, scene):
     assert any("rotation_quaternion" in p for p in keyed)
     last = max(fc.keyframe_points[-1].co[0] for fc in bag.fcurves)
     assert last == scene.frame_end
-    a_bag = attacker.animation_data.action.layers[0].strips[0].channelbag(
-        attacker.animation_data.action_slot)
+    # the attacker: its path after the blades met (the contact response) plays, as sparse
+    # keys; its strike keys kept in a muted track
+    anim = attacker.animation_data
+    assert anim.action.name == f"{attacker.name} meets {arm.name}"
+    assert [(t.name, [st.action.name for st in t.strips], t.mute)
+            for t in anim.nla_tracks] == [
+        ("SwordBlock: previous", [f"{attacker.name} strikes"], True)]
+    a_bag = anim.action.layers[0].strips[0].channelbag(anim.action_slot)
     loc = [fc for fc in a_bag.fcurves if fc.data_path == "location"]
-    assert len(loc) == 3 and 0 < len(loc[0].keyframe_points) < scene.frame_end / 5   # sparse
+    assert len(loc) == 3 and 0 < len(loc[0].keyframe_points) < scene.frame_end / 3   # sparse
     assert scene.camera is not None
 
 
@@ -112,9 +118,9 @@ def test_demo_strikes_are_sparse_keys_within_the_tolerance_of_the_path(demo_dir,
     bpy.ops.wm.open_mainfile(filepath=str(demo_dir / "demo.blend"))
     scene = bpy.context.scene
     attacker, blade = scene.swordblock.attacker.object, scene.swordblock.attacker.length
-    anim = attacker.animation_data
-    assert anim.action.name == f"{attacker.name} strikes" and not anim.nla_tracks
-    bag = anim.action.layers[0].strips[0].channelbag(anim.action_slot)
+    strip = attacker.animation_data.nla_tracks["SwordBlock: previous"].strips[0]
+    assert strip.action.name == f"{attacker.name} strikes"        # the keyed strikes, kept
+    bag = strip.action.layers[0].strips[0].channelbag(strip.action_slot)
     assert {(fc.data_path, fc.array_index) for fc in bag.fcurves} == \
         {("location", i) for i in range(3)} | {("rotation_quaternion", i) for i in range(4)}
     loc = [bag.fcurves.find("location", index=i) for i in range(3)]
@@ -143,7 +149,10 @@ def test_demo_strikes_are_sparse_keys_within_the_tolerance_of_the_path(demo_dir,
     dev = np.linalg.norm(np.array(tips) - exact(x), axis=1)
     assert dev.max() < strikes.TOLERANCE + 1e-4, dev.max()
     assert np.linalg.norm(np.diff(exact(x), axis=0), axis=1).max() > 0.05   # real strikes
-    # and the object's own evaluation (matrix_world) at sub-frames across the sequence
+    # and the object's own evaluation (matrix_world) at sub-frames across the sequence, with
+    # the strikes playing instead of the contact response
+    anim = attacker.animation_data
+    anim.action, anim.action_slot = strip.action, strip.action_slot
     for offset in np.linspace(0.0, last, 97):
         whole = int(np.floor(offset))
         scene.frame_set(first + whole, subframe=float(offset - whole))

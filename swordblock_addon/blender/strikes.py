@@ -113,13 +113,15 @@ def replace_keys(fcurve, frames, values, *, slopes=None):
     fcurve.update()
 
 
-def _rotation_mode(obj):
+def rotation_mode(obj):
+    """``obj``'s rotation mode for keys: axis-angle objects are switched to quaternions."""
     if obj.rotation_mode == 'AXIS_ANGLE':
         obj.rotation_mode = 'QUATERNION'
     return obj.rotation_mode
 
 
-def _parent_matrix(obj):
+def parent_matrix(obj):
+    """The world matrix (4, 4) that ``obj``'s location and rotation channels are in."""
     if obj.parent is None:
         return np.eye(4)
     return np.array(obj.parent.matrix_world) @ np.array(obj.matrix_parent_inverse)
@@ -145,10 +147,10 @@ def key_channels(obj, frames, keys):
 def key_object(obj, frames, world):
     """Key ``obj``'s location and rotation so that its world matrix follows ``world``
     (N, 4, 4) at ``frames``, keeping its scale and keys outside the frame range."""
-    world = np.linalg.inv(_parent_matrix(obj)) @ np.asarray(world, dtype=np.float64)
+    world = np.linalg.inv(parent_matrix(obj)) @ np.asarray(world, dtype=np.float64)
     loc = world[:, :3, 3]
     rot = world[:, :3, :3] / np.linalg.norm(world[:, :3, :3], axis=1, keepdims=True)
-    path, values = rotation_channels(rot, _rotation_mode(obj))
+    path, values = rotation_channels(rot, rotation_mode(obj))
     bag = _channelbag(obj)
     frames = np.asarray(frames, dtype=np.float32)
     for prop, data in (("location", loc), (path, values)):
@@ -251,7 +253,7 @@ def key_sequence(scene, sequence, frame, *, report=console.report, tolerance=Non
         after = end_channels is not None and _keys_after(obj, path, frame + last)
         keys = core_strikes.strike_keys(sequence, root, centre, fps, blade=blade, mode=mode,
                                         compat=compat, end_compat=end_channels if after
-                                        else None, parent=_parent_matrix(obj),
+                                        else None, parent=parent_matrix(obj),
                                         tolerance=tolerance, **poses)
         if after and "end" in poses and np.abs(keys.rotation[-1] - end_channels).max() > 1e-3:
             report({'WARNING'}, f"'{obj.name}': the strike's {mode} angles end on another "

@@ -11,6 +11,11 @@ What a bake leaves in the file (``bake``'s docstring has the rule): a new action
 the character and what drove it, '<armature> blocks <attacker>' (then ' 2', ' 3', ...);
 the action assigned before it kept, muted, in an NLA track: the user's own in "SwordBlock:
 previous", an earlier bake in a track named after it. Nothing of the user's is modified.
+
+With the blades' contact response on (the drive's ``contact``), an attacker sword object
+whose path the response changed gets the path it was stepped with as a new action too
+(keyed at every model frame of the range, its rotation turned with the blade), its own
+action kept in a muted NLA track the same way; an attacker bone keeps its keys.
 """
 
 import os
@@ -23,9 +28,14 @@ from ...core import console
 from ...core.motion import features
 from ...core.errors import SwordBlockError
 from ...core.model.file import Model
-from ...core.motion.skeleton import orthonormal_frame, rotation_channels
+from ...core.generate import strikes as core_strikes
+from ...core.motion.skeleton import (continuous_quaternions, matrix_to_quaternion, normalized,
+                                     orthonormal_frame, quaternion_to_matrix,
+                                     rotation_channels)
+from .. import strikes
 from ..scene.animation import add_slot, key_columns, new_action
 from ..scene.blendfile import save_blend
+from ..scene.take import read_matrices
 from .handlers import stop_interactive, stop_playback
 from .live import LiveDrive, load_model, scene_model_path
 
@@ -99,14 +109,19 @@ def _clip(text, size=NAME_BYTES):
 
 def bake_name(armature, attacker, objects=()):
     """The name of a new bake of ``armature`` driven by ``attacker`` (names): '<armature>
-    blocks <attacker>', else its first free take '<...> 2', '<...> 3', ...: free among the
-    file's actions and the NLA tracks of ``objects``, so that Blender neither renames it
-    ('.001') nor finds it taken; at most NAME_BYTES bytes (the base is cut, not the take)."""
+    blocks <attacker>' (``free_name``)."""
+    return free_name(f"{armature} blocks {attacker}", objects)
+
+
+def free_name(base, objects=()):
+    """``base``, else its first free take '<base> 2', '<base> 3', ...: free among the file's
+    actions and the NLA tracks of ``objects``, so that Blender neither renames it ('.001')
+    nor finds it taken; at most NAME_BYTES bytes (the base is cut, not the take)."""
     taken = {a.name for a in bpy.data.actions}
     for obj in objects:
         if obj.animation_data is not None:
             taken.update(t.name for t in obj.animation_data.nla_tracks)
-    base, take = f"{armature} blocks {attacker}", 1
+    take = 1
     while True:
         suffix = f" {take}" if take > 1 else ""
         name = _clip(base, NAME_BYTES - len(suffix)) + suffix
@@ -135,6 +150,61 @@ def _keep(anim, action, slot):
     track.mute = True
 
 
+def _turn(a, b):
+    """Rotations (N, 3, 3) turning unit vectors ``a`` onto ``b`` (N, 3) the shortest way."""
+    v, c = np.cross(a, b), np.sum(a * b, axis=-1)
+    K = np.zeros(a.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    return np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
+
+
+def _key_attacker(drive, frames, report):
+    """The attacker sword object's responded path (the contact response) as a new action of
+    sparse keys (``strikes.fit_keys``, within the Strikes panel's tolerance of the path),
+    assigned to it; None when no contact changed its path or it is a bone."""
+    if drive.response is None:
+        return None
+    path = drive.attacker_path()
+    if not drive.response.contacts:
+        return None
+    role = drive.roles.attacker
+    if role.kind == 'BONE':
+        report({'WARNING'}, "SwordBlock: the attacker sword is a bone: its keys are left as "
+               "they are (the character met the contact response)")
+        return None
+    obj = drive.scene.objects[role.object]
+    keyed = drive.attacker
+    world = read_matrices(drive.scene, role, frames, report=report)
+    turn = _turn(normalized(keyed[:, 1] - keyed[:, 0]), normalized(path[:, 1] - path[:, 0]))
+    world[:, :3, :3] = turn @ world[:, :3, :3]
+    world[:, :3, 3] = path[:, 0]
+    mode = strikes.rotation_mode(obj)
+    keys = core_strikes.fit_keys(_frame_sampler(frames - frames[0], world),
+                                 int(round(frames[-1] - frames[0])), mode=mode,
+                                 parent=strikes.parent_matrix(obj),
+                                 blade=float(np.linalg.norm(path[0, 1] - path[0, 0])))
+    action = bpy.data.actions.new(free_name(f"{obj.name} meets {drive.arm.name}", [obj]))
+    slot, _ = add_slot(action, obj)
+    _assign(obj, action, slot, frames[0], False)
+    strikes.key_channels(obj, frames[0] + keys.frames, keys)
+    return action
+
+
+def _frame_sampler(offsets, world):
+    """``sample(x) -> (hilt (N, 3), rotation (N, 3, 3))`` of world matrices (K, 4, 4) given
+    at frame ``offsets`` (K,), between them linear in the hilt and in the quaternion
+    (normalised): the path ``fit_keys`` fits."""
+    q = continuous_quaternions(matrix_to_quaternion(world[:, :3, :3]))
+
+    def sample(x):
+        x = np.clip(np.asarray(x, dtype=np.float64), offsets[0], offsets[-1])
+        k = np.clip(np.searchsorted(offsets, x, side="right") - 1, 0, len(offsets) - 2)
+        u = ((x - offsets[k]) / (offsets[k + 1] - offsets[k]))[:, None]
+        hilt = (1 - u) * world[k, :3, 3] + u * world[k + 1, :3, 3]
+        return hilt, quaternion_to_matrix(normalized((1 - u) * q[k] + u * q[k + 1]))
+    return sample
+
 def _assign(obj, action, slot, frame_start, nla):
     """Make the bake the object's animation; the previous action goes to a muted track."""
     anim = obj.animation_data_create()
@@ -152,11 +222,13 @@ def _assign(obj, action, slot, frame_start, nla):
         anim.action_slot = slot
 
 
-def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
+def bake(scene, model, frame_start=None, frame_end=None, *, nla=False, contact=None,
          report=console.report):
     """Simulate ``frame_start``..``frame_end`` (default the scene range) with ``model`` and
     write the result into a new action assigned to the character (and a free character
-    sword); ``nla``: put it in an NLA strip instead. Returns the action. Raises
+    sword); ``nla``: put it in an NLA strip instead; ``contact``: the blades' contact
+    response (default: the scene's setting; the attacker's responded path becomes its
+    action, see the module's docstring). Returns the action. Raises
     SwordBlockError, changing nothing, when the roles are incomplete or the model does not
     fit the character.
 
@@ -180,7 +252,7 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
     stop_playback(scene)
     stop_interactive(scene)
     drive = LiveDrive(scene, model, frame_start=frame_start, frame_end=frame_end,
-                      report=report)
+                      contact=contact, report=report)
     try:
         poses = drive.simulate()
     finally:
@@ -202,12 +274,15 @@ def bake(scene, model, frame_start=None, frame_end=None, *, nla=False,
     _assign(drive.arm, action, arm_slot, frames[0], nla)
     if sword_slot is not None:
         _assign(drive.sword_obj, action, sword_slot, frames[0], nla)
+    _key_attacker(drive, frames, report)
     scene.frame_set(current, subframe=sub)
     held = len(drive.messages)
     report({'WARNING'} if held else {'INFO'},
            f"SwordBlock: baked {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) into action "
            f"'{action.name}'" + (f"; {held} unsafe predictions were held, first: "
-                                 f"{drive.messages[0]}" if held else ""))
+                                 f"{drive.messages[0]}" if held else "")
+           + (f"; the attacker met the blade {len(drive.response.contacts)} times"
+              if drive.response is not None else ""))
     return action
 
 
@@ -247,7 +322,7 @@ class SWORDBLOCK_OT_bake(bpy.types.Operator):
 CLASSES = (SWORDBLOCK_OT_bake,)
 
 
-def bake_file(blend, model_path, out, *, frames=None, nla=False):
+def bake_file(blend, model_path, out, *, frames=None, nla=False, contact=True):
     """Bake the scene file ``blend`` with the model file ``model_path`` over ``frames``
     (start, end; default the scene's range, and inside it) and save it as ``out`` (the
     command line's ``bake``): the bake's summary on stdout, its report on stderr."""
@@ -266,7 +341,7 @@ def bake_file(blend, model_path, out, *, frames=None, nla=False):
         raise SwordBlockError(
             f"--frames {start}-{end} is outside the scene's frame range "
             f"{scene.frame_start}-{scene.frame_end} ({os.path.basename(blend)})")
-    action = bake(scene, model, start, end, nla=nla, report=console.report)
+    action = bake(scene, model, start, end, nla=nla, contact=contact, report=console.report)
     save_blend(out)
     print(f"SwordBlock: baked frames {start}-{end} into action '{action.name}'; wrote {out}",
           flush=True)
