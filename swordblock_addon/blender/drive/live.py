@@ -20,6 +20,7 @@ from ...core import console
 from ...core.motion import canonical, features, rig_names
 from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
+from ...core.generate import sparring
 from ...core.model.file import Model, bundled_model_path
 from ...core.motion.skeleton import orthonormal_frame
 from ...core.motion.take import MIN_FRAMES
@@ -146,6 +147,8 @@ class LiveDrive:
                    "on top of the driven pose")
         self._take0 = take.slice(0, 1)
         self._root = features.root_frames(self._take0)[0]
+        self._start = (take.joints[0], take.sword[0], take.sword_normal[0]) \
+            if self.retarget is None else self._guard_start(take)
         # a result's local pose is in the drive's root frame: this in armature space
         self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
         self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
@@ -159,8 +162,8 @@ class LiveDrive:
         try:
             self.writer = PoseWriter(self.arm, read.joints)  # other bones keep the start pose
             if self.sword_obj is not None:      # start blade frame -> the object's rotation
-                t = self._take0
-                f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
+                _, sword, normal = self._start
+                f0 = orthonormal_frame(normal, sword[1] - sword[0])
                 self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
                 # for show, in mathutils: a result's pose is in the drive's root frame
                 self._root_m = Matrix(self._root.tolist())
@@ -207,18 +210,35 @@ class LiveDrive:
                           bone_roles, roles.sword, roles.attacker, roles.fps, mapping)
 
     def _build_retarget(self, take):
-        """The Retarget of the mapped bones, the sword hand's offset from the start grip."""
+        """The Retarget of the mapped bones, its rolls from the start pose, the sword hand's
+        offset from the start grip."""
         bones = self.arm.data.bones
         order = [n for n in take.joint_names]
         hand = take.roles["hand"]
         grip = (take.joints[0, hand], orthonormal_frame(
             take.sword_normal[0], take.sword[0, 1] - take.sword[0, 0]))
+        posed = np.linalg.inv(take.armature[0]) @ take.joints[0]
         self.retarget = canonical.Retarget.build(
             self.mapping, {n: _matrix(bones[n].matrix_local) for n in order}, order,
-            take.armature[0], grip=grip)
+            take.armature[0], grip=grip, posed=dict(zip(order, posed)))
         # the bones' world scale (an armature scaled to metres), put back on the way out
         self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
         self._arm_inv = np.linalg.inv(take.armature[0])
+
+    def _guard_start(self, take):
+        """The canonical start of a retargeted drive: the generated guard (the pose the
+        model was trained from; a rig's own first frame, a T-pose say, can be far from any
+        it knows) stood on the rig's root frame, with the rig's sword as its hand holds it.
+        (joints (J, 4, 4), sword (2, 3), normal (3,)), canonical world."""
+        joints, _, _ = sparring.guard()
+        r = take.roles
+        g_root = features.root_frame(*(joints[r[k], :3, 3] for k in (
+            "left_foot", "right_foot", "left_hip", "right_hip")))
+        joints = self._root @ np.linalg.inv(g_root) @ joints
+        hand, new_hand = take.joints[0, r["hand"]], joints[r["hand"]]
+        to_guard = new_hand @ np.linalg.inv(hand)           # the hand's move, the sword's
+        sword = take.sword[0] @ to_guard[:3, :3].T + to_guard[:3, 3]
+        return joints, sword, to_guard[:3, :3] @ take.sword_normal[0]
 
     def armature_matrices(self, locals_):
         """Armature-space matrices (..., M, 4, 4) of the driven bones for poses ``locals_``
@@ -273,10 +293,9 @@ class LiveDrive:
 
     def reset(self):
         """Start again from the start pose; clears the cache."""
-        t = self._take0
-        self.controller = Controller(self.model, t.joints[0], self._root, t.sword[0],
-                                     t.sword_normal[0], attacker=t.attacker[0],
-                                     rigid_sword=self.rigid)
+        joints, sword, normal = self._start
+        self.controller = Controller(self.model, joints, self._root, sword, normal,
+                                     attacker=self._take0.attacker[0], rigid_sword=self.rigid)
         self.cache = [self.controller.current()]
         self.messages = []
 

@@ -97,6 +97,14 @@ def rig():
     return JOINT_NAMES, np.array(PARENTS), rest, lengths
 
 
+def guard():
+    """The guard every session starts from: world joints (J, 4, 4), sword hilt and tip
+    (2, 3) and flat normal (3,), in the rig's own coordinates (a drive of another rig starts
+    from it: it is the pose the bundled model was trained from)."""
+    take, _ = generate_session(0.05, 0)
+    return take.joints[0], take.sword[0], take.sword_normal[0]
+
+
 def role_indices():
     """Role name -> joint index of the generated rig."""
     return {role: _J[name] for role, name in ROLES.items()}

@@ -78,6 +78,11 @@ def _height(heads, index):
 CANONICAL_HEIGHT = _height(rig()[2][:, :3, 3], _J)
 
 
+def _guard_pose():
+    """The canonical guard (J, 4, 4), world = the canonical rig's armature space."""
+    return sparring.guard()[0]
+
+
 # ---------------------------------------------------------------------- the mapping guess
 
 def guess_mapping(names, parents, *, heads=None, deform=None):
@@ -190,14 +195,43 @@ def _swing(a, b):
 
 
 def _facing(heads, index):
-    """Rotation F (3, 3) turning a rig's rest coordinates onto the canonical facing: its
-    right (left to right thigh) onto -X, its up (hips to head) onto Z."""
+    """A rig's facing (3, 3) from joint heads and ``index`` {canonical joint: row}: columns
+    right x up (its back), up (hips to head) and their cross product; right = left to right
+    thigh. Two facings give the turn between two rigs."""
     h = lambda j: heads[index[j]]                                          # noqa: E731
     up = normalized(h("Head") - h("Hips"))
     right = h("RightUpLeg") - h("LeftUpLeg")
-    rig_frame = orthonormal_frame(np.cross(right, up), up)    # X forward, Y up
-    canon = orthonormal_frame(np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]))
-    return canon @ rig_frame.T
+    return orthonormal_frame(np.cross(right, up), up)
+
+
+def _offsets(pose, cpose, mapped, where):
+    """The offsets O_b (M, 3, 3) that make the canonical pose ``cpose`` (J, 4, 4) of the
+    mapped joints ``mapped`` out of the rig's ``pose`` (M, 4, 4) of the same moment (both in
+    their own armature space; turned onto one facing), and the mean swing (radians) they
+    needed: each bone's direction is taken as the rig's, its roll as the canonical's."""
+    names = JOINT_NAMES
+    heads, chead = pose[:, :3, 3], cpose[:, :3, 3]
+    F = _facing(chead, _J) @ _facing(heads, where).T
+    R = _rotations(pose)
+    offsets = np.empty((len(mapped), 3, 3))
+    swings, angles = {}, []
+    for k, j in enumerate(mapped):
+        name = names[j]
+        nxt = next((n for n in _CHAIN.get(name, ()) if n in where), None)
+        if nxt is not None:
+            a, b = heads[where[nxt]] - heads[k], F.T @ (chead[_J[nxt]] - chead[j])
+            Q = _swing(a, b)
+            angles.append(np.arccos(np.clip(np.dot(normalized(a), normalized(b)), -1, 1)))
+        else:                       # a chain's end: its parent's swing
+            p, Q = PARENTS[j], np.eye(3)
+            while p >= 0:
+                if names[p] in swings:
+                    Q = swings[names[p]]
+                    break
+                p = PARENTS[p]
+        swings[name] = Q
+        offsets[k] = (Q @ R[k]).T @ F.T @ cpose[j, :3, :3]
+    return offsets, float(np.mean(angles))
 
 
 @dataclass
@@ -219,12 +253,16 @@ class Retarget:
     rest: np.ndarray            # canonical rest (J, 4, 4)
 
     @classmethod
-    def build(cls, mapping, bone_rest, order, armature_world, *, grip=None):
+    def build(cls, mapping, bone_rest, order, armature_world, *, grip=None, posed=None):
         """From ``mapping`` {canonical joint: bone or None}, the bones' armature-space rest
         matrices ``bone_rest`` {bone: (4, 4)}, ``order`` (bone names parents first), the
         armature's world matrix (its scale sets the height in metres) and, for the sword
         hand, ``grip`` = (hand world (4, 4), sword world rotation (3, 3)) at one frame
-        (None: the hand's offset from the rests like any bone). SwordBlockError for an
+        (None: the hand's offset from the rests like any bone). ``posed`` {bone: (4, 4)}
+        armature space: the bones at one moment (the drive's start), whose roll the offsets
+        then take from the canonical guard or rest, whichever that pose is nearer; without it
+        from the rests (a mocap rest can be no human pose: limbs folded along the body, the
+        chest turned from the hips, so only a pose shows the rolls). SwordBlockError for an
         incomplete mapping."""
         problem = mapping_problem(mapping, set(bone_rest))
         if problem:
@@ -239,33 +277,24 @@ class Retarget:
         unit = float(np.cbrt(abs(np.linalg.det(arm[:3, :3]))))
         rest = np.array([bone_rest[b] for b in bones], dtype=np.float64)
         heads = rest[:, :3, 3]
-        F = _facing(heads, where)
         height = _height(heads, where) * unit
         if not height > 1e-6:
             raise SwordBlockError("the mapped hips, head and legs have no length at rest")
-        R = _rotations(rest)
-        chead = crest[:, :3, 3]
-        offsets = np.empty((len(mapped), 3, 3))
-        swings = {}
-        for k, j in enumerate(mapped):
-            name = names[j]
-            nxt = next((n for n in _CHAIN.get(name, ()) if n in where), None)
-            if nxt is not None:
-                Q = _swing(heads[where[nxt]] - heads[k], F.T @ (chead[_J[nxt]] - chead[j]))
-            else:                       # a chain's end: its parent's swing
-                p, Q = PARENTS[j], np.eye(3)
-                while p >= 0:
-                    if names[p] in swings:
-                        Q = swings[names[p]]
-                        break
-                    p = PARENTS[p]
-            swings[name] = Q
-            offsets[k] = (Q @ R[k]).T @ F.T @ crest[j, :3, :3]
+        if posed is None:
+            offsets, _ = _offsets(rest, crest, mapped, where)
+        else:                       # a moment's pose, against the canonical rest or guard
+            pose = np.array([posed[b] for b in bones], dtype=np.float64)
+            offsets, _ = min((_offsets(pose, c, mapped, where) for c in (crest, _guard_pose())),
+                             key=lambda o: o[1])
         if grip is not None:
             hand_world, sword_rot = grip
             k = where[ROLES["hand"]]
             turn = _rotations(hand_world).T @ _rotations(sword_rot)
-            offsets[k] = turn @ sparring.GRIP_ROTATION.T
+            # the flat's two sides are alike: the one that keeps the hand nearer its bone
+            grips = [turn @ flip @ sparring.GRIP_ROTATION.T for flip in (
+                np.eye(3), np.diag([-1.0, 1.0, -1.0]))]
+            offsets[k] = max(grips, key=lambda g: np.trace(offsets[k].T @ g))
+        chead = crest[:, :3, 3]
         virtual = []
         for j, name in enumerate(names):
             if name in where:
