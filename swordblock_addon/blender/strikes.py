@@ -13,6 +13,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 
 from ..core.generate import strikes as core_strikes
 from ..core.errors import SwordBlockError
+from ..core.motion import canonical
 from ..core.motion.features import root_frame
 from ..core.motion.skeleton import rotation_channels
 from .scene.animation import assigned_channelbag, ensure_channelbag, new_fcurve
@@ -31,7 +32,9 @@ def scene_fps(scene):
 
 
 def character_frame(scene, roles, frame):
-    """World root frame (4, 4) and centre bone head (3,) of the character at ``frame``."""
+    """World root frame (4, 4) and centre (3,) of the character at ``frame``: its centre
+    bone's head, or for a character driven through its bone mapping (it starts from the
+    canonical guard) the guard's centre on its root frame."""
     current = scene.frame_current
     scene.frame_set(int(frame))
     try:
@@ -44,6 +47,12 @@ def character_frame(scene, roles, frame):
 
         root = root_frame(head("left_foot"), head("right_foot"), head("left_hip"),
                           head("right_hip"))
+        bones = arm.data.bones
+        if roles.mapping and not all(n in bones for n in canonical.JOINT_NAMES) \
+                and canonical.mapping_problem(roles.mapping, set(bones.keys())) is None:
+            heads = {b.name: tuple(b.head_local) for b in bones}
+            local = canonical.guard_centre(roles.mapping, heads, np.cbrt(abs(np.linalg.det(mw[:3, :3]))))
+            return root, root[:3, :3] @ local + root[:3, 3]
         return root, head("centre")
     finally:
         scene.frame_set(current)

@@ -22,7 +22,7 @@ from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
 from ...core.generate import sparring
 from ...core.model.file import Model, bundled_model_path
-from ...core.motion.skeleton import orthonormal_frame
+from ...core.motion.skeleton import orthonormal_frame, two_bone
 from ...core.motion.take import MIN_FRAMES
 from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
 from ..scene.pose import PoseWriter
@@ -147,12 +147,12 @@ class LiveDrive:
                    "on top of the driven pose")
         self._take0 = take.slice(0, 1)
         self._root = features.root_frames(self._take0)[0]
-        self._start = (take.joints[0], take.sword[0], take.sword_normal[0]) \
-            if self.retarget is None else self._guard_start(take)
         # a result's local pose is in the drive's root frame: this in armature space
         self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
         self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
         self._sword_setup(scene, read)
+        self._start = (take.joints[0], take.sword[0], take.sword_normal[0]) \
+            if self.retarget is None else self._guard_start(take)
         self._attacker_hash = self._hash_attacker()
 
         self._saved = [_Saved(self.arm)] + ([_Saved(self.sword_obj)] if self.sword_obj else [])
@@ -224,12 +224,16 @@ class LiveDrive:
         # the bones' world scale (an armature scaled to metres), put back on the way out
         self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
         self._arm_inv = np.linalg.inv(take.armature[0])
+        self._feet = [take.roles["left_foot"], take.roles["right_foot"]]
+        self._arm = [order.index(self.mapping[n]) for n in ("RightArm", "RightForeArm",
+                                                             "RightHand")]
 
     def _guard_start(self, take):
         """The canonical start of a retargeted drive: the generated guard (the pose the
         model was trained from; a rig's own first frame, a T-pose say, can be far from any
-        it knows) stood on the rig's root frame, with the rig's sword as its hand holds it.
-        (joints (J, 4, 4), sword (2, 3), normal (3,)), canonical world."""
+        it knows) stood on the rig's root frame, with the rig's sword as its hand holds it:
+        (joints (J, 4, 4), sword (2, 3), normal (3,)), canonical world. The guard's bone
+        lengths are the model's: a rig's own proportions block worse."""
         joints, _, _ = sparring.guard()
         r = take.roles
         g_root = features.root_frame(*(joints[r[k], :3, 3] for k in (
@@ -248,7 +252,21 @@ class LiveDrive:
             return np.linalg.inv(_matrix(self.arm.matrix_world)) @ world
         out = self.retarget.joints_out(world)
         out[..., :3, :3] *= self._bone_scale
-        return self._arm_inv @ out
+        out = self._arm_inv @ out
+        # the rig's own bone lengths put its feet and sword hand elsewhere: the body moves so
+        # that the feet are where the canonical feet are, the sword arm reaches so that the
+        # hand is where the canonical hand is (the sword where the model put it)
+        feet, (arm, fore, hand) = self._feet, self._arm
+        placed = self.writer.placed(self.writer.bases(out), feet + self._arm)[..., :3, 3]
+        heads = out[..., :3, 3]
+        target = heads[..., hand, :].copy()
+        shift = (np.take(heads, feet, axis=-2) - placed[..., :2, :]).mean(axis=-2)
+        heads += shift[..., None, :]
+        s, e, h = np.moveaxis(placed[..., 2:, :] + shift[..., None, :], -2, 0)
+        q1, q2 = two_bone(s, e, h, target)
+        out[..., arm, :3, :3] = q1 @ out[..., arm, :3, :3]
+        out[..., fore, :3, :3] = q2 @ out[..., fore, :3, :3]
+        return out
 
     def _sword_setup(self, scene, roles):
         """Whether the character sword follows the hand (then Blender moves it) or is a free

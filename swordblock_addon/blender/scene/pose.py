@@ -106,6 +106,19 @@ class PoseWriter:
         heads[..., self._child_slots, :] = self._child_translation
         return out
 
+    def placed(self, bases, slots):
+        """Armature-space matrices (..., len(slots), 4, 4) that the feature ``slots`` get
+        from feature ``bases`` (as ``bases`` returns them), through the bones' own offsets."""
+        done = {}
+
+        def pose(j):
+            if j not in done:
+                a = self.feature_parents[j]
+                m = self._chain[j] @ bases[..., j, :, :]
+                done[j] = m if a < 0 else pose(a) @ m
+            return done[j]
+        return np.stack([pose(int(j)) for j in slots], axis=-3)
+
     def write(self, matrices, frame=None):
         """Pose the armature so that the feature bones' armature-space matrices are
         ``matrices`` (J, 4, 4) (or these in ``frame``, as ``bases``); all bones in one

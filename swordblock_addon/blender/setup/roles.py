@@ -11,6 +11,7 @@ import bpy
 from bpy.props import FloatProperty
 from mathutils import Matrix, Vector
 
+from ...core.generate import sparring
 from ...core.motion import canonical, rig_names
 from ...core.errors import SwordBlockError
 from ...core import console
@@ -347,8 +348,10 @@ def add_sword_to_hand(scene, armature=None, hand_bone=None, length=0.9, report=c
     """Create a blade mesh held in ``hand_bone`` of ``armature`` (default: the scene's
     character and sword hand), parented to the bone, and make it the character sword.
 
-    The hilt (object origin, at the crossguard) sits just outside the fist: half-way along
-    the hand bone (at most 5 cm from the wrist), then 4 cm toward the thumb side; the blade
+    The hilt (object origin, at the crossguard) sits just outside the fist where the
+    generated character holds its sword (the grip the bundled model knows,
+    ``sparring.GRIP``): 6 cm along the hand bone (at most two thirds of it), 5 cm toward
+    the thumb side, 2.5 cm toward the palm; the blade
     (+Y) leaves the fist on the thumb side, perpendicular to the hand bone; the edge faces
     along the hand bone (local Z), so local X, the flat's normal, is across the palm.
     Returns the new object.
@@ -369,8 +372,10 @@ def add_sword_to_hand(scene, armature=None, hand_bone=None, length=0.9, report=c
     unit = 1.0 / max(sum(scale) / 3, 1e-12)  # metres in armature units
     blade = _blade_direction(scene, armature, bone)
     axis = bone.tail_local - bone.head_local
-    palm = min(0.5 * axis.length, 0.05 * unit)  # a fingertip tail is too far out
-    hilt = bone.head_local + axis.normalized() * palm + blade * (0.04 * unit)
+    along, thumb, palm = (abs(v) * unit for v in sparring.GRIP[[1, 0, 2]])
+    along = min(0.67 * axis.length, along)      # a fingertip tail is too far out
+    hilt = bone.head_local + axis.normalized() * along + blade * thumb \
+        + blade.cross(axis.normalized()) * palm
     rest = _sword_basis(blade, axis, hilt, unit)
     tail_frame = bone.matrix_local @ Matrix.Translation((0.0, bone.length, 0.0))
 

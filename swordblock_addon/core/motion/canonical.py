@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import SwordBlockError
 from ..generate import sparring
-from . import rig_names
+from . import features, rig_names
 from .skeleton import matrix_to_quaternion, normalized, orthonormal_frame, quaternion_to_matrix
 
 JOINT_NAMES = sparring.JOINT_NAMES
@@ -81,6 +81,20 @@ CANONICAL_HEIGHT = _height(rig()[2][:, :3, 3], _J)
 def _guard_pose():
     """The canonical guard (J, 4, 4), world = the canonical rig's armature space."""
     return sparring.guard()[0]
+
+
+def guard_centre(mapping, heads, unit=1.0):
+    """Where the canonical guard's centre (chest) is in a mapped rig's root frame (3,),
+    metres, at the rig's size: a retargeted drive starts from the guard, so strikes aim
+    there. ``heads`` {bone: rest head}, armature units of ``unit`` metres."""
+    index = {j: k for k, j in enumerate(n for n in JOINT_NAMES if mapping.get(n))}
+    rows = np.array([heads[mapping[n]] for n in index], dtype=np.float64)
+    joints = _guard_pose()
+    r = sparring.role_indices()
+    root = features.root_frame(*(joints[r[k], :3, 3] for k in (
+        "left_foot", "right_foot", "left_hip", "right_hip")))
+    local = (joints[r["centre"], :3, 3] - root[:3, 3]) @ root[:3, :3]
+    return local * _height(rows, index) * unit / CANONICAL_HEIGHT
 
 
 # ---------------------------------------------------------------------- the mapping guess

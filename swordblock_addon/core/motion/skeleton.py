@@ -247,3 +247,39 @@ def rotation_channels(rot, mode, compat=None):
         angle = 2 * np.arctan2(s[..., 0], q[..., 0])
         return "rotation_axis_angle", np.concatenate([angle[..., None], axis], axis=-1)
     return "rotation_euler", matrix_to_euler(rot, mode, compat)
+
+
+def swings(a, b):
+    """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
+    (opposite directions: half a turn about a perpendicular)."""
+    a, b = normalized(np.asarray(a, np.float64)), normalized(np.asarray(b, np.float64))
+    v, c = np.cross(a, b), _dot(a, b)
+    k = np.zeros(v.shape + (3,))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    out = np.eye(3) + k + k @ k / np.maximum(1.0 + c, 1e-9)[..., None, None]
+    flip = c < -1.0 + 1e-9
+    if np.any(flip):
+        n = orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], a.shape), a)[..., :, 2][flip]
+        out[flip] = 2.0 * n[..., :, None] * n[..., None, :] - np.eye(3)
+    return out
+
+
+def two_bone(shoulder, elbow, hand, target):
+    """Two-bone reach: the swings (Q1, Q2) (..., 3, 3) of the upper and lower bone (world
+    rotations, applied on the left) that bring ``hand`` (the lower bone's end) to
+    ``target`` (as near as the bone lengths allow), the elbow kept on its side of the
+    shoulder-target line. All points (..., 3)."""
+    s, e, h, t = (np.asarray(x, np.float64) for x in (shoulder, elbow, hand, target))
+    l1, l2 = np.linalg.norm(e - s, axis=-1), np.linalg.norm(h - e, axis=-1)
+    d = np.linalg.norm(t - s, axis=-1)
+    u = normalized(t - s)
+    d = np.clip(d, np.abs(l1 - l2) + 1e-6, 0.9999 * (l1 + l2))
+    along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
+    up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
+    pole = e - s
+    pole = normalized(pole - _dot(pole, u)[..., None] * u)
+    new_elbow = s + along[..., None] * u + up[..., None] * pole
+    q1 = swings(e - s, new_elbow - s)
+    q2 = swings(h - e, s + d[..., None] * u - new_elbow)
+    return q1, q2
