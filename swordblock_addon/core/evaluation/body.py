@@ -30,7 +30,7 @@ class Body:
 
     @classmethod
     def for_take(cls, take):
-        """The body of a take's rig, found from its parents, roles and rest heads."""
+        """The body of a take's rig, found from its parents, roles and joint heights."""
         parents = [int(p) for p in take.parents]
         roles = take.roles
 
@@ -52,7 +52,9 @@ class Body:
             stack.extend(children[j])
         hand = int(roles["hand"])
         hand_side = set(chain(hand))
-        heads_z = np.asarray(take.rest)[:, 2, 3]
+        # heights over the take, not at rest: a mocap rest can fold limbs anywhere (CMU's
+        # raises the arms above the head)
+        heads_z = np.asarray(take.joints)[:, :, 2, 3].mean(axis=0)
         candidates = [j for j in descend - hand_side if j != centre]
         bones, kinds = list(trunk), ["trunk"] * len(trunk)
         if candidates:
