@@ -9,7 +9,7 @@ import pytest
 
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.motion import canonical
-from swordblock_addon.core.motion.skeleton import forward_kinematics
+from swordblock_addon.core.motion.skeleton import forward_kinematics, orthonormal_frame
 
 from conftest import BANDAI, CMU, MOCAP, mocap_file
 
@@ -118,6 +118,35 @@ def test_virtual_joints_blend_between_their_neighbours():
     out = r.joints_in(np.array([rest[names.index(n)] for n in bones]))
     np.testing.assert_allclose(out[:, :3, :3], rest[:, :3, :3], atol=1e-9)
     assert np.all(np.isfinite(out))
+
+
+def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_features():
+    """The generated session recorded on the canonical rig turned to face +X, 1.3 times as
+    tall, every bone rolled: retargeted in (rolls from its first frame, the hand from its
+    grip), its features are the session's own."""
+    import dataclasses
+    from swordblock_addon.core.generate import sparring
+    from swordblock_addon.core.motion import features
+    session, _ = sparring.generate_session(0.05, 0)
+    names, parents, rest = _other_rig()
+    k, turn = 1.3, _rot(2, math.pi / 2)
+    roll = np.linalg.inv(turn @ canonical.rig()[2]) @ rest          # each bone's own roll
+    roll[:, :3, 3] = 0.0
+    world = turn @ session.joints @ roll
+    world[..., :3, 3] *= k
+    move = lambda p: k * p @ turn[:3, :3].T                              # noqa: E731
+    rig_take = dataclasses.replace(
+        session, joint_names=tuple(names), rest=rest, joints=world, sword=move(session.sword),
+        sword_normal=session.sword_normal @ turn[:3, :3].T, attacker=move(session.attacker))
+    hand = session.roles["hand"]
+    grip = (world[0, hand], orthonormal_frame(rig_take.sword_normal[0],
+                                              rig_take.sword[0, 1] - rig_take.sword[0, 0]))
+    r = canonical.Retarget.build(dict(zip(canonical.JOINT_NAMES, names)), dict(zip(names, rest)),
+                                 names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])))
+    assert r.scale == pytest.approx(1.0 / k)
+    got, want = features.take_features(r.take_in(rig_take)), features.take_features(session)
+    for a, b in zip(got[:3], want[:3]):
+        np.testing.assert_allclose(a, b, atol=2e-4)
 
 
 # ---------------------------------------------------------------- in Blender

@@ -12,7 +12,10 @@ from mathutils import Matrix, Vector  # noqa: E402
 from swordblock_addon import cli
 from swordblock_addon import bench
 from swordblock_addon.blender.data import export
+from swordblock_addon.blender.scene import mapped, take
 from swordblock_addon.blender.setup import mocap_import, roles
+from swordblock_addon.core.generate import sparring
+from swordblock_addon.core.motion import canonical
 from swordblock_addon.core.motion.dataset import Dataset
 from swordblock_addon.core.errors import SwordBlockError
 
@@ -29,7 +32,7 @@ def _mocap_scene(scene, path):
     scene.swordblock.attacker.kind = 'OBJECT'
     scene.swordblock.attacker.object = attacker
     scene.swordblock.attacker.length = 0.9
-    return roles.read_roles(scene)
+    return _mapped(scene)
 
 
 def _state(scene):
@@ -52,12 +55,22 @@ def _root(arm, params):
     return lambda p: rot.transposed() @ (p - origin), rot
 
 
+def _mapped(scene):
+    """The roles of the mapped bones (the export reads a mocap rig through its mapping)."""
+    return mapped.mapped_roles(scene.swordblock.armature, roles.read_roles(scene))
+
+
 def _check_against_pose_bones(scene, params, ds, step):
-    """Dataset rows against an independent computation from pose.bones at a few frames."""
+    """Dataset rows against an independent computation from pose.bones at a few frames:
+    the canonical take is the rig's world scaled by the retarget's size (about a fixed
+    centre, so root-frame coordinates scale), the canonical hand holds the sword as the
+    generated character does (``GRIP_ROTATION``, either side of the flat)."""
     arm = scene.objects[params.armature]
     sword = scene.objects[params.sword.object]
     layout = ds.layout
-    hand = params.roles["hand"]
+    hand = ds.takes[0].roles["hand"]                    # the canonical index
+    size = ds.takes[0].source["retarget"]["scale"]
+    assert ds.takes[0].joint_names == canonical.JOINT_NAMES
     pos = layout.group("inputs", "joint_pos")
     rot = layout.group("inputs", "joint_rot")
     tips = layout.group("inputs", "sword_tips")
@@ -68,18 +81,21 @@ def _check_against_pose_bones(scene, params, ds, step):
         assert ds.takes[0].frames[t] == frame
         scene.frame_set(frame)
         local, root_rot = _root(arm, params)
-        bone = arm.matrix_world @ arm.pose.bones[params.joints[hand]].matrix
-        np.testing.assert_allclose(ds.X[i, pos][3 * hand:3 * hand + 3], local(bone.translation),
-                                   atol=2e-5)
-        x_axis = root_rot.transposed() @ bone.col[0].xyz.normalized()
-        np.testing.assert_allclose(ds.X[i, rot][6 * hand:6 * hand + 3], x_axis, atol=2e-5)
+        bone = arm.matrix_world @ arm.pose.bones[params.joints[params.roles["hand"]]].matrix
+        np.testing.assert_allclose(ds.X[i, pos][3 * hand:3 * hand + 3],
+                                   size * np.array(local(bone.translation)), atol=2e-5)
         world = sword.matrix_world
+        blade = np.array(world.to_3x3().normalized())
+        grips = [root_rot.transposed() @ Matrix((blade @ f @ sparring.GRIP_ROTATION.T).tolist())
+                 for f in (np.eye(3), np.diag([-1.0, 1.0, -1.0]))]
+        x_axis = ds.X[i, rot][6 * hand:6 * hand + 3]
+        assert min(np.abs(np.array(g.col[0]) - x_axis).max() for g in grips) < 2e-5
         tip = world.translation + world.col[1].xyz.normalized() * params.sword.length
-        np.testing.assert_allclose(ds.X[i, tips][:3], local(tip), atol=2e-5)
+        np.testing.assert_allclose(ds.X[i, tips][:3], size * np.array(local(tip)), atol=2e-5)
         scene.frame_set(frame + step)  # the output is frame t+1 in the root of frame t
-        bone = arm.matrix_world @ arm.pose.bones[params.joints[hand]].matrix
+        bone = arm.matrix_world @ arm.pose.bones[params.joints[params.roles["hand"]]].matrix
         np.testing.assert_allclose(ds.Y[i, out_pos][3 * hand:3 * hand + 3],
-                                   local(bone.translation), atol=2e-5)
+                                   size * np.array(local(bone.translation)), atol=2e-5)
 
 
 def test_cmu_round_trip(scene, cmu_bvh, tmp_path):
@@ -88,10 +104,7 @@ def test_cmu_round_trip(scene, cmu_bvh, tmp_path):
     path = tmp_path / "cmu.npz"
     export.export_takes([scene], path, report=_quiet)
     ds = Dataset.load(path)
-    J = len(params.joints)
-    assert ds.X.shape[1] == 12 * J + 27 and ds.Y.shape[1] == 12 * J + 9
-    if J == 24:
-        assert (ds.X.shape[1], ds.Y.shape[1]) == (315, 297)
+    assert (ds.X.shape[1], ds.Y.shape[1]) == (315, 297)        # the canonical 24 joints
     T = ds.takes[0].num_frames
     assert T == (scene.frame_end - scene.frame_start) // 2 + 1  # 60 fps sampled at 30
     assert len(ds) == T - 7 and np.all(np.isfinite(ds.X)) and np.all(np.isfinite(ds.Y))
@@ -106,9 +119,8 @@ def test_bandai_round_trip_operator_cli_and_append(scene, bandai_bvh, tmp_path):
     assert scene.render.fps == 30
     api = tmp_path / "api.npz"
     ds = export.export_takes([scene], api, append=True, report=_quiet)  # a new file: created
-    J = len(params.joints)
-    assert ds.X.shape == (ds.takes[0].num_frames - 7, 12 * J + 27)
-    assert ds.Y.shape[1] == 12 * J + 9 and np.all(np.isfinite(ds.X))
+    assert ds.X.shape == (ds.takes[0].num_frames - 7, 315)
+    assert ds.Y.shape[1] == 297 and np.all(np.isfinite(ds.X))
     _check_against_pose_bones(scene, params, ds, step=1)
 
     # the operator writes the same examples
@@ -133,13 +145,25 @@ def test_bandai_round_trip_operator_cli_and_append(scene, bandai_bvh, tmp_path):
     np.testing.assert_array_equal(both.X[both.take == 1], ds.X)
 
 
+def test_a_cmu_take_appends_to_a_bandai_dataset(scene, bandai_bvh, cmu_bvh, tmp_path):
+    """Two rigs of other names, sizes and rests export the one canonical layout."""
+    path = tmp_path / "both.npz"
+    _mocap_scene(scene, bandai_bvh)
+    bandai = export.export_takes([scene], path, report=_quiet)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    _mocap_scene(bpy.context.scene, cmu_bvh)
+    both = export.export_takes([bpy.context.scene], path, append=True, report=_quiet)
+    assert [t.joint_names for t in both.takes] == [canonical.JOINT_NAMES] * 2
+    assert len(both) > len(bandai) and np.all(np.isfinite(both.X))
+    np.testing.assert_array_equal(both.X[both.take == 0], bandai.X)
+
+
 def test_append_with_another_layout_is_refused(scene, bandai_bvh, tmp_path):
     _mocap_scene(scene, bandai_bvh)
     path = tmp_path / "data.npz"
-    export.export_takes([scene], path, report=_quiet)
+    own = take.read_take(scene, roles.read_roles(scene), report=_quiet)   # the rig's names
+    export.export_takes([own], path, report=_quiet)
     before = path.read_bytes()
-    joints, keep = scene.swordblock.joints, _role_bones(scene)
-    joints.remove(next(i for i, j in enumerate(joints) if j.name not in keep))
     state = _state(scene)
     with pytest.raises(SwordBlockError, match="joint names differ"):
         export.export_takes([scene], path, append=True, report=_quiet)
@@ -147,13 +171,6 @@ def test_append_with_another_layout_is_refused(scene, bandai_bvh, tmp_path):
     with pytest.raises(RuntimeError, match="joint names differ"):  # the operator's report
         bpy.ops.swordblock.export_dataset(filepath=str(path), append=True)
     assert path.read_bytes() == before
-
-
-def _role_bones(scene):
-    s = scene.swordblock
-    params = roles.read_roles(scene)
-    hips = {params.joints[params.roles[r]] for r in ("left_hip", "right_hip")}
-    return {s.left_foot, s.right_foot, s.centre, s.hand} | hips
 
 
 @pytest.mark.parametrize("problem, message", [
@@ -220,10 +237,14 @@ def test_export_needs_npz_path(scene, tmp_path):
 
 def test_cli_on_mocap_synthesizes_the_attacker(scene, bandai_bvh, tmp_path, capsys):
     out = tmp_path / "bandai.npz"
-    assert cli.main(["export", str(bandai_bvh), "--out", str(out), "--hand", "Hand_L"]) == 0
+    assert cli.main(["export", str(bandai_bvh), "--out", str(out), "--hand", "Hand_L"]) == 1
+    assert "the canonical skeleton holds its sword in the right hand" in capsys.readouterr().err
+    assert not out.exists()
+    assert cli.main(["export", str(bandai_bvh), "--out", str(out), "--hand", "Hand_R"]) == 0
     assert "frames sampled at 30 fps" in capsys.readouterr().out
     ds = Dataset.load(out)
-    assert ds.takes[0].joint_names[ds.takes[0].roles["hand"]] == "Hand_L"
+    assert ds.takes[0].joint_names[ds.takes[0].roles["hand"]] == "RightHand"
+    assert "Hand_R" in ds.takes[0].source["retarget"]["bones"]
     assert ds.meta["takes"][0]["source"]["file"] == str(bandai_bvh.resolve())
     assert np.all(np.isfinite(ds.X)) and ds.X.shape[1] == 12 * ds.layout.num_joints + 27
 

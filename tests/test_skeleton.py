@@ -121,3 +121,22 @@ def test_orthonormal_frame_of_one_pair_is_the_batched_one():
     batched = sk.orthonormal_frame(x, y)
     for k in range(30):
         np.testing.assert_allclose(sk.orthonormal_frame(x[k], y[k]), batched[k], atol=1e-12)
+
+
+def test_two_bone_reaches_the_target_and_keeps_the_lengths():
+    from swordblock_addon.core.motion.skeleton import swings, two_bone
+    rng = np.random.default_rng(3)
+    s = rng.normal(size=(50, 3))
+    e = s + rng.normal(size=(50, 3)) * 0.3
+    h = e + rng.normal(size=(50, 3)) * 0.3
+    t = s + (h - s) * rng.uniform(0.7, 1.0, (50, 1)) + rng.normal(size=(50, 3)) * 0.02
+    q1, q2 = two_bone(s, e, h, t)
+    e2 = s + np.einsum("nij,nj->ni", q1, e - s)
+    h2 = e2 + np.einsum("nij,nj->ni", q2, h - e)
+    reach = np.linalg.norm(e - s, axis=1) + np.linalg.norm(h - e, axis=1)
+    ok = np.linalg.norm(t - s, axis=1) < 0.999 * reach
+    np.testing.assert_allclose(h2[ok], t[ok], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(e2 - s, axis=1), np.linalg.norm(e - s, axis=1))
+    assert np.allclose(np.linalg.det(q1), 1.0) and np.allclose(q1 @ np.swapaxes(q1, 1, 2), np.eye(3))
+    np.testing.assert_allclose(swings([[0.0, 0.0, 1.0]], [[0.0, 0.0, -1.0]])[0] @ [0, 0, 1.0],
+                               [0, 0, -1.0], atol=1e-12)

@@ -24,15 +24,23 @@ from ...core.motion.bvh import MOCAP_EXTENSIONS
 from ...core.motion.take import Take
 from ..setup import mocap_import, roles
 from .. import strikes
-from ..scene import take
+from ..scene import mapped, take
 from ..scene.animation import key_columns, new_action
 from ...core import console
 
 
 def scene_take(scene, *, fps=None, report=console.report, **options):
-    """The Take of a scene with its roles set, with provenance in ``take.source``."""
+    """The Take of a scene with its roles set, on the canonical skeleton (a character that
+    is not the canonical rig is read through its bone mapping and retargeted, so that
+    datasets of any rigs append into one), with provenance in ``take.source``."""
     params = roles.read_roles(scene)
+    arm = scene.objects.get(params.armature)
+    retarget = arm is not None and not mapped.is_canonical(arm)
+    if retarget:
+        params = mapped.mapped_roles(arm, params)
     result = take.read_take(scene, params, fps=fps, report=report, **options)
+    if retarget:
+        result = mapped.build_retarget(arm, params, result).take_in(result)
     result.source["file"] = bpy.data.filepath or None
     return result
 

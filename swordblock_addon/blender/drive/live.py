@@ -17,7 +17,7 @@ from bpy.app.handlers import persistent
 from mathutils import Matrix, Vector
 
 from ...core import console
-from ...core.motion import canonical, features, rig_names
+from ...core.motion import canonical, features
 from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
 from ...core.generate import sparring
@@ -25,8 +25,9 @@ from ...core.model.file import Model, bundled_model_path
 from ...core.motion.skeleton import orthonormal_frame, two_bone
 from ...core.motion.take import MIN_FRAMES
 from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
+from ..scene import mapped
 from ..scene.pose import PoseWriter
-from ..setup.roles import RoleParams, read_roles
+from ..setup.roles import read_roles
 from ..scene.take import read_take, read_track, sample_frames, sword_reader
 
 
@@ -125,7 +126,7 @@ class LiveDrive:
         # the start state from the fewest frames a take has; the attacker over the range
         self.arm = scene.objects[roles.armature]
         self.retarget = None
-        read = roles if self._own_rig(model) else self._mapped_roles(model)
+        self._read = read = roles if self._own_rig(model) else self._mapped_roles(model)
         take = read_take(scene, read, frame_start=start, frame_end=start + int(
             np.ceil((MIN_FRAMES - 1) * self.step_frames)), fps=fps, report=report)
         if read is not roles:
@@ -189,44 +190,20 @@ class LiveDrive:
                 f"model {os.path.basename(getattr(model, 'path', '') or 'model')} does not fit: "
                 f"its joints ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''}) are "
                 f"neither bones of '{self.arm.name}' nor the canonical skeleton's")
-        roles = self.roles
-        mapping = roles.mapping or {}
-        names = [b.name for b in self.arm.data.bones]
-        parents = [b.parent.name if b.parent else None for b in self.arm.data.bones]
-        if not any(mapping.values()):
-            mapping = canonical.guess_mapping(names, parents)
-        problem = canonical.mapping_problem(mapping, set(names))
-        if problem:
-            raise SwordBlockError(problem)
-        self.mapping = mapping
-        order = [names[i] for i in rig_names.hierarchy_order(names, parents)]
-        used = {b for b in mapping.values() if b}
-        joints = tuple(n for n in order if n in used)
-        index = {n: k for k, n in enumerate(joints)}
-        bone_roles = {role: index[mapping[canonical.ROLES[key]]] for role, key in (
-            ("left_foot", "left_foot"), ("right_foot", "right_foot"), ("left_hip", "left_hip"),
-            ("right_hip", "right_hip"), ("centre", "centre"), ("hand", "hand"))}
-        return RoleParams(roles.armature, joints, rig_names.feature_parents(names, parents, joints),
-                          bone_roles, roles.sword, roles.attacker, roles.fps, mapping)
+        read = mapped.mapped_roles(self.arm, self.roles)
+        self.mapping = read.mapping
+        return read
 
     def _build_retarget(self, take):
         """The Retarget of the mapped bones, its rolls from the start pose, the sword hand's
         offset from the start grip."""
-        bones = self.arm.data.bones
-        order = [n for n in take.joint_names]
-        hand = take.roles["hand"]
-        grip = (take.joints[0, hand], orthonormal_frame(
-            take.sword_normal[0], take.sword[0, 1] - take.sword[0, 0]))
-        posed = np.linalg.inv(take.armature[0]) @ take.joints[0]
-        self.retarget = canonical.Retarget.build(
-            self.mapping, {n: _matrix(bones[n].matrix_local) for n in order}, order,
-            take.armature[0], grip=grip, posed=dict(zip(order, posed)))
+        self.retarget = mapped.build_retarget(self.arm, self._read, take)
         # the bones' world scale (an armature scaled to metres), put back on the way out
         self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
         self._arm_inv = np.linalg.inv(take.armature[0])
         self._feet = [take.roles["left_foot"], take.roles["right_foot"]]
-        self._arm = [order.index(self.mapping[n]) for n in ("RightArm", "RightForeArm",
-                                                             "RightHand")]
+        self._arm = [take.joint_names.index(self.mapping[n])
+                     for n in ("RightArm", "RightForeArm", "RightHand")]
 
     def _guard_start(self, take):
         """The canonical start of a retargeted drive: the generated guard (the pose the
