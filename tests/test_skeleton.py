@@ -133,8 +133,10 @@ def test_two_bone_reaches_the_target_and_keeps_the_lengths():
     q1, q2 = two_bone(s, e, h, t)
     e2 = s + np.einsum("nij,nj->ni", q1, e - s)
     h2 = e2 + np.einsum("nij,nj->ni", q2, h - e)
-    reach = np.linalg.norm(e - s, axis=1) + np.linalg.norm(h - e, axis=1)
-    ok = np.linalg.norm(t - s, axis=1) < 0.999 * reach
+    l1, l2 = np.linalg.norm(e - s, axis=1), np.linalg.norm(h - e, axis=1)
+    d = np.linalg.norm(t - s, axis=1)
+    ok = (d < 0.999 * (l1 + l2)) & (d > np.abs(l1 - l2))          # within reach
+    assert ok.sum() > 20
     np.testing.assert_allclose(h2[ok], t[ok], atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(e2 - s, axis=1), np.linalg.norm(e - s, axis=1))
     assert np.allclose(np.linalg.det(q1), 1.0) and np.allclose(q1 @ np.swapaxes(q1, 1, 2), np.eye(3))
