@@ -234,7 +234,7 @@ class LiveDrive:
         # that the feet are where the canonical feet are, the sword arm reaches so that the
         # hand is where the canonical hand is (the sword where the model put it)
         feet, (arm, fore, hand) = self._feet, self._arm
-        placed = self.writer.placed(self.writer.bases(out), feet + self._arm)[..., :3, 3]
+        placed = self.writer.placed_heads(out, feet + self._arm)
         heads = out[..., :3, 3]
         target = heads[..., hand, :].copy()
         shift = (np.take(heads, feet, axis=-2) - placed[..., :2, :]).mean(axis=-2)

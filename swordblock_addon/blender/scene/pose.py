@@ -93,6 +93,10 @@ class PoseWriter:
         self._chain = chain
         self._child_slots = np.flatnonzero(fparent >= 0)
         self._child_translation = basis[self.feature[self._child_slots], :3, 3]
+        # a feature bone's head in its feature parent's frame (the chain and its own
+        # basis translation): ``placed_heads``
+        self._head_offsets = chain[:, :3, 3] + (chain[:, :3, :3] @ basis[self.feature, :3, 3,
+                                                                        None])[..., 0]
 
     def bases(self, matrices, frame=None):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``, or
@@ -106,18 +110,19 @@ class PoseWriter:
         heads[..., self._child_slots, :] = self._child_translation
         return out
 
-    def placed(self, bases, slots):
-        """Armature-space matrices (..., len(slots), 4, 4) that the feature ``slots`` get
-        from feature ``bases`` (as ``bases`` returns them), through the bones' own offsets."""
+    def placed_heads(self, matrices, slots):
+        """Armature-space heads (..., len(slots), 3) that the feature ``slots`` get when
+        the feature bones are written as ``matrices`` (``write``): their rotations, but
+        their own bone offsets from their parents (only feature roots take a location)."""
         done = {}
 
-        def pose(j):
+        def head(j):
             if j not in done:
                 a = self.feature_parents[j]
-                m = self._chain[j] @ bases[..., j, :, :]
-                done[j] = m if a < 0 else pose(a) @ m
+                done[j] = matrices[..., j, :3, 3] if a < 0 else \
+                    matrices[..., a, :3, :3] @ self._head_offsets[j] + head(a)
             return done[j]
-        return np.stack([pose(int(j)) for j in slots], axis=-3)
+        return np.stack([head(int(j)) for j in slots], axis=-2)
 
     def write(self, matrices, frame=None):
         """Pose the armature so that the feature bones' armature-space matrices are

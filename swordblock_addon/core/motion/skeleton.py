@@ -249,17 +249,29 @@ def rotation_channels(rot, mode, compat=None):
     return "rotation_euler", matrix_to_euler(rot, mode, compat)
 
 
+_SKEW = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])       # [v]x = v[_SKEW] * _SKEW_SIGN
+_SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+
+
+def _unit(v):
+    return v / np.maximum(np.sqrt(_dot(v, v)), 1e-12)[..., None]
+
+
+def _cross(x, y):
+    return x.take(_NEXT, -1) * y.take(_AFTER, -1) - x.take(_AFTER, -1) * y.take(_NEXT, -1)
+
+
 def swings(a, b):
     """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
     (opposite directions: half a turn about a perpendicular)."""
-    a, b = normalized(np.asarray(a, np.float64)), normalized(np.asarray(b, np.float64))
-    v, c = np.cross(a, b), _dot(a, b)
-    k = np.zeros(v.shape + (3,))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    out = np.eye(3) + k + k @ k / np.maximum(1.0 + c, 1e-9)[..., None, None]
+    a, b = _unit(np.asarray(a, np.float64)), _unit(np.asarray(b, np.float64))
+    v, c = _cross(a, b), _dot(a, b)
+    # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
+    out = v[..., _SKEW] * _SKEW_SIGN
+    out += v[..., :, None] * (v[..., None, :] / np.maximum(1.0 + c, 1e-9)[..., None, None])
+    out += c[..., None, None] * np.eye(3)
     flip = c < -1.0 + 1e-9
-    if np.any(flip):
+    if flip.any():
         n = orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], a.shape), a)[..., :, 2][flip]
         out[flip] = 2.0 * n[..., :, None] * n[..., None, :] - np.eye(3)
     return out
@@ -271,15 +283,12 @@ def two_bone(shoulder, elbow, hand, target):
     ``target`` (as near as the bone lengths allow), the elbow kept on its side of the
     shoulder-target line. All points (..., 3)."""
     s, e, h, t = (np.asarray(x, np.float64) for x in (shoulder, elbow, hand, target))
-    l1, l2 = np.linalg.norm(e - s, axis=-1), np.linalg.norm(h - e, axis=-1)
-    d = np.linalg.norm(t - s, axis=-1)
-    u = normalized(t - s)
+    upper, lower, reach = e - s, h - e, t - s
+    l1, l2, d = (np.sqrt(_dot(x, x)) for x in (upper, lower, reach))
+    u = reach / np.maximum(d, 1e-12)[..., None]
     d = np.clip(d, np.abs(l1 - l2) + 1e-6, 0.9999 * (l1 + l2))
     along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
     up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
-    pole = e - s
-    pole = normalized(pole - _dot(pole, u)[..., None] * u)
-    new_elbow = s + along[..., None] * u + up[..., None] * pole
-    q1 = swings(e - s, new_elbow - s)
-    q2 = swings(h - e, s + d[..., None] * u - new_elbow)
-    return q1, q2
+    pole = _unit(upper - _dot(upper, u)[..., None] * u)
+    new_elbow = along[..., None] * u + up[..., None] * pole          # from the shoulder
+    return swings(upper, new_elbow), swings(lower, d[..., None] * u - new_elbow)
