@@ -266,3 +266,11 @@ def test_shared_bandai_skeleton():
 def test_feature_parents_skip_left_out_bones():
     names, parents = chain("hip>spine>twist>chest>head")
     assert rig_names.feature_parents(names, parents, ["hip", "chest", "head"]) == (-1, 0, 1)
+
+
+def test_shared_cmu_mapping_takes_the_real_toes():
+    from swordblock_addon.core.motion import canonical
+    names, parents = bvh_skeleton(mocap_file(CMU))
+    mapping = canonical.guess_mapping(names, parents)
+    assert (mapping["LeftToeBase"], mapping["RightToeBase"]) == ("CC_Base_L_ToeBase",
+                                                                 "CC_Base_R_ToeBase")

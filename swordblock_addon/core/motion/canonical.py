@@ -57,6 +57,7 @@ _CHAIN = {"Hips": ("Spine", "Spine1", "Spine2", "Spine3", "Neck", "Head"),
           **{f"{s}UpLeg": (f"{s}Leg", f"{s}Foot") for s in ("Left", "Right")},
           **{f"{s}Leg": (f"{s}Foot",) for s in ("Left", "Right")},
           **{f"{s}Foot": (f"{s}ToeBase",) for s in ("Left", "Right")}}
+_TOE_HELPER = frozenset(("share", "helper", "twist", "roll", "end", "nub", "corrective"))
 _LIMB_PARTS = {"clavicle": "Shoulder", "upperarm": "Arm", "forearm": "ForeArm", "hand": "Hand",
                "thigh": "UpLeg", "shin": "Leg", "foot": "Foot"}
 
@@ -156,7 +157,8 @@ def guess_mapping(names, parents, *, heads=None, deform=None):
         if foot is not None:
             kids = [n for n in names if par[index[n]] == index[foot]
                     and {"toe", "toes", "toebase", "ball"} & set(rig_names.words(n))]
-            if kids:
+            if kids:        # the real toe before a helper beside it (CC's ToeBaseShareBone)
+                kids.sort(key=lambda n: bool(_TOE_HELPER & set(rig_names.words(n))))
                 out[f"{side}ToeBase"] = kids[0]
     return out
 
