@@ -268,6 +268,31 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
     assert rates["strikes"] == 2
 
 
+def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
+    """Blender's own Rigify human metarig (its spine runs on into neck and head)."""
+    import addon_utils
+    import bpy
+    from swordblock_addon.blender.setup import roles
+    from swordblock_addon.core.model.file import bundled_model_path
+    import os
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    addon_utils.enable("rigify", default_set=True)
+    try:
+        bpy.ops.object.armature_human_metarig_add()
+        ob = bpy.context.object
+        scene.render.fps, scene.frame_start, scene.frame_end = 30, 1, 60
+        roles.auto_assign(scene, ob, report=lambda *_: None)
+        roles.arm_swords(scene, report=lambda *_: None)
+        mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+        assert (mapping["Hips"], mapping["Spine3"], mapping["Neck"], mapping["Head"]) == (
+            "spine", "spine.003", "spine.004", "spine.006")
+        assert (mapping["RightHand"], mapping["LeftFoot"]) == ("hand.R", "foot.L")
+        assert _drive_and_check(scene)["strikes"] == 2
+    finally:
+        addon_utils.disable("rigify", default_set=True)
+
+
 def test_bad_mapping_and_other_layout_versions_are_refused(scene):
     import dataclasses
     from swordblock_addon.blender.drive.live import LiveDrive

@@ -141,6 +141,15 @@ def guess_mapping(names, parents, *, heads=None, deform=None):
                 for slot, at in enumerate(np.round(np.linspace(0, k - 1, 4)).astype(int)):
                     out[("Spine", "Spine1", "Spine2", "Spine3")[slot]] = spine[at]
     heads_found = [n for n, bn in info.items() if bn.part == "head"]
+    if not heads_found and chest is not None:   # a spine that runs on into neck and head
+        above = [chest]                         # (Rigify's metarig: spine.004 to .006)
+        while True:
+            kids = [n for n in names if par[index[n]] == index[above[-1]]
+                    and rig_names.classify(n).part == "spine"]
+            if len(kids) != 1:
+                break
+            above.append(kids[0])
+        heads_found = above[-1:] if len(above) > 1 else []
     if heads_found and chest is not None:
         head = heads_found[0]
         out["Head"] = head
