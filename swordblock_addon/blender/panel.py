@@ -3,6 +3,8 @@ sections (the other sections are drawn by their own modules, as sub-panels of th
 
 import bpy
 
+from ..core.motion import canonical
+from .scene.mapped import is_canonical
 from .setup import roles
 
 
@@ -44,6 +46,42 @@ class SWORDBLOCK_UL_joints(bpy.types.UIList):
             layout.prop_search(item, "name", arm.data, "bones", text="", icon='BONE_DATA')
         else:
             layout.prop(item, "name", text="", emboss=False, icon='BONE_DATA')
+
+
+class SWORDBLOCK_UL_mapping(bpy.types.UIList):
+    """The bone mapping: each row a canonical joint and the character's bone for it, red
+    where a joint the model needs has none or the armature lacks the bone."""
+
+    def draw_item(self, context, layout, _data, item, _icon, _active_data, _active_prop,
+                  _index=0, _flt_flag=0):
+        arm = context.scene.swordblock.armature
+        bones = arm.data.bones if arm is not None and arm.type == 'ARMATURE' else None
+        row = layout.row()
+        row.alert = (item.name in canonical.REQUIRED and not item.bone) or bool(
+            item.bone and bones is not None and item.bone not in bones)
+        split = row.split(factor=0.42)
+        split.label(text=item.name)
+        if bones is not None:
+            split.prop_search(item, "bone", arm.data, "bones", text="", icon='BONE_DATA')
+        else:
+            split.prop(item, "bone", text="")
+
+
+def _draw_mapping(layout, scene):
+    s = scene.swordblock
+    if s.armature is None or s.armature.type != 'ARMATURE' or is_canonical(s.armature):
+        return
+    layout.label(text="Bone mapping (canonical joint: bone)")
+    if not len(s.mapping):
+        layout.label(text="No mapping yet: Auto Roles guesses one", icon='INFO')
+        return
+    layout.template_list("SWORDBLOCK_UL_mapping", "", s, "mapping", s, "mapping_index", rows=6)
+    problem = canonical.mapping_problem(roles.read_mapping(scene),
+                                        set(s.armature.data.bones.keys()))
+    if problem:
+        col = layout.column()
+        col.alert = True
+        col.label(text=problem, icon='ERROR')
 
 
 def _bone_field(layout, s, prop):
@@ -94,6 +132,7 @@ class SWORDBLOCK_PT_roles(Section, bpy.types.Panel):
         for prop in ("left_foot", "right_foot", "centre", "hand"):
             _bone_field(col, s, prop)
 
+        _draw_mapping(layout, scene)
         _draw_sword(layout, s.sword, "Character sword").operator("swordblock.add_sword_to_hand")
         _draw_sword(layout, s.attacker, "Attacker sword").operator(
             "swordblock.add_attacker_sword")
@@ -122,4 +161,5 @@ class SWORDBLOCK_PT_data(Section, bpy.types.Panel):
         layout.operator("swordblock.export_dataset", icon='EXPORT')
 
 
-CLASSES = (SWORDBLOCK_PT_main, SWORDBLOCK_UL_joints, SWORDBLOCK_PT_roles, SWORDBLOCK_PT_data)
+CLASSES = (SWORDBLOCK_PT_main, SWORDBLOCK_UL_joints, SWORDBLOCK_UL_mapping, SWORDBLOCK_PT_roles,
+           SWORDBLOCK_PT_data)

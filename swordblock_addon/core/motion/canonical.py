@@ -11,13 +11,17 @@ and one rotation offset per mapped bone:
                                        height / the character's height, c a fixed centre
     C_j = W_b @ O_b                    rotation of canonical joint j from its bone b
 
-``O_b = (Q_b R_b)^T F^T R_j`` is computed once from the two rest poses: ``R_b``, ``R_j`` the
-rest rotations, ``F`` the character's facing (its rest right and up turned onto the canonical
--X and Z), ``Q_b`` the swing that turns the bone's rest direction (towards its next mapped
-joint down the chain) onto the canonical one, so a T-pose and an A-pose rest give the same
-canonical pose for the same world directions, and bone rolls cancel. The sword hand's offset
-is taken from the grip instead: the canonical hand holds the sword as the generated character
-does (``sparring.GRIP_ROTATION``), so the model sees the hand-sword relation it learned.
+``O_b = (Q_b R_b)^T F^T R_j`` is computed once from two poses of one moment: ``R_b``, ``R_j``
+the rotations, ``F`` the turn between the two facings (right and up), ``Q_b`` the swing that
+turns the bone's direction (towards its next mapped joint down the chain) onto the canonical
+one, so a T-pose and an A-pose give the same canonical pose for the same world directions,
+and bone rolls cancel. The poses are the two rests, or (the drive, the export) the rig's
+first frame against the canonical rest or the generated guard, whichever is nearer: a mocap
+rest can be no human pose at all (CMU's folds the legs up, Bandai's turns the chest from the
+hips), and only a pose shows which way a bone is rolled. The sword hand's offset is taken
+from the grip instead: the canonical hand holds the sword as the generated character does
+(``sparring.GRIP_ROTATION``, on the flat's side nearer the hand's own bone), so the model
+sees the hand-sword relation it learned.
 
 Canonical joints without a bone are virtual: between two mapped joints of a chain (spine
 joints, a missing neck or clavicle) they take the blend of their neighbours' rotations and
