@@ -218,6 +218,43 @@ def test_shared_rigs_are_mapped_and_driven_by_the_bundled_model(scene, clip, tmp
     assert rates["strikes"] == 2
 
 
+@pytest.mark.parametrize("clip", [CMU, BANDAI], ids=["cmu", "bandai"])
+def test_mocap_rests_that_are_no_human_pose_retarget_with_the_right_rolls(scene, clip, tmp_path):
+    """CMU's rest folds the legs up, Bandai's turns the chest from the hips: retargeted from
+    the first frame, each leg's and the chest's canonical X axis still points to the
+    character's left (as the canonical rig's do), and the drive starts from the guard."""
+    import os
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.setup.mocap_import import import_scene
+    from swordblock_addon.core.generate import sparring
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    from swordblock_addon.core.motion import features
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    scene = import_scene([mocap_file(clip)], str(tmp_path / "s.blend"), report=lambda *_: None)
+    drive = LiveDrive(scene, Model.load(bundled_model_path()), frame_start=scene.frame_start,
+                      frame_end=scene.frame_start + 10, report=lambda *_: None)
+    drive.restore()
+    arm, names = drive.arm, canonical.JOINT_NAMES
+    scene.frame_set(scene.frame_start)
+    mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+    head = lambda j: np.array(arm.matrix_world @ arm.pose.bones[mapping[j]].head)  # noqa: E731
+    left = head("LeftUpLeg") - head("RightUpLeg")
+    world = np.array([np.array(arm.matrix_world @ arm.pose.bones[b].matrix)
+                      for b in drive.retarget.bones])
+    pose = drive.retarget.joints_in(world)
+    for j in ("LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg", "Hips", "Spine3"):
+        x = pose[names.index(j), :3, 0]
+        assert np.dot(x, left) / np.linalg.norm(left) > 0.7, j
+    # the start: the guard's joint rotations, on the drive's root frame
+    guard = sparring.guard()[0]
+    r = sparring.role_indices()
+    g_root = features.root_frame(*(guard[r[k], :3, 3] for k in (
+        "left_foot", "right_foot", "left_hip", "right_hip")))
+    start = drive.controller.current().local
+    np.testing.assert_allclose(start[:, :3, :3], g_root[:3, :3].T @ guard[:, :3, :3], atol=1e-9)
+
+
 def test_reallusion_sword_is_its_own_hand_bone(scene, tmp_path):
     from swordblock_addon.blender.setup.mocap_import import import_scene
     scene = import_scene([mocap_file(REALLUSION)], str(tmp_path / "s.blend"),
