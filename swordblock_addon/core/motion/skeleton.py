@@ -291,4 +291,5 @@ def two_bone(shoulder, elbow, hand, target):
     up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
     pole = _unit(upper - _dot(upper, u)[..., None] * u)
     new_elbow = along[..., None] * u + up[..., None] * pole          # from the shoulder
-    return swings(upper, new_elbow), swings(lower, d[..., None] * u - new_elbow)
+    q = swings(np.stack([upper, lower]), np.stack([new_elbow, d[..., None] * u - new_elbow]))
+    return q[0], q[1]
