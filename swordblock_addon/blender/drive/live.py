@@ -108,7 +108,8 @@ class LiveDrive:
     """Drives the scene's character from its attacker sword with ``model``.
 
     ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
-    the frame whose pose the drive starts from. The scene is sampled at its Model fps
+    the frame whose pose the drive starts from (a character retargeted onto the canonical
+    skeleton starts from the guard, stood where it stands then). The scene is sampled at its Model fps
     setting. Raises SwordBlockError, before changing anything, when the roles are
     incomplete or the model does not fit the character (joints, parents, roles, fps, layout
     version).
