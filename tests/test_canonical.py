@@ -9,7 +9,7 @@ import pytest
 
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.motion import canonical
-from swordblock_addon.core.motion.skeleton import forward_kinematics
+from swordblock_addon.core.motion.skeleton import forward_kinematics, orthonormal_frame
 
 from conftest import BANDAI, CMU, MOCAP, mocap_file
 
@@ -120,6 +120,35 @@ def test_virtual_joints_blend_between_their_neighbours():
     assert np.all(np.isfinite(out))
 
 
+def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_features():
+    """The generated session recorded on the canonical rig turned to face +X, 1.3 times as
+    tall, every bone rolled: retargeted in (rolls from its first frame, the hand from its
+    grip), its features are the session's own."""
+    import dataclasses
+    from swordblock_addon.core.generate import sparring
+    from swordblock_addon.core.motion import features
+    session, _ = sparring.generate_session(0.05, 0)
+    names, parents, rest = _other_rig()
+    k, turn = 1.3, _rot(2, math.pi / 2)
+    roll = np.linalg.inv(turn @ canonical.rig()[2]) @ rest          # each bone's own roll
+    roll[:, :3, 3] = 0.0
+    world = turn @ session.joints @ roll
+    world[..., :3, 3] *= k
+    move = lambda p: k * p @ turn[:3, :3].T                              # noqa: E731
+    rig_take = dataclasses.replace(
+        session, joint_names=tuple(names), rest=rest, joints=world, sword=move(session.sword),
+        sword_normal=session.sword_normal @ turn[:3, :3].T, attacker=move(session.attacker))
+    hand = session.roles["hand"]
+    grip = (world[0, hand], orthonormal_frame(rig_take.sword_normal[0],
+                                              rig_take.sword[0, 1] - rig_take.sword[0, 0]))
+    r = canonical.Retarget.build(dict(zip(canonical.JOINT_NAMES, names)), dict(zip(names, rest)),
+                                 names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])))
+    assert r.scale == pytest.approx(1.0 / k)
+    got, want = features.take_features(r.take_in(rig_take)), features.take_features(session)
+    for a, b in zip(got[:3], want[:3]):
+        np.testing.assert_allclose(a, b, atol=2e-4)
+
+
 # ---------------------------------------------------------------- in Blender
 
 
@@ -189,6 +218,43 @@ def test_shared_rigs_are_mapped_and_driven_by_the_bundled_model(scene, clip, tmp
     assert rates["strikes"] == 2
 
 
+@pytest.mark.parametrize("clip", [CMU, BANDAI], ids=["cmu", "bandai"])
+def test_mocap_rests_that_are_no_human_pose_retarget_with_the_right_rolls(scene, clip, tmp_path):
+    """CMU's rest folds the legs up, Bandai's turns the chest from the hips: retargeted from
+    the first frame, each leg's and the chest's canonical X axis still points to the
+    character's left (as the canonical rig's do), and the drive starts from the guard."""
+    import os
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.setup.mocap_import import import_scene
+    from swordblock_addon.core.generate import sparring
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    from swordblock_addon.core.motion import features
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    scene = import_scene([mocap_file(clip)], str(tmp_path / "s.blend"), report=lambda *_: None)
+    drive = LiveDrive(scene, Model.load(bundled_model_path()), frame_start=scene.frame_start,
+                      frame_end=scene.frame_start + 10, report=lambda *_: None)
+    drive.restore()
+    arm, names = drive.arm, canonical.JOINT_NAMES
+    scene.frame_set(scene.frame_start)
+    mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+    head = lambda j: np.array(arm.matrix_world @ arm.pose.bones[mapping[j]].head)  # noqa: E731
+    left = head("LeftUpLeg") - head("RightUpLeg")
+    world = np.array([np.array(arm.matrix_world @ arm.pose.bones[b].matrix)
+                      for b in drive.retarget.bones])
+    pose = drive.retarget.joints_in(world)
+    for j in ("LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg", "Hips", "Spine3"):
+        x = pose[names.index(j), :3, 0]
+        assert np.dot(x, left) / np.linalg.norm(left) > 0.7, j
+    # the start: the guard's joint rotations, on the drive's root frame
+    guard = sparring.guard()[0]
+    r = sparring.role_indices()
+    g_root = features.root_frame(*(guard[r[k], :3, 3] for k in (
+        "left_foot", "right_foot", "left_hip", "right_hip")))
+    start = drive.controller.current().local
+    np.testing.assert_allclose(start[:, :3, :3], g_root[:3, :3].T @ guard[:, :3, :3], atol=1e-9)
+
+
 def test_reallusion_sword_is_its_own_hand_bone(scene, tmp_path):
     from swordblock_addon.blender.setup.mocap_import import import_scene
     scene = import_scene([mocap_file(REALLUSION)], str(tmp_path / "s.blend"),
@@ -237,6 +303,31 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
     _build_mixamo(scene)
     rates = _drive_and_check(scene)
     assert rates["strikes"] == 2
+
+
+def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
+    """Blender's own Rigify human metarig (its spine runs on into neck and head)."""
+    import addon_utils
+    import bpy
+    from swordblock_addon.blender.setup import roles
+    from swordblock_addon.core.model.file import bundled_model_path
+    import os
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    addon_utils.enable("rigify", default_set=True)
+    try:
+        bpy.ops.object.armature_human_metarig_add()
+        ob = bpy.context.object
+        scene.render.fps, scene.frame_start, scene.frame_end = 30, 1, 60
+        roles.auto_assign(scene, ob, report=lambda *_: None)
+        roles.arm_swords(scene, report=lambda *_: None)
+        mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+        assert (mapping["Hips"], mapping["Spine3"], mapping["Neck"], mapping["Head"]) == (
+            "spine", "spine.003", "spine.004", "spine.006")
+        assert (mapping["RightHand"], mapping["LeftFoot"]) == ("hand.R", "foot.L")
+        assert _drive_and_check(scene)["strikes"] == 2
+    finally:
+        addon_utils.disable("rigify", default_set=True)
 
 
 def test_bad_mapping_and_other_layout_versions_are_refused(scene):

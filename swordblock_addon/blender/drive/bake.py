@@ -31,7 +31,7 @@ from ...core.model.file import Model
 from ...core.generate import strikes as core_strikes
 from ...core.motion.skeleton import (continuous_quaternions, matrix_to_quaternion, normalized,
                                      orthonormal_frame, quaternion_to_matrix,
-                                     rotation_channels)
+                                     rotation_channels, turn_between)
 from .. import strikes
 from ..scene.animation import add_slot, key_columns, new_action
 from ..scene.blendfile import save_blend
@@ -150,15 +150,6 @@ def _keep(anim, action, slot):
     track.mute = True
 
 
-def _turn(a, b):
-    """Rotations (N, 3, 3) turning unit vectors ``a`` onto ``b`` (N, 3) the shortest way."""
-    v, c = np.cross(a, b), np.sum(a * b, axis=-1)
-    K = np.zeros(a.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    return np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
-
-
 def _key_attacker(drive, frames, report):
     """The attacker sword object's responded path (the contact response) as a new action of
     sparse keys (``strikes.fit_keys``, within the Strikes panel's tolerance of the path),
@@ -174,10 +165,10 @@ def _key_attacker(drive, frames, report):
                "they are (the character met the contact response)")
         return None
     obj = drive.scene.objects[role.object]
-    keyed = drive.attacker
+    keyed, path = drive.attacker, drive.to_world(path)
     world = read_matrices(drive.scene, role, frames, report=report)
-    turn = _turn(normalized(keyed[:, 1] - keyed[:, 0]), normalized(path[:, 1] - path[:, 0]))
-    world[:, :3, :3] = turn @ world[:, :3, :3]
+    world[:, :3, :3] = turn_between(normalized(keyed[:, 1] - keyed[:, 0]),
+                                    normalized(path[:, 1] - path[:, 0])) @ world[:, :3, :3]
     world[:, :3, 3] = path[:, 0]
     mode = strikes.rotation_mode(obj)
     keys = core_strikes.fit_keys(_frame_sampler(frames - frames[0], world),

@@ -20,16 +20,18 @@ from bpy.app.handlers import persistent
 from mathutils import Matrix, Vector
 
 from ...core import console
-from ...core.motion import canonical, features, rig_names
+from ...core.motion import canonical, features
 from ...core.runtime.contact import Contact
 from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
+from ...core.generate import sparring
 from ...core.model.file import Model, bundled_model_path
-from ...core.motion.skeleton import normalized, orthonormal_frame
+from ...core.motion.skeleton import normalized, orthonormal_frame, turn_between, two_bone
 from ...core.motion.take import MIN_FRAMES
 from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
+from ..scene import mapped
 from ..scene.pose import PoseWriter
-from ..setup.roles import RoleParams, read_roles
+from ..setup.roles import read_roles
 from ..scene.take import read_take, read_track, sample_frames, sword_reader
 
 
@@ -110,7 +112,8 @@ class LiveDrive:
     """Drives the scene's character from its attacker sword with ``model``.
 
     ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
-    the frame whose pose the drive starts from. The scene is sampled at its Model fps
+    the frame whose pose the drive starts from (a character retargeted onto the canonical
+    skeleton starts from the guard, stood where it stands then). The scene is sampled at its Model fps
     setting. Raises SwordBlockError, before changing anything, when the roles are
     incomplete or the model does not fit the character (joints, parents, roles, fps, layout
     version). ``contact``: the blades' contact response on the attacker's track (default:
@@ -131,7 +134,7 @@ class LiveDrive:
         # the start state from the fewest frames a take has; the attacker over the range
         self.arm = scene.objects[roles.armature]
         self.retarget = None
-        read = roles if self._own_rig(model) else self._mapped_roles(model)
+        self._read = read = roles if self._own_rig(model) else self._mapped_roles(model)
         take = read_take(scene, read, frame_start=start, frame_end=start + int(
             np.ceil((MIN_FRAMES - 1) * self.step_frames)), fps=fps, report=report)
         if read is not roles:
@@ -157,6 +160,8 @@ class LiveDrive:
         self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
         self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
         self._sword_setup(scene, read)
+        self._start = (take.joints[0], take.sword[0], take.sword_normal[0]) \
+            if self.retarget is None else self._guard_start(take)
         self._attacker_hash = self._hash_attacker()
 
         self._saved = [_Saved(self.arm)] + ([_Saved(self.sword_obj)] if self.sword_obj else [])
@@ -166,8 +171,8 @@ class LiveDrive:
         try:
             self.writer = PoseWriter(self.arm, read.joints)  # other bones keep the start pose
             if self.sword_obj is not None:      # start blade frame -> the object's rotation
-                t = self._take0
-                f0 = orthonormal_frame(t.sword_normal[0], t.sword[0, 1] - t.sword[0, 0])
+                _, sword, normal = self._start
+                f0 = orthonormal_frame(normal, sword[1] - sword[0])
                 self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
                 # for show, in mathutils: a result's pose is in the drive's root frame
                 self._root_m = Matrix(self._root.tolist())
@@ -193,39 +198,36 @@ class LiveDrive:
                 f"model {os.path.basename(getattr(model, 'path', '') or 'model')} does not fit: "
                 f"its joints ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''}) are "
                 f"neither bones of '{self.arm.name}' nor the canonical skeleton's")
-        roles = self.roles
-        mapping = roles.mapping or {}
-        names = [b.name for b in self.arm.data.bones]
-        parents = [b.parent.name if b.parent else None for b in self.arm.data.bones]
-        if not any(mapping.values()):
-            mapping = canonical.guess_mapping(names, parents)
-        problem = canonical.mapping_problem(mapping, set(names))
-        if problem:
-            raise SwordBlockError(problem)
-        self.mapping = mapping
-        order = [names[i] for i in rig_names.hierarchy_order(names, parents)]
-        used = {b for b in mapping.values() if b}
-        joints = tuple(n for n in order if n in used)
-        index = {n: k for k, n in enumerate(joints)}
-        bone_roles = {role: index[mapping[canonical.ROLES[key]]] for role, key in (
-            ("left_foot", "left_foot"), ("right_foot", "right_foot"), ("left_hip", "left_hip"),
-            ("right_hip", "right_hip"), ("centre", "centre"), ("hand", "hand"))}
-        return RoleParams(roles.armature, joints, rig_names.feature_parents(names, parents, joints),
-                          bone_roles, roles.sword, roles.attacker, roles.fps, mapping)
+        read = mapped.mapped_roles(self.arm, self.roles)
+        self.mapping = read.mapping
+        return read
 
     def _build_retarget(self, take):
-        """The Retarget of the mapped bones, the sword hand's offset from the start grip."""
-        bones = self.arm.data.bones
-        order = [n for n in take.joint_names]
-        hand = take.roles["hand"]
-        grip = (take.joints[0, hand], orthonormal_frame(
-            take.sword_normal[0], take.sword[0, 1] - take.sword[0, 0]))
-        self.retarget = canonical.Retarget.build(
-            self.mapping, {n: _matrix(bones[n].matrix_local) for n in order}, order,
-            take.armature[0], grip=grip)
+        """The Retarget of the mapped bones, its rolls from the start pose, the sword hand's
+        offset from the start grip."""
+        self.retarget = mapped.build_retarget(self.arm, self._read, take)
         # the bones' world scale (an armature scaled to metres), put back on the way out
         self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
         self._arm_inv = np.linalg.inv(take.armature[0])
+        self._feet = [take.roles["left_foot"], take.roles["right_foot"]]
+        self._arm = [take.joint_names.index(self.mapping[n])
+                     for n in ("RightArm", "RightForeArm", "RightHand")]
+
+    def _guard_start(self, take):
+        """The canonical start of a retargeted drive: the generated guard (the pose the
+        model was trained from; a rig's own first frame, a T-pose say, can be far from any
+        it knows) stood on the rig's root frame, with the rig's sword as its hand holds it:
+        (joints (J, 4, 4), sword (2, 3), normal (3,)), canonical world. The guard's bone
+        lengths are the model's: a rig's own proportions block worse."""
+        joints, _, _ = sparring.guard()
+        r = take.roles
+        g_root = features.root_frame(*(joints[r[k], :3, 3] for k in (
+            "left_foot", "right_foot", "left_hip", "right_hip")))
+        joints = self._root @ np.linalg.inv(g_root) @ joints
+        hand, new_hand = take.joints[0, r["hand"]], joints[r["hand"]]
+        to_guard = new_hand @ np.linalg.inv(hand)           # the hand's move, the sword's
+        sword = take.sword[0] @ to_guard[:3, :3].T + to_guard[:3, 3]
+        return joints, sword, to_guard[:3, :3] @ take.sword_normal[0]
 
     def armature_matrices(self, locals_):
         """Armature-space matrices (..., M, 4, 4) of the driven bones for poses ``locals_``
@@ -235,7 +237,21 @@ class LiveDrive:
             return np.linalg.inv(_matrix(self.arm.matrix_world)) @ world
         out = self.retarget.joints_out(world)
         out[..., :3, :3] *= self._bone_scale
-        return self._arm_inv @ out
+        out = self._arm_inv @ out
+        # the rig's own bone lengths put its feet and sword hand elsewhere: the body moves so
+        # that the feet are where the canonical feet are, the sword arm reaches so that the
+        # hand is where the canonical hand is (the sword where the model put it)
+        feet, (arm, fore, hand) = self._feet, self._arm
+        placed = self.writer.placed_heads(out, feet + self._arm)
+        heads = out[..., :3, 3]
+        target = heads[..., hand, :].copy()
+        shift = (np.take(heads, feet, axis=-2) - placed[..., :2, :]).mean(axis=-2)
+        heads += shift[..., None, :]
+        s, e, h = np.moveaxis(placed[..., 2:, :] + shift[..., None, :], -2, 0)
+        q1, q2 = two_bone(s, e, h, target)
+        out[..., arm, :3, :3] = q1 @ out[..., arm, :3, :3]
+        out[..., fore, :3, :3] = q2 @ out[..., fore, :3, :3]
+        return out
 
     def _sword_setup(self, scene, roles):
         """Whether the character sword follows the hand (then Blender moves it) or is a free
@@ -280,14 +296,13 @@ class LiveDrive:
 
     def reset(self):
         """Start again from the start pose; clears the cache."""
-        t = self._take0
-        self.controller = Controller(self.model, t.joints[0], self._root, t.sword[0],
-                                     t.sword_normal[0], attacker=t.attacker[0],
-                                     rigid_sword=self.rigid)
+        joints, sword, normal = self._start
+        self.controller = Controller(self.model, joints, self._root, sword, normal,
+                                     attacker=self._take0.attacker[0], rigid_sword=self.rigid)
         self.cache = [self.controller.current()]
         self.messages = []
-        self.response = Contact(self.attacker, self.model.layout.fps,
-                                t.joints[0, t.roles["centre"], :3, 3]) \
+        centre = joints[self.model.layout.roles["centre"], :3, 3]
+        self.response = Contact(self.attacker, self.model.layout.fps, centre) \
             if self.contact else None
 
     def index(self, frame):
@@ -332,6 +347,11 @@ class LiveDrive:
             self.response.at(n, cache[max(n - 1, 0)].sword, cache[n].sword)
         return self.response.path[k]
 
+    def to_world(self, points):
+        """Points (..., 3) of the drive's space (the canonical world of a retargeted
+        character) in the character's world."""
+        return points if self.retarget is None else self.retarget.points_out(points)
+
     def show_attacker(self):
         """Playback with the contact response: move an animated attacker sword object from
         its keyed pose at the shown step (``last``) to the response's, its blade turned the
@@ -349,10 +369,8 @@ class LiveDrive:
             return
         m = _matrix(obj.matrix_world)
         a, b = (normalized(s[1] - s[0]) for s in (keyed, segment))
-        v, c = np.cross(a, b), float(np.dot(a, b))
-        K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-        m[:3, :3] = (np.eye(3) + K + K @ K / max(1.0 + c, 1e-9)) @ m[:3, :3]
-        m[:3, 3] = segment[0]
+        m[:3, :3] = turn_between(a, b) @ m[:3, :3]
+        m[:3, 3] = self.to_world(segment[0])
         obj.matrix_world = Matrix(m.tolist())
         self.attacker_moved = True
 
@@ -377,7 +395,7 @@ class LiveDrive:
                      ).to_4x4()
             hilt = self._root_m @ Vector(result.sword_local[0])
             sword.translation = hilt if self.retarget is None else Vector(
-                self.retarget.points_out(np.array(hilt)))
+                self.to_world(np.array(hilt)))
         if self.retarget is None:
             self.writer.write(result.local, self.arm_root)
         else:
@@ -392,7 +410,7 @@ class LiveDrive:
         out[:, :3, :3] = np.array([r.root[:3, :3] for r in results]) \
             @ np.array([r.sword_frame for r in results]) @ self._sword_turn
         hilt = world_swords(results)[0][:, 0]
-        out[:, :3, 3] = hilt if self.retarget is None else self.retarget.points_out(hilt)
+        out[:, :3, 3] = self.to_world(hilt)
         out[:, 3, 3] = 1.0
         return out
 

@@ -89,6 +89,17 @@ def orthonormal_frame(x_axis, y_axis):
     return out
 
 
+def turn_between(a, b):
+    """Rotations (..., 3, 3) turning unit vectors ``a`` onto ``b`` (..., 3) the shortest way
+    (Rodrigues' formula; opposite vectors give no finite turn)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    v, c = np.cross(a, b), _dot(a, b)
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    return np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
+
+
 def _dot(u, v):
     return np.add.reduce(u * v, axis=-1)
 
@@ -247,3 +258,49 @@ def rotation_channels(rot, mode, compat=None):
         angle = 2 * np.arctan2(s[..., 0], q[..., 0])
         return "rotation_axis_angle", np.concatenate([angle[..., None], axis], axis=-1)
     return "rotation_euler", matrix_to_euler(rot, mode, compat)
+
+
+_SKEW = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])       # [v]x = v[_SKEW] * _SKEW_SIGN
+_SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+
+
+def _unit(v):
+    return v / np.maximum(np.sqrt(_dot(v, v)), 1e-12)[..., None]
+
+
+def _cross(x, y):
+    return x.take(_NEXT, -1) * y.take(_AFTER, -1) - x.take(_AFTER, -1) * y.take(_NEXT, -1)
+
+
+def swings(a, b):
+    """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
+    (opposite directions: half a turn about a perpendicular)."""
+    a, b = _unit(np.asarray(a, np.float64)), _unit(np.asarray(b, np.float64))
+    v, c = _cross(a, b), _dot(a, b)
+    # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
+    out = v[..., _SKEW] * _SKEW_SIGN
+    out += v[..., :, None] * (v[..., None, :] / np.maximum(1.0 + c, 1e-9)[..., None, None])
+    out += c[..., None, None] * np.eye(3)
+    flip = c < -1.0 + 1e-9
+    if flip.any():
+        n = orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], a.shape), a)[..., :, 2][flip]
+        out[flip] = 2.0 * n[..., :, None] * n[..., None, :] - np.eye(3)
+    return out
+
+
+def two_bone(shoulder, elbow, hand, target):
+    """Two-bone reach: the swings (Q1, Q2) (..., 3, 3) of the upper and lower bone (world
+    rotations, applied on the left) that bring ``hand`` (the lower bone's end) to
+    ``target`` (as near as the bone lengths allow), the elbow kept on its side of the
+    shoulder-target line. All points (..., 3)."""
+    s, e, h, t = (np.asarray(x, np.float64) for x in (shoulder, elbow, hand, target))
+    upper, lower, reach = e - s, h - e, t - s
+    l1, l2, d = (np.sqrt(_dot(x, x)) for x in (upper, lower, reach))
+    u = reach / np.maximum(d, 1e-12)[..., None]
+    d = np.clip(d, np.abs(l1 - l2) + 1e-6, 0.9999 * (l1 + l2))
+    along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
+    up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
+    pole = _unit(upper - _dot(upper, u)[..., None] * u)
+    new_elbow = along[..., None] * u + up[..., None] * pole          # from the shoulder
+    q = swings(np.stack([upper, lower]), np.stack([new_elbow, d[..., None] * u - new_elbow]))
+    return q[0], q[1]
