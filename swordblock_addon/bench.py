@@ -25,13 +25,12 @@ import time
 import bpy
 import numpy as np
 
-from .core import console
-from .core.model.file import Model, bundled_model_path
-from .core.motion import features
 from .blender.scene import take
 from .blender.scene.animation import key_columns, new_action
 from .blender.setup import mocap_import, roles
-from .core.motion import dataset
+from .core import console
+from .core.model.file import Model, bundled_model_path
+from .core.motion import dataset, features
 
 
 def mocap_folder():
@@ -166,7 +165,7 @@ def train(repeat, as_json):
     generated session of 26,000 frames) and one batch-1 prediction of the trained model
     file on consecutive recorded rows."""
     from .core.generate.sparring import generate_session
-    from .core.model.train import Trainer, TrainConfig
+    from .core.model.train import TrainConfig, Trainer
     from .core.motion.dataset import Dataset
     frames = 26000
     take, _ = generate_session(frames / (30.0 * 60.0), 0, 30.0)
@@ -257,10 +256,10 @@ def bench_model(scene, path, *, hidden=None, sets=None):
     """A model of the default shape (direction network, independent random weight sets)
     for the bench scene, its statistics from the scene so that it predicts poses near the
     start pose."""
+    from .blender.scene.take import read_take
+    from .blender.setup.roles import read_roles
     from .core.model.network import Network
     from .core.model.onnx_export import export_onnx
-    from .blender.setup.roles import read_roles
-    from .blender.scene.take import read_take
     take = read_take(scene, read_roles(scene), report=console.quiet)
     layout = features.Layout.for_take(take)
     X, Y, _, _ = features.take_features(take)
@@ -322,7 +321,8 @@ def _live_figures(scene, model, frames, repeat, prefix=""):
 def live(repeat, as_json):
     """``bench live``: the live step and the bake of the bundled model (hidden 256) on the
     generated character and its strikes (``bundled_``) and on the shared CMU rig (100 bones,
-    retargeted: ``cmu_``), and of a hidden-512 network on the bench rig; 24 joints, K = 8, one onnxruntime thread."""
+    retargeted: ``cmu_``), and of a hidden-512 network on the bench rig; 24 joints, K = 8,
+    one onnxruntime thread."""
     from .blender.data.sparring import build_session
     from .core.generate.sparring import generate_session
     frames = 300

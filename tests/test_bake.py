@@ -8,8 +8,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from swordblock_addon.core.motion import features
 from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.motion import features
 from swordblock_addon.core.motion.skeleton import quaternion_to_matrix
 
 FRAMES = 40
@@ -58,8 +58,8 @@ def make_scene(scene, *, parented_sword=False, user_action=True):
     """The bench character (24 joints, keyed attacker) with a user action on the armature
     and bones in several rotation modes."""
     from swordblock_addon.bench import build_bench_scene
-    from swordblock_addon.blender.setup.roles import read_roles
     from swordblock_addon.blender.scene.take import read_take
+    from swordblock_addon.blender.setup.roles import read_roles
     ob = build_bench_scene(scene, frames=FRAMES)
     for name, mode in (("spine", 'XYZ'), ("upperarm.r", 'ZXY'), ("forearm.r", 'AXIS_ANGLE'),
                        ("hand.r", 'YZX'), ("thigh.l", 'ZYX')):
@@ -199,6 +199,7 @@ def test_nan_model_is_caught(scene):
 
 def test_euler_and_axis_angle_match_mathutils():
     from mathutils import Euler, Matrix
+
     from swordblock_addon.blender.drive.bake import rotation_channels
     rng = np.random.default_rng(4)
     rot = quaternion_to_matrix(rng.normal(size=(50, 4)))
@@ -314,7 +315,12 @@ def test_cli_bake_leaves_no_stray_files(scene, tmp_path):
 
 
 def test_animation_keys_in_bulk_and_reads_the_assigned_bag(scene):
-    from swordblock_addon.blender.scene.animation import assigned_channelbag, ensure_channelbag, key_columns, new_action
+    from swordblock_addon.blender.scene.animation import (
+        assigned_channelbag,
+        ensure_channelbag,
+        key_columns,
+        new_action,
+    )
     obj = bpy.data.objects.new("Keyed", None)
     scene.collection.objects.link(obj)
     assert assigned_channelbag(obj) is None
@@ -339,6 +345,7 @@ def test_slot_channelbag_and_grouped_fcurves(scene, monkeypatch, route):
     """The 4.5 / 5.0 compatibility point: a slot's channel bag (5.0's anim_utils function, or
     the layer/strip route 4.5 takes, forced here on 5.0 too) and F-curves made in groups."""
     from bpy_extras import anim_utils
+
     from swordblock_addon.blender.scene.animation import new_fcurve, slot_channelbag
     if route != "as installed":
         monkeypatch.delattr(anim_utils, "action_ensure_channelbag_for_slot", raising=False)
@@ -508,6 +515,7 @@ def _key_crossing_attacker(scene, layout):
     across the middle of the character's blade where ``Deaf`` has it at the middle frame;
     returns the sweep direction and the blade's middle (world)."""
     from mathutils import Matrix
+
     from swordblock_addon.blender.drive.live import LiveDrive
     drive = LiveDrive(scene, Deaf(layout), frame_start=1, frame_end=FRAMES, contact=False)
     hilt, tip = drive.simulate()[FRAMES // 2].sword

@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import BANDAI, CMU, MOCAP, mocap_file
 
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.motion import canonical
 from swordblock_addon.core.motion.skeleton import forward_kinematics, orthonormal_frame
-
-from conftest import BANDAI, CMU, MOCAP, mocap_file
 
 REALLUSION = MOCAP / "reallusion" / "RL_Avatar_Idle_Ready_Motion.bvh"
 
@@ -125,6 +124,7 @@ def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_featu
     tall, every bone rolled: retargeted in (rolls from its first frame, the hand from its
     grip), its features are the session's own."""
     import dataclasses
+
     from swordblock_addon.core.generate import sparring
     from swordblock_addon.core.motion import features
     session, _ = sparring.generate_session(0.05, 0)
@@ -155,8 +155,8 @@ def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_featu
 def _hilt_in_hand_mm(scene, frames):
     """Largest change (mm) of the hilt's position in the hand's frame over ``frames``, from
     the world matrices Blender evaluates after the bake."""
-    from swordblock_addon.blender.setup.roles import read_roles
     from swordblock_addon.blender.scene.take import sword_reader
+    from swordblock_addon.blender.setup.roles import read_roles
     roles = read_roles(scene)
     arm = scene.objects[roles.armature]
     hand = scene.swordblock.mapping[canonical.JOINT_NAMES.index("RightHand")].bone
@@ -175,7 +175,6 @@ def _hilt_in_hand_mm(scene, frames):
 def _drive_and_check(scene, count=2):
     """Key ``count`` strikes, bake the bundled model, check keys and the hilt; returns the
     block figures."""
-    import bpy
     from swordblock_addon.blender.demo import bake_block_rate
     from swordblock_addon.blender.drive.bake import bake
     from swordblock_addon.blender.drive.live import LiveDrive
@@ -204,9 +203,10 @@ def _drive_and_check(scene, count=2):
 
 @pytest.mark.parametrize("clip", [CMU, BANDAI, REALLUSION], ids=["cmu", "bandai", "reallusion"])
 def test_shared_rigs_are_mapped_and_driven_by_the_bundled_model(scene, clip, tmp_path):
+    import os
+
     from swordblock_addon.blender.setup.mocap_import import import_scene
     from swordblock_addon.core.model.file import bundled_model_path
-    import os
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
     path = mocap_file(clip)
@@ -224,6 +224,7 @@ def test_mocap_rests_that_are_no_human_pose_retarget_with_the_right_rolls(scene,
     the first frame, each leg's and the chest's canonical X axis still points to the
     character's left (as the canonical rig's do), and the drive starts from the guard."""
     import os
+
     from swordblock_addon.blender.drive.live import LiveDrive
     from swordblock_addon.blender.setup.mocap_import import import_scene
     from swordblock_addon.core.generate import sparring
@@ -268,6 +269,7 @@ def _build_mixamo(scene):
     """The canonical rig with Mixamo names, facing +X, in centimetres (armature scale
     0.01), a bone roll on every bone; roles guessed, a sword added, an attacker sword."""
     import bpy
+
     from swordblock_addon.blender.setup import roles
     names, parents, rest = _other_rig()
     arm = bpy.data.armatures.new("Mixamo")
@@ -296,8 +298,9 @@ def _build_mixamo(scene):
 
 
 def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
-    from swordblock_addon.core.model.file import bundled_model_path
     import os
+
+    from swordblock_addon.core.model.file import bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
     _build_mixamo(scene)
@@ -307,11 +310,13 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
 
 def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
     """Blender's own Rigify human metarig (its spine runs on into neck and head)."""
+    import os
+
     import addon_utils
     import bpy
+
     from swordblock_addon.blender.setup import roles
     from swordblock_addon.core.model.file import bundled_model_path
-    import os
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
     addon_utils.enable("rigify", default_set=True)
@@ -332,11 +337,10 @@ def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
 
 def test_bad_mapping_and_other_layout_versions_are_refused(scene):
     import dataclasses
-    from swordblock_addon.blender.drive.live import LiveDrive
-    from swordblock_addon.blender.scene.take import read_take
-    from swordblock_addon.blender.setup.roles import read_roles
-    from swordblock_addon.core.model.file import Model, bundled_model_path
     import os
+
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.core.model.file import Model, bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
     ob = _build_mixamo(scene)
@@ -356,6 +360,7 @@ def test_bad_mapping_and_other_layout_versions_are_refused(scene):
 
 def test_a_non_humanoid_armature_is_refused(scene):
     import bpy
+
     from swordblock_addon.blender.setup import roles
     arm = bpy.data.armatures.new("Crane")
     ob = bpy.data.objects.new("Crane", arm)

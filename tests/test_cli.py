@@ -109,7 +109,7 @@ def _unwritable_outputs(work, read_only):
 def test_bake_and_sample_whose_blend_cannot_be_written(work, read_only, capfd):
     cases = _unwritable_outputs(work, read_only)
     before = _snapshot(work)
-    for name, out, cause in cases:
+    for _name, out, cause in cases:
         code, o, e = _main(capfd, "bake", work / "session.blend", "--model",
                            work / "model.onnx", "--out", out)
         _one_error(code, o, e, "swordblock bake", cause)
@@ -294,6 +294,7 @@ def test_runs_from_any_folder_with_results_on_stdout_and_progress_on_stderr(tmp_
 def test_the_tests_mocap_folder_is_the_benches(addon, monkeypatch, tmp_path):
     """``SWORDBLOCK_MOCAP`` sets the mocap folder of the tests (conftest) and of the benches."""
     import conftest
+
     from swordblock_addon.bench import mocap_folder
     assert mocap_folder() == conftest.MOCAP
     monkeypatch.setenv("SWORDBLOCK_MOCAP", str(tmp_path))

@@ -5,14 +5,13 @@ import types
 
 import numpy as np
 import pytest
+from test_controller import Constant, _target, rig_take
 
 from swordblock_addon.core.evaluation import metrics
+from swordblock_addon.core.motion import features
 from swordblock_addon.core.runtime import contact
 from swordblock_addon.core.runtime.contact import Contact
 from swordblock_addon.core.runtime.controller import Controller, speed_limits
-from swordblock_addon.core.motion import features
-
-from test_controller import Constant, _target, rig_take
 
 FPS = 30.0
 BLADE = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]])     # the character's, upright at x = 0

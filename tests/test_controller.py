@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from swordblock_addon.core.motion import features
-from swordblock_addon.core.runtime.controller import Controller
 from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.motion import features
 from swordblock_addon.core.motion.skeleton import quaternion_to_matrix
 from swordblock_addon.core.motion.take import Take
+from swordblock_addon.core.runtime.controller import Controller
 
 # joint: (name, parent, offset in the parent's frame)
 RIG = (("hips", -1, (0.0, 0.0, 1.0)), ("l_thigh", 0, (-0.1, 0.0, 0.0)),

@@ -6,11 +6,11 @@ import zipfile
 
 import numpy as np
 import pytest
+from test_features import _tiny_take, make_take
 
+from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.motion import dataset as dsm
 from swordblock_addon.core.motion import features as ft
-from swordblock_addon.core.errors import SwordBlockError
-from test_features import _tiny_take, make_take
 
 quiet = lambda *args: None  # noqa: E731  (report)
 

@@ -109,6 +109,7 @@ def test_demo_strikes_are_sparse_keys_within_the_tolerance_of_the_path(demo_dir,
     core's exact path of the demo's strikes (README: sparse Bezier keys within 1.5 cm)."""
     import bpy
     from mathutils import Quaternion
+
     from swordblock_addon.blender.demo import GUARD_ROWS, QUICK
     from swordblock_addon.core.evaluation import evaluate as ev
     from swordblock_addon.core.generate import strikes

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from swordblock_addon.core import console
-from swordblock_addon.core.motion import features, skeleton
 from swordblock_addon.core.evaluation import evaluate as ev
+from swordblock_addon.core.motion import features, skeleton
 from swordblock_addon.core.motion.dataset import Dataset
 from swordblock_addon.core.motion.take import Take
 
@@ -198,8 +198,8 @@ def bundled_rates():
     """The bundled model on the demo's test strikes (8 directions twice, 4 stabs)."""
     import os
 
-    from swordblock_addon.core.model.file import Model, bundled_model_path
     from swordblock_addon.core.generate.sparring import generate_session
+    from swordblock_addon.core.model.file import Model, bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model (swordblock_addon/assets/model.onnx)")
     guard, _ = generate_session(0.2, 0)

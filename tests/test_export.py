@@ -9,15 +9,14 @@ import pytest
 bpy = pytest.importorskip("bpy")
 from mathutils import Matrix, Vector  # noqa: E402
 
-from swordblock_addon import cli
-from swordblock_addon import bench
+from swordblock_addon import bench, cli
 from swordblock_addon.blender.data import export
 from swordblock_addon.blender.scene import mapped, take
 from swordblock_addon.blender.setup import mocap_import, roles
+from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.generate import sparring
 from swordblock_addon.core.motion import canonical
 from swordblock_addon.core.motion.dataset import Dataset
-from swordblock_addon.core.errors import SwordBlockError
 
 
 def _quiet(*_args):

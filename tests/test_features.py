@@ -6,9 +6,9 @@ import pathlib
 import numpy as np
 import pytest
 
+from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.motion import features as ft
 from swordblock_addon.core.motion import skeleton as sk
-from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.motion.take import Take
 
 SNAPSHOT = pathlib.Path(__file__).parent / "__snapshots__" / "layout.json"

@@ -3,8 +3,8 @@ in metres and an FBX round trip: units, frame rate, frame range, auto roles, and
 that leave the scene as it was."""
 
 import pytest
-
 from conftest import BANDAI, CMU, mocap_file
+
 from swordblock_addon.core.errors import SwordBlockError
 
 bpy = pytest.importorskip("bpy")
@@ -63,7 +63,7 @@ def imported(addon, tmp_path_factory):
         bpy.ops.wm.read_homefile(use_empty=True)
         scene = bpy.context.scene
         messages = []
-        arms = mocap_import.import_mocap(scene, [path], report=lambda *m: messages.append(m))
+        arms = mocap_import.import_mocap(scene, [path], report=lambda *m, into=messages: into.append(m))
         arm = arms[0]
         s = scene.swordblock
         out[key] = dict(

@@ -10,12 +10,11 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from swordblock_addon.core.motion import features
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.model.file import Model, bundled_model_path
 from swordblock_addon.core.model.network import Network
 from swordblock_addon.core.model.onnx_export import FORMAT_VERSION, build_model, export_onnx
-
+from swordblock_addon.core.motion import features
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +41,9 @@ def random_net(arch, layout, seed=0, hidden=None):
 
 def _directions(rng, n):
     eps = np.float32(1e-6)
-    special = np.array([0, eps, -eps, 2 * math.pi, 2 * math.pi - 1e-4, np.nextafter(np.float32(2 * math.pi), 0),
-                        -math.pi, -20.5, 40.0, 2 * math.pi * 3 / 8, 1e3], np.float32)
+    special = np.array([0, eps, -eps, 2 * math.pi, 2 * math.pi - 1e-4,
+                        np.nextafter(np.float32(2 * math.pi), 0), -math.pi, -20.5, 40.0,
+                        2 * math.pi * 3 / 8, 1e3], np.float32)
     return np.concatenate([special, rng.uniform(-4 * math.pi, 4 * math.pi, n - len(special))]
                           ).astype(np.float32)
 

@@ -18,8 +18,12 @@ def bases(ob):
 
 
 def test_scrubbing_is_deterministic(scene):
+    from swordblock_addon.blender.drive.handlers import (
+        playback_drive,
+        start_playback,
+        stop_playback,
+    )
     from swordblock_addon.blender.drive.live import LiveDrive
-    from swordblock_addon.blender.drive.handlers import playback_drive, start_playback, stop_playback
     ob, layout = make_scene(scene)
     scene.frame_end = 60
     reference = LiveDrive(scene, Wobble(layout), frame_start=1, frame_end=60)
@@ -58,8 +62,8 @@ def test_scrubbing_is_deterministic(scene):
 
 
 def test_editing_the_attacker_invalidates_the_cache(scene):
-    from swordblock_addon.blender.drive.live import LiveDrive
     from swordblock_addon.blender.drive.handlers import start_playback, stop_playback
+    from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene, user_action=False)
     start_playback(scene, Wobble(layout))
     scene.frame_set(30)
@@ -84,6 +88,7 @@ def test_editing_the_attacker_invalidates_the_cache(scene):
 
 def test_interactive_steps_follow_the_attacker_and_restore(scene):
     from mathutils import Vector
+
     from swordblock_addon.blender.drive.live import LiveDrive
     ob, layout = make_scene(scene)
     scene.frame_set(5)
@@ -163,6 +168,7 @@ def test_bone_attacker_is_read_from_its_pose(scene):
 def test_interactive_drive_of_a_model_file_is_deterministic(scene, tmp_path):
     """The same attacker moves give the same poses, bit for bit, whatever ran before."""
     from mathutils import Vector
+
     from swordblock_addon.bench import bench_model
     from swordblock_addon.blender.drive.live import LiveDrive
     make_scene(scene, user_action=False)
@@ -193,7 +199,12 @@ def test_interactive_drive_of_a_model_file_is_deterministic(scene, tmp_path):
 
 def test_saving_during_interactive_preview_keeps_the_user_action(scene, tmp_path):
     from mathutils import Vector
-    from swordblock_addon.blender.drive.handlers import interactive_drive, start_interactive, stop_interactive
+
+    from swordblock_addon.blender.drive.handlers import (
+        interactive_drive,
+        start_interactive,
+        stop_interactive,
+    )
     ob, layout = make_scene(scene)
     scene.frame_set(5)
     drive = start_interactive(scene, Wobble(layout))
@@ -271,7 +282,8 @@ def test_preview_operators_say_what_is_missing(scene, tmp_path):
 def test_playback_shows_the_attackers_contact_response(scene):
     """With Blade contact the playback moves the keyed attacker to the response (it never
     goes through the character's blade); stopped, it is back on its keys."""
-    from test_bake import Deaf, FRAMES, _key_crossing_attacker, make_scene
+    from test_bake import FRAMES, Deaf, _key_crossing_attacker, make_scene
+
     from swordblock_addon.blender.drive.handlers import start_playback, stop_playback
     ob, layout = make_scene(scene, user_action=False)
     w, middle = _key_crossing_attacker(scene, layout)

@@ -3,11 +3,10 @@ naming convention, plus the two shared BVH skeletons read by a tiny parser."""
 
 
 import pytest
-
-from swordblock_addon.core.motion import rig_names
-from swordblock_addon.core.errors import SwordBlockError
-
 from conftest import BANDAI, CMU, mocap_file
+
+from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.motion import rig_names
 
 
 def chain(spec):

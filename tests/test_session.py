@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from swordblock_addon.core.generate import sparring as session
-from swordblock_addon.core.evaluation.body import Body, inside_body, strike_outcomes
 from swordblock_addon.core.errors import SwordBlockError
+from swordblock_addon.core.evaluation.body import Body, inside_body, strike_outcomes
+from swordblock_addon.core.generate import sparring as session
 
 
 @pytest.fixture(scope="module")
@@ -106,9 +106,9 @@ def test_bad_length():
 
 
 def test_build_reproduces_the_take(scene):
-    from swordblock_addon.blender.setup.roles import read_roles
     from swordblock_addon.blender.data.sparring import build_session
     from swordblock_addon.blender.scene.take import read_take
+    from swordblock_addon.blender.setup.roles import read_roles
 
     take, info = session.generate_session(0.25, 3)
     arm = build_session(take, scene, info=info, report=lambda *a: None)
@@ -129,6 +129,7 @@ def test_build_reproduces_the_take(scene):
 
 def test_cli_sample_and_bench(addon, tmp_path, capsys):
     import bpy
+
     from swordblock_addon import cli
 
     out, data = tmp_path / "s.blend", tmp_path / "s.npz"

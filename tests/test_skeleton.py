@@ -17,7 +17,8 @@ def test_quaternion_matrix_round_trip_matches_mathutils():
     q = _random_rotations(50)
     m = sk.quaternion_to_matrix(q)
     for i in range(50):
-        np.testing.assert_allclose(m[i], np.array(mathutils.Quaternion(q[i]).to_matrix()), atol=1e-6)  # mathutils is float32
+        np.testing.assert_allclose(m[i], np.array(mathutils.Quaternion(q[i]).to_matrix()),
+                                   atol=1e-6)  # mathutils is float32
     back = sk.matrix_to_quaternion(m)
     np.testing.assert_allclose(back, q * np.sign(q[:, :1]), atol=1e-12)
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core.generate import strikes
-from swordblock_addon.core.evaluation.body import Body, inside_body
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.motion.features import root_frames
+from swordblock_addon.core.evaluation.body import Body, inside_body
+from swordblock_addon.core.generate import strikes
 from swordblock_addon.core.generate.sparring import generate_session
+from swordblock_addon.core.motion.features import root_frames
 
 DIRECTIONS = [k * math.pi / 4 for k in range(8)]
 
@@ -325,6 +325,7 @@ def test_dense_keys_stay_available(session_scene):
 
 def test_strike_sequence_on_an_unanimated_euler_sword(scene):
     import bpy
+
     from swordblock_addon.blender import strikes as bl_strikes
     from swordblock_addon.blender.data.sparring import build_session
     take, info = generate_session(0.1, 2)
@@ -363,6 +364,7 @@ def test_strike_sequence_on_an_unanimated_euler_sword(scene):
 
 def test_add_strike_winds_up_from_the_current_pose(session_scene):
     import bpy
+
     from swordblock_addon.blender import strikes as bl_strikes
     scene = session_scene
     roles = bl_strikes.read_roles(scene)
@@ -470,6 +472,7 @@ def test_add_strike_operator_needs_roles(scene):
 
 def test_cli_strikes(session_scene, tmp_path):
     import bpy
+
     from swordblock_addon import cli
     src, out = tmp_path / "in.blend", tmp_path / "out.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from swordblock_addon.core.generate import synthesis
 from swordblock_addon.core.errors import SwordBlockError
-from swordblock_addon.core.motion.features import closest_points
+from swordblock_addon.core.generate import synthesis
 from swordblock_addon.core.generate.sparring import generate_session
+from swordblock_addon.core.motion.features import closest_points
 
 
 def _moving_blade(fps=30.0):
@@ -67,8 +67,8 @@ def _bandai_scene(scene, path):
 
 
 def _paired(scene):
-    from swordblock_addon.blender.setup.roles import read_roles
     from swordblock_addon.blender.scene.take import read_take
+    from swordblock_addon.blender.setup.roles import read_roles
     fps = scene.render.fps / scene.render.fps_base
     take = read_take(scene, read_roles(scene), fps=fps, report=lambda *a: None)
     dist, _, _ = closest_points(take.sword[:, 0], take.sword[:, 1], take.attacker[:, 0],
@@ -104,6 +104,7 @@ def test_bandai_markers(scene, bandai_bvh):
 
 def test_no_blocks_leaves_the_scene_as_it_was(scene):
     import bpy
+
     from swordblock_addon.blender.data.sparring import build_session
     from swordblock_addon.blender.strikes import synthesize_attacker
     take, info = generate_session(0.05, 1)   # too short for a strike: the sword only sways

@@ -8,9 +8,8 @@ bpy = pytest.importorskip("bpy")
 from mathutils import Matrix, Vector  # noqa: E402
 
 from swordblock_addon import bench
-from swordblock_addon.blender.data import export
-from swordblock_addon.blender.setup import mocap_import, roles
 from swordblock_addon.blender.scene import animation, take
+from swordblock_addon.blender.setup import mocap_import, roles
 from swordblock_addon.core.errors import SwordBlockError
 
 KEY_FRAMES = np.array([1, 4, 9, 13, 20, 26, 33], dtype=np.float64)

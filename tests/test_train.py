@@ -8,11 +8,16 @@ import os
 import numpy as np
 import pytest
 
-from swordblock_addon.core.motion.dataset import Dataset
 from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.model.file import Model
 from swordblock_addon.core.model.network import mlp_hidden_for
-from swordblock_addon.core.model.train import TrainConfig, Trainer, checkpoint_path, time_block_split
+from swordblock_addon.core.model.train import (
+    TrainConfig,
+    Trainer,
+    checkpoint_path,
+    time_block_split,
+)
+from swordblock_addon.core.motion.dataset import Dataset
 
 
 def small_dataset(minutes=1.5):
@@ -76,7 +81,9 @@ def test_self_rollouts_start_at_recorded_rows(ds, tmp_path):
     # each rollout's first input is a recorded training row (the controller starts on the
     # recorded pose) and its target that row's own target; later inputs are the network's
     # own states, never validation rows
-    dist = lambda a, b: np.abs(a[:, None] - b[None]).max(axis=2)
+    def dist(a, b):
+        return np.abs(a[:, None] - b[None]).max(axis=2)
+
     d_train = dist(Xn, tr.Xn[tr.train_idx])
     first = d_train.min(axis=1) < 1e-4
     assert first.sum() >= 5 and not first.all()
@@ -86,8 +93,8 @@ def test_self_rollouts_start_at_recorded_rows(ds, tmp_path):
 
 
 def test_targets_in_a_fixed_root():
-    from swordblock_addon.core.motion import features
     from swordblock_addon.core.generate.sparring import generate_session
+    from swordblock_addon.core.motion import features
     take, _ = generate_session(0.2, 0, 30.0)
     X, Y, _, rows = features.take_features(take)
     layout = features.Layout.for_take(take)

@@ -7,9 +7,9 @@ import warnings
 
 import pytest
 
-from swordblock_addon.core.motion.dataset import Dataset
 from swordblock_addon.core.model.file import Model
 from swordblock_addon.core.model.train import checkpoint_path
+from swordblock_addon.core.motion.dataset import Dataset
 
 training = pytest.importorskip("swordblock_addon.blender.training")
 

@@ -9,11 +9,12 @@ import atexit
 
 import bpy
 
-from .drive import bake, handlers, operators, panel as drive_panel
 from . import demo, evaluate, panel, strikes, training
 from .data import export, sparring
-from .setup import mocap_import, props, roles
+from .drive import bake, handlers, operators
+from .drive import panel as drive_panel
 from .scene import pose, take
+from .setup import mocap_import, props, roles
 
 # Order matters: the main panel before the sections, which show in this order.
 MODULES = (props, panel, roles, mocap_import, take, export, strikes, sparring, training, pose,
@@ -38,7 +39,8 @@ def ensure_registered():
     is unregistered at exit: a Blender 4.5 process that exits with its CLI command still
     registered ends in a segmentation fault."""
     if not hasattr(bpy.types.Scene, "swordblock"):
-        from .. import register as register_addon, unregister as unregister_addon
+        from .. import register as register_addon
+        from .. import unregister as unregister_addon
         register_addon()
         atexit.register(unregister_addon)
 

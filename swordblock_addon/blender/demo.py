@@ -26,17 +26,17 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ..core import console
-from ..core.evaluation import evaluate as core_evaluate
-from ..core.motion import features
-from ..core.evaluation import metrics
-from ..core.generate import sparring
-from ..core.motion.dataset import Dataset
 from ..core.errors import SwordBlockError
+from ..core.evaluation import evaluate as core_evaluate
+from ..core.evaluation import metrics
 from ..core.files import save_figure, write_text
-from .scene.blendfile import save_blend
+from ..core.generate import sparring
 from ..core.model.file import Model
 from ..core.model.network import DEFAULT_HIDDEN, mlp_hidden_for
-from ..core.model.train import Trainer, TrainConfig
+from ..core.model.train import TrainConfig, Trainer
+from ..core.motion import features
+from ..core.motion.dataset import Dataset
+from .scene.blendfile import save_blend
 
 CLASSES = ()
 
@@ -302,9 +302,9 @@ def build_demo_scene(scene, guard, model, sequence, *, report=_report):
     """The character at guard (``guard``, a short session take), the test strikes keyed on
     the attacker sword (sparse Bezier keys, as the Strikes panel keys them), the reactions
     baked with ``model``. Returns (root (4, 4), last frame)."""
-    from .drive.bake import bake
-    from .data.sparring import build_session
     from ..core.generate.strikes import TOLERANCE
+    from .data.sparring import build_session
+    from .drive.bake import bake
     from .strikes import key_sequence
 
     build_session(guard, scene, name="SwordBlock", report=console.quiet)
@@ -325,8 +325,8 @@ def bake_block_rate(scene, sequence):
     """Read the baked scene back (blender/take) and judge the keyed ``sequence``'s strikes:
     (``metrics.block_rates`` dict, one moment per strike: the frame where the blades met, or
     where the tip entered the body, or the strike's middle when neither happened)."""
-    from .setup.roles import read_roles
     from .scene.take import read_take
+    from .setup.roles import read_roles
 
     take = read_take(scene, read_roles(scene), report=console.quiet)
     found = metrics.sequence_strikes(sequence, take.fps)

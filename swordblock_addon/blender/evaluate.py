@@ -33,9 +33,9 @@ def block_rate_text(rate):
 
 def run_evaluation(model_path, dataset_path, *, report=console.report):
     """Load both files and evaluate; returns (figures dict, summary lines)."""
-    from ..core.motion.dataset import Dataset
     from ..core.evaluation.evaluate import evaluate, format_summary
     from ..core.model.file import Model
+    from ..core.motion.dataset import Dataset
 
     fig = evaluate(Model.load(model_path), Dataset.load(dataset_path), report=report)
     return fig, format_summary(fig)

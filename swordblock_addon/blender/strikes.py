@@ -11,16 +11,16 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
-from ..core.generate import strikes as core_strikes
+from ..core import console
 from ..core.errors import SwordBlockError
+from ..core.generate import strikes as core_strikes
 from ..core.motion import canonical
 from ..core.motion.features import root_frame
 from ..core.motion.skeleton import rotation_channels
+from .panel import Section
 from .scene.animation import assigned_channelbag, ensure_channelbag, new_fcurve
 from .scene.blendfile import save_blend
-from .panel import Section
 from .setup.roles import read_roles
-from ..core import console
 
 GROUP = "Object Transforms"
 
@@ -310,8 +310,8 @@ def synthesize_attacker(scene, roles=None, report=console.report):
     moves that settle). Creates and assigns an attacker sword object if none is set. Returns
     the attacker object; SwordBlockError when no block is found (nothing is changed then)."""
     from ..core.generate import synthesis
-    from .setup.roles import add_attacker_sword
     from .scene.take import read_take
+    from .setup.roles import add_attacker_sword
 
     created = None
     if scene.swordblock.attacker.object is None:
@@ -520,8 +520,8 @@ def unregister():
 def strikes_file(blend, out, *, count, seed, start=None, tolerance):
     """Key ``count`` random strikes on the attacker sword of the scene file ``blend`` and save
     it as ``out`` (the command line's ``strikes``): the keys' summary on stdout."""
-    from .scene.blendfile import open_blend
     from ..core.files import check_writable
+    from .scene.blendfile import open_blend
     if count < 1:
         raise SwordBlockError("--count must be at least 1")
     check_writable(out, "--out")

@@ -4,31 +4,25 @@ The operator, the ``export`` subcommand and the ``bench export`` figures all go 
 ``export_takes``.
 """
 
-import contextlib
-import math
 import os
 import pathlib
-import statistics
 import sys
-import tempfile
 import time
 
 import bpy
-import numpy as np
 from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ...core.motion import dataset
+from ...core import console
 from ...core.errors import SwordBlockError
+from ...core.files import check_writable
+from ...core.motion import dataset
 from ...core.motion.bvh import MOCAP_EXTENSIONS
 from ...core.motion.take import Take
-from ..setup import mocap_import, roles
 from .. import strikes
 from ..scene import mapped, take
 from ..scene.blendfile import open_blend
-from ...core.files import check_writable
-from ..scene.animation import key_columns, new_action
-from ...core import console
+from ..setup import mocap_import, roles
 
 
 def scene_take(scene, *, fps=None, report=console.report, **options):

@@ -2,7 +2,6 @@
 character's sword in its right hand and the attacker's keyed sword, roles assigned. Also the
 ``sample`` command and ``bench sample``."""
 
-import statistics
 import sys
 import time
 
@@ -10,13 +9,18 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ...core.generate import sparring
+from ...core import console
 from ...core.errors import SwordBlockError
-from ...core.motion.skeleton import continuous_quaternions, local_basis, matrix_to_quaternion, orthonormal_frame
+from ...core.generate import sparring
+from ...core.motion.skeleton import (
+    continuous_quaternions,
+    local_basis,
+    matrix_to_quaternion,
+    orthonormal_frame,
+)
 from ..scene.animation import key_columns, new_action
 from ..scene.blendfile import save_blend
 from ..setup.roles import blade_mesh
-from ...core import console
 
 CLASSES = ()
 

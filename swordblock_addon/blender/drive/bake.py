@@ -25,15 +25,20 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty
 
 from ...core import console
-from ...core.motion import features
 from ...core.errors import SwordBlockError
-from ...core.model.file import Model
 from ...core.generate import strikes as core_strikes
-from ...core.motion.skeleton import (continuous_quaternions, matrix_to_quaternion, normalized,
-                                     orthonormal_frame, quaternion_to_matrix,
-                                     rotation_channels, turn_between)
+from ...core.model.file import Model
+from ...core.motion.skeleton import (
+    continuous_quaternions,
+    matrix_to_quaternion,
+    normalized,
+    orthonormal_frame,
+    quaternion_to_matrix,
+    rotation_channels,
+    turn_between,
+)
 from .. import strikes
-from ..scene.animation import add_slot, key_columns, new_action
+from ..scene.animation import add_slot, key_columns
 from ..scene.blendfile import save_blend
 from ..scene.take import read_matrices
 from .handlers import stop_interactive, stop_playback

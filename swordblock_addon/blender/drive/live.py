@@ -16,23 +16,22 @@ import os
 
 import bpy
 import numpy as np
-from bpy.app.handlers import persistent
 from mathutils import Matrix, Vector
 
 from ...core import console
-from ...core.motion import canonical, features
-from ...core.runtime.contact import Contact
-from ...core.runtime.controller import Controller, world_swords
 from ...core.errors import SwordBlockError
 from ...core.generate import sparring
 from ...core.model.file import Model, bundled_model_path
+from ...core.motion import canonical, features
 from ...core.motion.skeleton import normalized, orthonormal_frame, turn_between, two_bone
 from ...core.motion.take import MIN_FRAMES
-from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
+from ...core.runtime.contact import Contact
+from ...core.runtime.controller import Controller, world_swords
 from ..scene import mapped
+from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
 from ..scene.pose import PoseWriter
-from ..setup.roles import read_roles
 from ..scene.take import read_take, read_track, sample_frames, sword_reader
+from ..setup.roles import read_roles
 
 
 def _matrix(m):

@@ -7,9 +7,16 @@ import bpy
 from ...core import console
 from ...core.errors import SwordBlockError
 from ...core.model.file import bundled_model_path
-from .handlers import (interactive_drive, playback_drive, start_interactive, start_playback,
-                       stop_interactive, stop_playback)
+from .handlers import (
+    interactive_drive,
+    playback_drive,
+    start_interactive,
+    start_playback,
+    stop_interactive,
+    stop_playback,
+)
 from .live import load_model, scene_model_path
+
 
 class SWORDBLOCK_OT_use_bundled_model(bpy.types.Operator):
     """Use the model that ships with SwordBlock"""

@@ -7,8 +7,11 @@ import bpy
 from ...core.model.file import bundled_model_path
 from ..panel import Section
 from .handlers import playback_drive
-from .operators import (SWORDBLOCK_OT_preview_interactive, SWORDBLOCK_OT_preview_playback,
-                        SWORDBLOCK_OT_use_bundled_model)
+from .operators import (
+    SWORDBLOCK_OT_preview_interactive,
+    SWORDBLOCK_OT_preview_playback,
+    SWORDBLOCK_OT_use_bundled_model,
+)
 
 
 class SWORDBLOCK_PT_preview(Section, bpy.types.Panel):

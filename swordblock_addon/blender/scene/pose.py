@@ -15,8 +15,8 @@ translation, so bone lengths never change.
 
 import numpy as np
 
-from ...core.motion import skeleton
 from ...core.errors import SwordBlockError
+from ...core.motion import skeleton
 
 CLASSES = ()
 

@@ -21,7 +21,12 @@ import numpy as np
 
 from ...core import console
 from ...core.errors import SwordBlockError
-from ...core.motion.skeleton import forward_kinematics, normalized, quaternion_multiply, quaternion_to_matrix
+from ...core.motion.skeleton import (
+    forward_kinematics,
+    normalized,
+    quaternion_multiply,
+    quaternion_to_matrix,
+)
 from ...core.motion.take import MIN_FRAMES, Take
 from .animation import TRANSFORM_CHANNELS, assigned_channelbag
 

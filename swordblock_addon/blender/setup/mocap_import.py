@@ -11,11 +11,11 @@ from bpy.props import CollectionProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper, axis_conversion
 from mathutils import Vector
 
+from ...core import console
 from ...core.errors import SwordBlockError
 from ...core.motion import canonical
 from ...core.motion.bvh import MOCAP_EXTENSIONS, read_bvh_header
 from . import roles
-from ...core import console
 
 _DATA = ("objects", "armatures", "actions", "meshes", "materials", "images", "collections",
          "cameras", "lights", "curves", "node_groups", "textures")

@@ -11,10 +11,10 @@ import bpy
 from bpy.props import FloatProperty
 from mathutils import Matrix, Vector
 
+from ...core import console
+from ...core.errors import SwordBlockError
 from ...core.generate import sparring
 from ...core.motion import canonical, rig_names
-from ...core.errors import SwordBlockError
-from ...core import console
 
 SCALE_TOLERANCE = 1e-4
 MIN_JOINTS = 3

@@ -20,12 +20,12 @@ import os
 import numpy as np
 
 from .. import console
-from . import metrics
-from ..generate import strikes
-from ..runtime.controller import Controller, model_speeds
 from ..errors import SwordBlockError
-from ..motion.features import HISTORY, Layout, root_frames
 from ..files import write_text
+from ..generate import strikes
+from ..motion.features import HISTORY, Layout, root_frames
+from ..runtime.controller import Controller, model_speeds
+from . import metrics
 
 FORMAT = "swordblock-evaluation"
 VERSION = 1
@@ -526,8 +526,8 @@ def evaluate_files(model_path, dataset_path, *, as_json=False, report_dir=None):
     object with ``as_json``), progress on stderr; ``report_dir``: write the report there
     (checked before the evaluation runs)."""
     from ..files import check_folder
-    from ..motion.dataset import Dataset
     from ..model.file import Model
+    from ..motion.dataset import Dataset
 
     if report_dir:
         check_folder(report_dir, "--report", REPORT_FILES)

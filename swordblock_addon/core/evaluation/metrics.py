@@ -11,9 +11,15 @@ import math
 
 import numpy as np
 
-from .body import CONTACT, Body, strike_outcomes, strike_windows
-from ..motion.features import decode_output, root_frames, strike_direction, take_features, to_root_dirs
+from ..motion.features import (
+    decode_output,
+    root_frames,
+    strike_direction,
+    take_features,
+    to_root_dirs,
+)
 from ..motion.skeleton import orthonormal_frame
+from .body import CONTACT, Body, strike_outcomes, strike_windows
 
 DIRECTION_BINS = 8  # strike direction bins of 45 degrees, bin k centred at k * 45 degrees
 

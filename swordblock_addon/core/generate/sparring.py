@@ -24,8 +24,18 @@ import numpy as np
 
 from ..errors import SwordBlockError
 from ..motion.skeleton import normalized, orthonormal_frame, rest_offsets
-from .strikes import BLADE, CONTACT_FRACTION, Segment, block_point, cut_axes, evaluate, idle_pose, random_spec, strike_segments
 from ..motion.take import MIN_FRAMES, Take
+from .strikes import (
+    BLADE,
+    CONTACT_FRACTION,
+    Segment,
+    block_point,
+    cut_axes,
+    evaluate,
+    idle_pose,
+    random_spec,
+    strike_segments,
+)
 
 # ------------------------------------------------------------------ the rig
 

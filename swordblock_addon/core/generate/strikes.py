@@ -19,7 +19,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import SwordBlockError
-from ..motion.skeleton import euler_pair, matrix_to_quaternion, normalized, orthonormal_frame, quaternion_multiply, quaternion_to_matrix
+from ..motion.skeleton import (
+    euler_pair,
+    matrix_to_quaternion,
+    normalized,
+    orthonormal_frame,
+    quaternion_multiply,
+    quaternion_to_matrix,
+)
 from ..motion.skeleton import rotation_channels as skeleton_rotation_channels
 
 BLADE = 0.9               # default blade length, metres

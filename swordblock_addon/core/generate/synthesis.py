@@ -19,7 +19,16 @@ import numpy as np
 from ..errors import SwordBlockError
 from ..motion.features import root_frames
 from ..motion.skeleton import normalized, orthonormal_frame
-from .strikes import BLADE, CONTACT_FRACTION, Segment, evaluate, idle_pose, minimum_jerk, rotation_exp, rotation_log
+from .strikes import (
+    BLADE,
+    CONTACT_FRACTION,
+    Segment,
+    evaluate,
+    idle_pose,
+    minimum_jerk,
+    rotation_exp,
+    rotation_log,
+)
 
 MIN_SPEED = 4.0      # m/s: a blade tip slower than this is not moving into a block
 SETTLE = 0.35        # the move has settled when the tip is this much slower than its peak

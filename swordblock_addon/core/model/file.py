@@ -5,8 +5,8 @@ import os
 
 import numpy as np
 
-from ..motion import features
 from ..errors import SwordBlockError
+from ..motion import features
 from .onnx_export import DIRECTION, FORMAT, FORMAT_VERSION, INPUT, OUTPUT
 
 PREDICT_CHUNK = 1024  # rows per onnxruntime call: the graph holds (rows, K * hidden) blocks

@@ -16,9 +16,10 @@ controller (core/runtime/controller, the code the add-on runs) with the current 
 sword, and adds every input it built, paired with the recorded next frame as the target, to
 that epoch's examples (DAgger-style, the recording as the expert): the network learns to
 pull its own drift back to the data. Their rows are bounded to ``rollout_share`` of the
-epoch's recorded rows, so that on minutes of data they do not outweigh the recording. The targets are expressed in the controller's root
-frame, which stays where the drive started (``features.output_vectors``), not in each row's
-root(t), because that is the frame the controller predicts in. Targets come from training
+epoch's recorded rows, so that on minutes of data they do not outweigh the recording. The
+targets are expressed in the controller's root frame, which stays where the drive started
+(``features.output_vectors``), not in each row's root(t), because that is the frame the
+controller predicts in. Targets come from training
 rows only; validation stays one-step on recorded frames. All rollouts step together with
 one batched prediction a frame (``controller.step_together``).
 
@@ -57,12 +58,11 @@ import time
 
 import numpy as np
 
-from .. import console
 from ..errors import SwordBlockError
 from ..files import atomic_path
+from ..runtime.controller import speed_limits
 from .network import Network
 from .onnx_export import export_onnx
-from ..runtime.controller import speed_limits
 
 CHECKPOINT_SUFFIX = ".ckpt.npz"
 CHECKPOINT_VERSION = 1
@@ -512,8 +512,8 @@ class Trainer:
         frames with the recorded attacker, or None (see ``_self_rollouts``)."""
         if self.takes is None:
             return None
-        from ..runtime.controller import Controller, step_together
         from ..motion.features import output_vectors, root_frames
+        from ..runtime.controller import Controller, step_together
         predictor = _Predictor(self.net, self.layout)
         runs = []                                   # (take, row, controller, inputs)
         for i in starts:

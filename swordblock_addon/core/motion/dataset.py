@@ -19,11 +19,11 @@ import zipfile
 
 import numpy as np
 
-from . import features
+from .. import console
 from ..errors import SwordBlockError
 from ..files import atomic_path
+from . import features
 from .take import Take
-from .. import console
 
 FORMAT = "swordblock-dataset"
 VERSION = 1
@@ -119,7 +119,7 @@ class Dataset:
         row = np.concatenate([p[3] for p in parts]).astype(np.int32)
         take = np.concatenate([np.full(len(p[3]), i, np.int32) for i, p in enumerate(parts)])
         versions = [t.source["blender_version"] for t in takes if t.source.get("blender_version")]
-        now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+        now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         meta = {"format": FORMAT, "version": VERSION, "layout": json.loads(layout.to_json()),
                 "takes": [_take_meta(t) for t in takes],
                 "blender_version": _jsonable(versions[0]) if versions else None,

@@ -20,8 +20,8 @@ that moves a joint or the sword tip farther in one frame than the data does, tim
 is slowed down to that limit (the prediction moved back towards the current pose:
 ``Controller.slowed_count``), so the sword never whips. A step whose input or output is
 non-finite, whose features lie far outside the training range, or that moves a joint
-farther than the body's height in one frame (``EXPLODED``) is refused: the last good pose is held and the result
-says why (``held``, ``message``; ``Controller.held_count``). Models without data speeds
+farther than the body's height in one frame (``EXPLODED``) is refused: the last good pose
+is held and the result says why (``held``, ``message``; ``Controller.held_count``). Models without data speeds
 take a rule of body heights per second for the joints and no sword tip limit.
 
 The predictor is any object with ``.layout`` (features.Layout) and
@@ -33,10 +33,10 @@ import math
 
 import numpy as np
 
-from ..motion import features
-from .contact import Contact
 from ..errors import SwordBlockError
+from ..motion import features
 from ..motion.skeleton import normalized, orthonormal_frame
+from .contact import Contact
 
 TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
 MAX_HEIGHTS_PER_S = 12.0  # without data limits: joints slowed to this (body heights per second)
@@ -378,8 +378,8 @@ class Controller:
         return x, theta, self._check_input(x)
 
     def finish(self, y, message=""):
-        """The second half of ``step``: the new pose from the raw prediction ``y``, checked, or the last good pose held when ``message`` says
-        why."""
+        """The second half of ``step``: the new pose from the raw prediction ``y``, checked,
+        or the last good pose held when ``message`` says why."""
         if not message:
             y = np.asarray(y, dtype=np.float64)
             if not math.isfinite(y.sum()):             # (no float32 value overflows it)
