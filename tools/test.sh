@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Set up the pinned environments (tools/venv.sh), run the linter (ruff, ruff.toml), then the
-# tests on bpy 5.0.1 (.venv), then
-# on bpy 4.5.x, Blender 4.5 LTS (.venv-4.5): tools/test.sh [pytest args]. Fails if either
-# run fails, with its exit code (a failing run's before 5, pytest's "collected no tests").
+# tests on bpy 5.0.1 (.venv) and on bpy 4.5.x, Blender 4.5 LTS (.venv-4.5):
+# tools/test.sh [pytest args]. Fails if the linter or either run fails, with its exit code
+# (a failing run's before 5, pytest's "collected no tests").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tools/venv.sh
