@@ -93,8 +93,9 @@ def _add_train(sub):
                    help="self-rollouts an epoch (default: up to half the recorded rows' worth; "
                         "0: none)")
     p.add_argument("--init", metavar="MODEL",
-                   help="fine-tune this model file (.onnx, the same layout) instead of "
-                        "starting afresh")
+                   help="fine-tune this model file (.onnx, the same layout); none: train from "
+                        "scratch (default: the bundled model when the dataset is small and on "
+                        "the canonical skeleton, else from scratch)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     p.add_argument("--stdin-cancel", action="store_true",
                    help="stop cleanly when standard input closes (the Blender training job)")
@@ -179,13 +180,17 @@ def _strikes(args):
 
 def _train(args):
     from .core.model.train import TrainConfig, train_file
+    from .core.model.finetune import SCRATCH
+    scratch = args.init is not None and args.init.lower() == SCRATCH
     options = {k: getattr(args, k) for k in ("epochs", "hidden", "sets", "batch", "patience",
                                              "init") if getattr(args, k)}
     if args.rollouts is not None:
         options["rollouts"] = args.rollouts
+    if scratch:
+        del options["init"]
     config = TrainConfig(arch=args.arch, seed=args.seed, **options)
     return train_file(args.dataset, args.out, config, resume=args.resume,
-                      stdin_cancel=args.stdin_cancel)
+                      stdin_cancel=args.stdin_cancel, auto_init=not scratch)
 
 
 def _bake(args):

@@ -41,7 +41,7 @@ class TrainingJob:
     """
 
     def __init__(self, dataset, out, *, arch="direction", epochs=None, hidden=None, sets=None,
-                 seed=0, resume=False, python=None):
+                 seed=0, resume=False, from_scratch=False, python=None):
         self.dataset, self.out = os.path.abspath(dataset), os.path.abspath(out)
         self.args = ["train", self.dataset, "--out", self.out, "--arch", arch, "--seed", str(seed),
                      "--stdin-cancel"]
@@ -50,6 +50,8 @@ class TrainingJob:
                 self.args += [flag, str(int(value))]
         if resume:
             self.args.append("--resume")
+        if from_scratch:
+            self.args += ["--init", "none"]
         self.python = python or sys.executable
         self.state = "READY"
         self.records, self.latest, self.final, self.error = [], None, None, ""
@@ -197,6 +199,10 @@ class SWORDBLOCK_PG_training(bpy.types.PropertyGroup):
     sets: IntProperty(name="Sets", default=8, min=1, max=64,
                       description="Weight sets K of the direction network")
     seed: IntProperty(name="Seed", default=0, min=0)
+    from_scratch: BoolProperty(
+        name="From Scratch", default=False,
+        description="Train from random weights; otherwise a small dataset on the canonical "
+                    "skeleton fine-tunes the bundled model, keeping its blocking")
     resume: BoolProperty(name="Resume", default=False,
                          description="Continue the model's checkpoint (after a cancel)")
 
@@ -214,12 +220,14 @@ class SWORDBLOCK_PG_training_status(bpy.types.PropertyGroup):
     eta_s: FloatProperty(name="Time left", unit='TIME_ABSOLUTE')
     message: StringProperty(name="Status")
     warning: StringProperty(name="Warning", description="What the trainer said of the data")
+    start: StringProperty(name="Start", description="What the training started from")
 
 
 def _update_status(status, job):
     status.running = job.running
     status.progress = job.progress
     status.warning = next((r["warning"] for r in job.records if "warning" in r), "")
+    status.start = next((r["start"] for r in job.records if "start" in r), "")
     rec = job.latest
     if rec:
         status.epoch, status.epochs = rec["epoch"], rec["epochs"]
@@ -268,7 +276,8 @@ def job_from_settings(scene):
     return TrainingJob(dataset, model, arch=settings.arch, epochs=settings.epochs,
                        hidden=settings.hidden or None,
                        sets=settings.sets if settings.arch == 'direction' else None,
-                       seed=settings.seed, resume=settings.resume)
+                       seed=settings.seed, resume=settings.resume,
+                       from_scratch=settings.from_scratch)
 
 
 _running = []   # the UI's one job at a time
@@ -424,9 +433,13 @@ class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
         row = col.row(align=True)
         row.prop(s, "hidden")
         row.prop(s, "seed")
-        col.prop(s, "resume")
+        row = col.row(align=True)
+        row.prop(s, "from_scratch")
+        row.prop(s, "resume")
         if status.warning:
             layout.label(text=status.warning, icon='ERROR')
+        if status.start:
+            layout.label(text=status.start, icon='INFO')
         if status.running:
             text = (f"Epoch {status.epoch}/{status.epochs}, {status.eta_s:.0f} s left"
                     if status.epoch else "Starting...")

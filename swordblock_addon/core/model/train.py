@@ -27,7 +27,11 @@ controller driven from validation rows for up to ``rollout_steps`` frames, its p
 against the recorded next frames (normalised MSE, the same units).
 
 ``init``: a model file of the same layout whose weights (and normalisation) training starts
-from, to fine-tune it on new data.
+from, to fine-tune it on new data (its width and sets unless given). ``augment`` adds, to the
+training rows only, the time-scaled and attack-varied copies (core/motion/augment) of each
+run of consecutive training rows; ``mix_share`` adds that many rows of a generated session
+(``mix_minutes`` long) per recorded training row each epoch, drawn afresh, so that a
+fine-tuned model keeps blocking the strikes the user's data lacks (core/model/finetune).
 
 Validation holds out whole time blocks (8 s at 30 fps), about every seventh block of each
 take, and leaves a gap of 8 rows on either side out of training: neighbouring frames share
@@ -94,6 +98,9 @@ class TrainConfig:
     rollout_share: float = 0.5   # self-rollout rows per recorded training row, at most
     val_rollouts: int = 32       # closed-loop validation runs
     init: str = None
+    augment: bool = False
+    mix_share: float = 0.0       # generated-session rows per recorded training row
+    mix_minutes: float = 5.0
 
 
 MAX_ROLLOUTS = 200
@@ -223,11 +230,14 @@ class Trainer:
         Y = np.asarray(dataset.Y, np.float32)
         if len(X) < 2:
             raise SwordBlockError("the dataset has too few examples to train on")
-        self.net = Network(cfg.arch, X.shape[1], Y.shape[1], hidden=cfg.hidden, sets=cfg.sets,
+        init = self._init_model(cfg.init) if cfg.init else None
+        self.net = Network(cfg.arch, X.shape[1], Y.shape[1],
+                           hidden=cfg.hidden or (init and init.hidden),
+                           sets=cfg.sets or (init and init.sets),
                            x_mean=dataset.x_mean, x_std=dataset.x_std, y_mean=dataset.y_mean,
                            y_std=dataset.y_std, seed=cfg.seed)
-        if cfg.init:
-            self._init_from(cfg.init)
+        if init:
+            self._init_from(init)
         direction = np.asarray(dataset.direction, np.float32)
         self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
         self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
@@ -241,10 +251,13 @@ class Trainer:
         self.dataset_fingerprint = fingerprint(dataset)
         self.ex_take = np.asarray(dataset.take)
         self.ex_row = np.asarray(dataset.row)
+        self.augmented = self._augmented_rows() if cfg.augment else None
+        rows = len(self.train_idx) + (len(self.augmented[0]) if self.augmented else 0)
         self.batch = cfg.batch or batch_for(len(self.train_idx))
-        self.passes = max(1, math.ceil(cfg.min_steps * self.batch / len(self.train_idx)))
+        self.passes = max(1, math.ceil(cfg.min_steps * self.batch / rows))
         self.rollout_starts = self._rollout_starts(cfg.rollout_steps, self.train_idx)
         self.val_starts, self.val_steps = self._val_rollout_starts()
+        self.mix = self._mix_rows() if cfg.mix_share > 0 else None
         mean = self.Yn[self.train_idx].mean(axis=0)
         self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
         self.adam = _Adam(self.net.parameters(), cfg.lr)
@@ -264,13 +277,18 @@ class Trainer:
         if resume:
             self._load_checkpoint()
 
-    def _init_from(self, path):
-        """Start from the weights and normalisation of the model file ``path``."""
+    def _init_model(self, path):
+        """The model file ``path`` to start from, checked against the dataset's layout."""
         from .file import Model
         model = Model.load(path)
         problem = model.layout.mismatch(self.layout, "the --init model", "the dataset")
         if problem:
             raise SwordBlockError(f"cannot fine-tune {os.path.basename(path)}: {problem}")
+        return model
+
+    def _init_from(self, model):
+        """Start from the weights and normalisation of ``model`` (a file.Model)."""
+        path = model.path
         net = self.net
         if (model.arch, model.sets, model.hidden) != (net.arch, net.K, net.hidden):
             raise SwordBlockError(
@@ -286,6 +304,53 @@ class Trainer:
         net.load_weights(state)
         for k in ("x_mean", "x_std", "y_mean", "y_std"):
             setattr(net, k, np.asarray(arrays[k], np.float32).reshape(-1))
+
+    def _normalised(self, parts):
+        """(Xn, Yn, seg, coef) of ``take_features`` results, in the network's statistics."""
+        X = np.concatenate([p[0] for p in parts])
+        d = np.concatenate([p[2] for p in parts])
+        seg, coef = self.net.blend_of(d)
+        Y = np.concatenate([p[1] for p in parts])
+        return (np.ascontiguousarray(self.net.normalise(X, d)),
+                np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32),
+                seg, coef)
+
+    def _augmented_rows(self):
+        """Normalised rows of the augmented copies of each run of consecutive training rows
+        (with its 6 rows of history and the next frame, all outside validation); None
+        without takes."""
+        if self.takes is None:
+            return None
+        from ..motion.augment import augmented
+        from ..motion.features import HISTORY, take_features
+        from ..motion.take import MIN_FRAMES
+        rows = self.ex_row[self.train_idx]
+        takes = self.ex_take[self.train_idx]
+        breaks = np.flatnonzero((np.diff(rows) != 1) | (np.diff(takes) != 0)) + 1
+        parts = []
+        for k, run in enumerate(np.split(np.arange(len(rows)), breaks)):
+            first, last = int(rows[run[0]]), int(rows[run[-1]])
+            part = self.takes[int(takes[run[0]])].slice(first - HISTORY[-1], last + 2)
+            if part.num_frames < 2 * MIN_FRAMES:
+                continue
+            for extra in augmented(part, seed=self.config.seed + k):
+                if extra.num_frames >= MIN_FRAMES:
+                    parts.append(take_features(extra))
+        return self._normalised(parts) if parts else None
+
+    def _mix_rows(self):
+        """Normalised rows of a generated session (``mix_minutes``, seed ``seed + 1``) on the
+        dataset's layout, which must be the canonical one."""
+        from ..generate.sparring import generate_session
+        from ..motion.features import Layout, take_features
+        take, _ = generate_session(self.config.mix_minutes, self.config.seed + 1,
+                                   fps=float(self.layout.fps))
+        problem = Layout.for_take(take).mismatch(self.layout, "the generated session",
+                                                 "the dataset")
+        if problem:
+            raise SwordBlockError("generated rows can only be mixed into a dataset on the "
+                                  f"canonical skeleton: {problem}")
+        return self._normalised([take_features(take)])
 
     def _val_rollout_starts(self):
         """Validation examples that start the closed-loop runs (evenly spread, at most
@@ -361,11 +426,20 @@ class Trainer:
         the self-rollouts', ``pool`` the training rows among them."""
         Xn, Yn, seg, coef = self.Xn, self.Yn, self.seg, self.coef
         pool = np.tile(self.train_idx, self.passes)
+        recorded = len(pool)
+        if self.augmented is not None:
+            Xn, Yn, seg, coef, pool = _joined(Xn, Yn, seg, coef, pool, self.augmented,
+                                              np.tile(np.arange(len(self.augmented[0])),
+                                                      self.passes))
+            recorded = len(pool)
         extra = self._self_rollouts()
         if extra is not None:
-            Xn, Yn = np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]])
-            seg, coef = np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]])
-            pool = np.concatenate([pool, len(self.Xn) + np.arange(len(extra[0]))])
+            Xn, Yn, seg, coef, pool = _joined(Xn, Yn, seg, coef, pool, extra,
+                                              np.arange(len(extra[0])))
+        if self.mix is not None:
+            count = int(round(self.config.mix_share * recorded))
+            Xn, Yn, seg, coef, pool = _joined(Xn, Yn, seg, coef, pool, self.mix,
+                                              self.rng.integers(0, len(self.mix[0]), count))
         return Xn, Yn, seg, coef, pool
 
     def _train_epoch(self, Xn, Yn, seg, coef, pool):
@@ -514,7 +588,8 @@ class Trainer:
                    "mean_predictor_val_loss": self.mean_val_loss,
                    "train_examples": int(len(self.train_idx)),
                    "val_examples": int(len(self.val_idx)), "seed": self.config.seed,
-                   "dataset": self.source, "cancelled": self.cancelled}
+                   "dataset": self.source, "cancelled": self.cancelled,
+                   "init": self.config.init and os.path.basename(self.config.init)}
         if self.best_state is not None:
             errors = self.validation_errors(self.best_state)
             figures["val_groups"] = group_errors(errors, self.net.y_std, self.layout.outputs)
@@ -613,6 +688,15 @@ class Trainer:
             self.done = True
 
 
+def _joined(Xn, Yn, seg, coef, pool, extra, picks):
+    """The rows with ``extra`` (Xn, Yn, seg, coef) appended and ``picks`` (indices into
+    ``extra``) added to the pool."""
+    base = len(Xn)
+    return (np.concatenate([Xn, extra[0]]), np.concatenate([Yn, extra[1]]),
+            np.concatenate([seg, extra[2]]), np.concatenate([coef, extra[3]]),
+            np.concatenate([pool, base + picks]))
+
+
 # A self-rollout ends where its inputs lie this many (group-averaged) stds from the data:
 # what follows would teach nothing the data can correct.
 ROLLOUT_FEATURE_Z = 60.0
@@ -644,20 +728,26 @@ def _watch_stdin(trainer):
     threading.Thread(target=watch, daemon=True).start()
 
 
-def train_file(dataset_path, out, config, *, resume=False, stdin_cancel=False):
+def train_file(dataset_path, out, config, *, resume=False, stdin_cancel=False, auto_init=True):
     """Train on the dataset file and export to ``out``, printing JSON lines (the command
-    line's ``train``). Returns 130 when cancelled (the best model so far is kept), else 0."""
+    line's ``train``); where it starts is ``finetune.start``'s (``auto_init``: small data
+    fine-tunes the bundled model), said in a ``{"start": ..., "init": ...}`` record. Returns
+    130 when cancelled (the best model so far is kept), else 0."""
     import signal
 
     from ..motion.dataset import Dataset
+    from .finetune import start
 
     ds = Dataset.load(dataset_path)
-    trainer = Trainer(ds, out, config, resume=resume, emit=_print_json,
-                      source=os.path.basename(dataset_path))
+    config, note = start(ds, config, auto=auto_init)
     warning = small_data_message(len(ds), float(ds.layout.fps))
     if warning:
         _print_json({"warning": warning})
         print(f"swordblock train: warning: {warning}", file=sys.stderr, flush=True)
+    _print_json({"start": note, "init": config.init})
+    print(f"swordblock train: {note}", file=sys.stderr, flush=True)
+    trainer = Trainer(ds, out, config, resume=resume, emit=_print_json,
+                      source=os.path.basename(dataset_path))
     if stdin_cancel:
         _watch_stdin(trainer)
     if hasattr(signal, "SIGTERM") and threading.current_thread() is threading.main_thread():
