@@ -44,7 +44,9 @@ A finished run removes its checkpoint and writes the report (report.py).
 
 Progress: one JSON object per line on stdout (``emit``): ``epoch, epochs, train_loss,
 val_loss, closed_loop_loss, best_val_loss (of the model kept), samples_per_s,
-eta_s``; a ``{"warning": ...}`` first when the data is small; at the end ``{"done": true, ...}``.
+eta_s``; from ``train_file`` a ``{"warning": ...}`` first when the data is small, then
+``{"start": what it starts from and why, "init": the model file or null}``; at the end
+``{"done": true, ...}``.
 """
 
 import dataclasses
