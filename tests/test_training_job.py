@@ -39,6 +39,18 @@ def test_job_trains_a_loadable_model(dataset_file, tmp_path):
     assert (model.arch, model.sets, model.hidden) == ("direction", 4, 32)
     assert (tmp_path / "m.report.json").exists() and (tmp_path / "m.loss.png").exists()
     assert not os.path.exists(checkpoint_path(out)) and _no_temp_files(tmp_path)
+    # a network unlike the bundled one: the small data trains from scratch, and says so
+    start = next(r for r in job.records if "start" in r)
+    assert start["init"] is None and "from scratch" in start["start"]
+    status = type("Status", (), {})()
+    training._update_status(status, job)
+    assert status.start == start["start"] and "5 minutes" in status.warning
+
+
+def test_from_scratch_asks_for_no_init(tmp_path):
+    job = training.TrainingJob(tmp_path / "d.npz", tmp_path / "m.onnx", from_scratch=True)
+    assert job.args[-2:] == ["--init", "none"]
+    assert "--init" not in training.TrainingJob(tmp_path / "d.npz", tmp_path / "m.onnx").args
 
 
 def test_cancel_midway_keeps_the_best_model(dataset_file, tmp_path):
