@@ -96,6 +96,9 @@ def _add_train(sub):
                    help="fine-tune this model file (.onnx, the same layout); none: train from "
                         "scratch (default: the bundled model when the dataset is small and on "
                         "the canonical skeleton, else from scratch)")
+    p.add_argument("--augment", action="store_true",
+                   help="add time-scaled (0.8, 1.25x) and attack-varied copies of the training "
+                        "rows")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     p.add_argument("--stdin-cancel", action="store_true",
                    help="stop cleanly when standard input closes (the Blender training job)")
@@ -186,6 +189,8 @@ def _train(args):
                                              "init") if getattr(args, k)}
     if args.rollouts is not None:
         options["rollouts"] = args.rollouts
+    if args.augment:
+        options["augment"] = True
     if scratch:
         del options["init"]
     config = TrainConfig(arch=args.arch, seed=args.seed, **options)

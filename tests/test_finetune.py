@@ -32,11 +32,11 @@ def test_small_canonical_data_fine_tunes_the_bundled_model(small, monkeypatch):
     cfg, note = finetune.start(small, train.TrainConfig())
     assert cfg.init == bundled_model_path() and "bundled model" in note and "--init none" in note
     assert (cfg.lr, cfg.epochs, cfg.patience, cfg.mix_share, cfg.augment) == (
-        5e-4, 12, 4, 1.0, True)
+        5e-4, 12, 4, 1.0, False)
     cfg, _ = finetune.start(small, train.TrainConfig(epochs=3))
     assert cfg.epochs == 3 and cfg.init                      # what is given stays
     cfg, note = finetune.start(small, train.TrainConfig(), auto=False)
-    assert cfg.init is None and cfg.augment and note == "training from scratch"
+    assert cfg.init is None and note == "training from scratch"
     cfg, note = finetune.start(small, train.TrainConfig(hidden=32))
     assert cfg.init is None and "hidden 256" in note
     cfg, note = finetune.start(_renamed(small), train.TrainConfig())
@@ -78,7 +78,9 @@ def test_init_none_trains_from_scratch(monkeypatch):
     assert cli.main(["train", "d.npz", "--out", "m.onnx", "--init", "none"]) == 0
     assert seen["config"].init is None and seen["auto_init"] is False
     assert cli.main(["train", "d.npz", "--out", "m.onnx"]) == 0
-    assert seen["auto_init"] is True
+    assert seen["auto_init"] is True and not seen["config"].augment
+    assert cli.main(["train", "d.npz", "--out", "m.onnx", "--augment"]) == 0
+    assert seen["config"].augment
 
 
 def test_train_says_it_fine_tunes_the_bundled_model(small, tmp_path, capsys):

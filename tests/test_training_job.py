@@ -48,8 +48,9 @@ def test_job_trains_a_loadable_model(dataset_file, tmp_path):
 
 
 def test_from_scratch_asks_for_no_init(tmp_path):
-    job = training.TrainingJob(tmp_path / "d.npz", tmp_path / "m.onnx", from_scratch=True)
-    assert job.args[-2:] == ["--init", "none"]
+    job = training.TrainingJob(tmp_path / "d.npz", tmp_path / "m.onnx", from_scratch=True,
+                               augment=True)
+    assert job.args[-3:] == ["--init", "none", "--augment"]
     assert "--init" not in training.TrainingJob(tmp_path / "d.npz", tmp_path / "m.onnx").args
 
 

@@ -41,7 +41,7 @@ class TrainingJob:
     """
 
     def __init__(self, dataset, out, *, arch="direction", epochs=None, hidden=None, sets=None,
-                 seed=0, resume=False, from_scratch=False, python=None):
+                 seed=0, resume=False, from_scratch=False, augment=False, python=None):
         self.dataset, self.out = os.path.abspath(dataset), os.path.abspath(out)
         self.args = ["train", self.dataset, "--out", self.out, "--arch", arch, "--seed", str(seed),
                      "--stdin-cancel"]
@@ -52,6 +52,8 @@ class TrainingJob:
             self.args.append("--resume")
         if from_scratch:
             self.args += ["--init", "none"]
+        if augment:
+            self.args.append("--augment")
         self.python = python or sys.executable
         self.state = "READY"
         self.records, self.latest, self.final, self.error = [], None, None, ""
@@ -203,6 +205,10 @@ class SWORDBLOCK_PG_training(bpy.types.PropertyGroup):
         name="From Scratch", default=False,
         description="Train from random weights; otherwise a small dataset on the canonical "
                     "skeleton fine-tunes the bundled model, keeping its blocking")
+    augment: BoolProperty(
+        name="Augment", default=False,
+        description="Add time-scaled (0.8, 1.25x) and attack-varied copies of the training "
+                    "rows")
     resume: BoolProperty(name="Resume", default=False,
                          description="Continue the model's checkpoint (after a cancel)")
 
@@ -277,7 +283,7 @@ def job_from_settings(scene):
                        hidden=settings.hidden or None,
                        sets=settings.sets if settings.arch == 'direction' else None,
                        seed=settings.seed, resume=settings.resume,
-                       from_scratch=settings.from_scratch)
+                       from_scratch=settings.from_scratch, augment=settings.augment)
 
 
 _running = []   # the UI's one job at a time
@@ -435,6 +441,7 @@ class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
         row.prop(s, "seed")
         row = col.row(align=True)
         row.prop(s, "from_scratch")
+        row.prop(s, "augment")
         row.prop(s, "resume")
         if status.warning:
             layout.label(text=status.warning, icon='ERROR')

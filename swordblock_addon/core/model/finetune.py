@@ -5,9 +5,11 @@ around the frontal circle). Minutes of a user's mocap hold a few dozen strikes: 
 alone they give a model that blocks only those (``train.small_data_message``). So when the
 dataset is small and on the canonical skeleton (the bundled model's layout), ``train``
 starts from the bundled model with ``FINE_TUNE``'s settings: a lower learning rate, fewer
-epochs, the augmented copies of the user's rows (core/motion/augment), and as many rows of a
-generated session as recorded ones each epoch, so the user's style comes in without losing
-the blocking of the directions the user's data lacks.
+epochs, and as many rows of a generated session as recorded ones each epoch, so the user's
+style comes in without losing the blocking of the directions the user's data lacks (without
+them the fine-tuned model blocked fewer strikes than the bundled one; with twice as many the
+user's data weighed too little). Augmentation (``train --augment``) is not part of it: on
+generated data it blocked no more strikes and shook more.
 """
 
 import dataclasses
@@ -38,11 +40,9 @@ def start(dataset, config, *, auto=True):
     """``(config, note)``: the settings the run uses and a sentence saying what it starts
     from and why. ``auto``: fine-tune the bundled model when the dataset is small and on the
     canonical skeleton and ``config`` names no ``init``; the fine-tuning settings replace the
-    ones left at their defaults. Small data is augmented whatever the start."""
+    ones left at their defaults."""
     from .file import bundled_model_path
     small = small_data_message(len(dataset), float(dataset.layout.fps)) is not None
-    if small and not config.augment:
-        config = dataclasses.replace(config, augment=True)
     if config.init:
         return config, f"fine-tuning {os.path.basename(config.init)}"
     if not (auto and small):
