@@ -6,10 +6,10 @@ alone they give a model that blocks only those (``train.small_data_message``). S
 dataset is small and on the canonical skeleton (the bundled model's layout), ``train``
 starts from the bundled model with ``FINE_TUNE``'s settings: a lower learning rate, fewer
 epochs, and as many rows of a generated session as recorded ones each epoch, so the user's
-style comes in without losing the blocking of the directions the user's data lacks (without
-them the fine-tuned model blocked fewer strikes than the bundled one; with twice as many the
-user's data weighed too little). Augmentation (``train --augment``) is not part of it: on
-generated data it blocked no more strikes and shook more.
+style comes in without losing the blocking of the directions the user's data lacks (measured
+on generated data: without them the fine-tuned model fitted the user's held-out rows worse
+and shook more; with twice as many it blocked fewer strikes). Augmentation (``train
+--augment``) is not part of it: there it blocked no more strikes and shook more.
 """
 
 import dataclasses

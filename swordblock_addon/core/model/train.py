@@ -124,7 +124,8 @@ def small_data_message(frames, fps):
     return (f"the dataset holds {have:.0f} s of motion ({frames} frames); a blocker trained "
             f"on it alone needs about {need / 60:.0f} minutes ({ENOUGH_FRAMES} frames at 30 "
             "fps): record more blocks, add recorded attackers (export --attackers), or "
-            "fine-tune a model trained on more data (train --init)")
+            "fine-tune a model trained on more data (train --init MODEL; the bundled "
+            "model by default on the canonical skeleton)")
 
 def checkpoint_path(model_path):
     """Where the checkpoint of a training run that writes ``model_path`` lives."""
