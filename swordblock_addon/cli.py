@@ -179,8 +179,12 @@ def _add_train(sub):
                    help="self-rollouts an epoch (default: up to half the recorded rows' worth; "
                         "0: none)")
     p.add_argument("--init", metavar="MODEL",
-                   help="fine-tune this model file (.onnx, the same layout) instead of "
-                        "starting afresh (default: afresh)")
+                   help="fine-tune this model file (.onnx, the same layout); none: train from "
+                        "scratch (default: the bundled model when the dataset is small and on "
+                        "the canonical skeleton, else from scratch)")
+    p.add_argument("--augment", action="store_true",
+                   help="add time-scaled (0.8, 1.25x) and attack-varied copies of the training "
+                        "rows")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     # The Blender training job's: stop cleanly when standard input closes.
     p.add_argument("--stdin-cancel", action="store_true", help=argparse.SUPPRESS)
@@ -289,16 +293,22 @@ def _strikes(args):
 
 
 def _train(args):
+    from .core.model.finetune import SCRATCH
     from .core.model.train import TrainConfig, train_file
     if args.sets is not None and args.arch != "direction":
         raise SwordBlockError(f"--sets is for the direction network; --arch {args.arch} has "
                               "one weight set")
+    scratch = args.init is not None and args.init.lower() == SCRATCH
     options = {k: getattr(args, k) for k in ("hidden", "sets", "batch", "rollouts", "init")
                if getattr(args, k) is not None}
+    if args.augment:
+        options["augment"] = True
+    if scratch:
+        del options["init"]
     config = TrainConfig(arch=args.arch, seed=args.seed, epochs=args.epochs,
                          patience=args.patience, **options)
     return train_file(args.dataset, args.out, config, resume=args.resume,
-                      stdin_cancel=args.stdin_cancel)
+                      stdin_cancel=args.stdin_cancel, auto_init=not scratch)
 
 
 def _bake(args):

@@ -47,7 +47,7 @@ class TrainingJob:
     """
 
     def __init__(self, dataset, out, *, arch="direction", epochs=None, hidden=None, sets=None,
-                 seed=0, resume=False, python=None):
+                 seed=0, resume=False, from_scratch=False, augment=False, python=None):
         self.dataset, self.out = os.path.abspath(dataset), os.path.abspath(out)
         self.args = ["train", self.dataset, "--out", self.out, "--arch", arch, "--seed", str(seed),
                      "--stdin-cancel"]
@@ -56,6 +56,10 @@ class TrainingJob:
                 self.args += [flag, str(int(value))]
         if resume:
             self.args.append("--resume")
+        if from_scratch:
+            self.args += ["--init", "none"]
+        if augment:
+            self.args.append("--augment")
         self.python = python or sys.executable
         self.state = "READY"
         self.records, self.latest, self.final, self.error = [], None, None, ""
@@ -203,6 +207,14 @@ class SWORDBLOCK_PG_training(bpy.types.PropertyGroup):
     sets: IntProperty(name="Sets", default=8, min=1, max=64,
                       description="Weight sets K of the direction network")
     seed: IntProperty(name="Seed", default=0, min=0)
+    from_scratch: BoolProperty(
+        name="From Scratch", default=False,
+        description="Train from random weights; otherwise a small dataset on the canonical "
+                    "skeleton fine-tunes the bundled model, keeping its blocking")
+    augment: BoolProperty(
+        name="Augment", default=False,
+        description="Add time-scaled (0.8, 1.25x) and attack-varied copies of the training "
+                    "rows")
     resume: BoolProperty(name="Resume", default=False,
                          description="Continue the model's checkpoint (after a cancel)")
 
@@ -220,12 +232,14 @@ class SWORDBLOCK_PG_training_status(bpy.types.PropertyGroup):
     eta_s: FloatProperty(name="Time left", unit='TIME_ABSOLUTE')
     message: StringProperty(name="Status")
     warning: StringProperty(name="Warning", description="What the trainer said of the data")
+    start: StringProperty(name="Start", description="What the training started from")
 
 
 def _update_status(status, job):
     status.running = job.running
     status.progress = job.progress
     status.warning = next((r["warning"] for r in job.records if "warning" in r), "")
+    status.start = next((r["start"] for r in job.records if "start" in r), "")
     rec = job.latest
     if rec:
         status.epoch, status.epochs = rec["epoch"], rec["epochs"]
@@ -274,7 +288,8 @@ def job_from_settings(scene):
     return TrainingJob(dataset, model, arch=settings.arch, epochs=settings.epochs,
                        hidden=settings.hidden or None,
                        sets=settings.sets if settings.arch == 'direction' else None,
-                       seed=settings.seed, resume=settings.resume)
+                       seed=settings.seed, resume=settings.resume,
+                       from_scratch=settings.from_scratch, augment=settings.augment)
 
 
 _running = []   # the UI's one job at a time
@@ -430,9 +445,14 @@ class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
         row = col.row(align=True)
         row.prop(s, "hidden")
         row.prop(s, "seed")
-        col.prop(s, "resume")
+        row = col.row(align=True)
+        row.prop(s, "from_scratch")
+        row.prop(s, "augment")
+        row.prop(s, "resume")
         if status.warning:
             layout.label(text=status.warning, icon='ERROR')
+        if status.start:
+            layout.label(text=status.start, icon='INFO')
         if status.running:
             text = (f"Epoch {status.epoch}/{status.epochs}, {status.eta_s:.0f} s left"
                     if status.epoch else "Starting...")
