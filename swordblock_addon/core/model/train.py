@@ -2,7 +2,8 @@
 
 Defaults, for about 26,000 frames (15 minutes at 30 fps): batch 256 (smaller data: a batch of
 about a sixteenth of the training rows, at least 16), at least ``min_steps`` Adam steps an
-epoch (small data passes over its rows several times), learning rate 2e-3
+epoch on small data (below ``ENOUGH_FRAMES``: it passes over its rows several times),
+learning rate 2e-3
 halved when the validation loss has not improved for 3 epochs, dropout 0.05 on each layer's
 input, no weight decay (dropout and early stopping regularise; the sets start equal, see
 network.py), at most 30 epochs, stopping after 6 without improvement. The loss is the MSE in
@@ -19,13 +20,16 @@ pull its own drift back to the data. Their rows are bounded to ``rollout_share``
 epoch's recorded rows, so that on minutes of data they do not outweigh the recording. The
 targets are expressed in the controller's root frame, which stays where the drive started
 (``features.output_vectors``), not in each row's root(t), because that is the frame the
-controller predicts in. Targets come from training
-rows only; validation stays one-step on recorded frames. All rollouts step together with
-one batched prediction a frame (``controller.step_together``).
+controller predicts in. Targets come from training rows only; validation stays one-step on
+recorded frames. All rollouts step together with one batched prediction a frame
+(``controller.step_together``).
 
-The saved model is chosen by the one-step validation loss plus a closed-loop one: the
-controller driven from validation rows for up to ``rollout_steps`` frames, its predictions
-against the recorded next frames (normalised MSE, the same units).
+On small data the saved model is chosen by the one-step validation loss plus a closed-loop
+one: the controller driven from validation rows for up to ``rollout_steps`` frames, its
+predictions against the recorded next frames (normalised MSE, the same units), since there
+the self-rollout rows outnumber the recorded ones and the one-step loss alone keeps a model
+that drifts. On enough data the one-step loss alone chooses: there the closed-loop term is
+noisier than the differences between epochs it would judge.
 
 ``init``: a model file of the same layout whose weights (and normalisation) training starts
 from, to fine-tune it on new data (its width and sets unless given). ``augment`` adds, to the
@@ -286,7 +290,9 @@ class Trainer:
         self.augmented = self._augmented_rows() if cfg.augment else None
         rows = len(self.train_idx) + (len(self.augmented[0]) if self.augmented else 0)
         self.batch = cfg.batch or batch_for(len(self.train_idx))
-        self.passes = max(1, math.ceil(cfg.min_steps * self.batch / rows))
+        # small data: several passes an epoch, the kept model chosen in closed loop too
+        self.small = small_data_message(len(X), float(self.layout.fps)) is not None
+        self.passes = max(1, math.ceil(cfg.min_steps * self.batch / rows)) if self.small else 1
         self.rollout_starts = self._rollout_starts(cfg.rollout_steps, self.train_idx)
         self.val_starts, self.val_steps = self._val_rollout_starts()
         self.mix = self._mix_rows() if cfg.mix_share > 0 else None
@@ -474,7 +480,7 @@ class Trainer:
         train_time = time.perf_counter() - t0
         train_loss = total / (seen * self.Yn.shape[1])
         val_loss = self.validation_loss()
-        closed = self.closed_loop_loss()
+        closed = self.closed_loop_loss() if self.small else None
         self.epoch += 1
         improved = self._keep_best(val_loss + (closed or 0.0), val_loss)
         self.history.append({"epoch": self.epoch, "train_loss": train_loss, "val_loss": val_loss,
