@@ -134,3 +134,23 @@ def test_whips_on_a_hand_made_track():
     # a window fails where a step inside it whips (steps into rows 2 and 4)
     np.testing.assert_array_equal(metrics.whipped(tips, 0.3, [(0, 2), (0, 3), (3, 6), (5, 6)]),
                                   [False, True, True, False])
+
+
+def test_blades_judged_apart_never_come_within_contact():
+    """The quick test that skips the sampling is sound: blades it calls apart stay farther
+    than the contact distance at every one of 50 samples of the frame (random frames)."""
+    from swordblock_addon.core.motion.features import closest_points
+    from swordblock_addon.core.runtime.contact import _apart
+    rng = np.random.default_rng(4)
+    apart = 0
+    for _ in range(400):
+        s0 = rng.normal(size=(2, 3)) * 0.4
+        a0 = rng.normal(size=(2, 3)) * 0.4 + rng.normal(size=3) * rng.uniform(0.2, 1.5)
+        a1, s1 = a0 + rng.normal(size=(2, 3)) * 0.2, s0 + rng.normal(size=(2, 3)) * 0.2
+        f = np.linspace(0.0, 1.0, 50)[:, None, None]
+        att, sword = a0 + (a1 - a0) * f, s0 + (s1 - s0) * f
+        dist = closest_points(sword[:, 0], sword[:, 1], att[:, 0], att[:, 1])[0]
+        if _apart(a0, a1, s0, s1, 0.03):
+            apart += 1
+            assert dist.min() > 0.03
+    assert 50 < apart < 400                       # both cases were drawn

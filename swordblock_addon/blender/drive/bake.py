@@ -157,7 +157,8 @@ def _keep(anim, action, slot):
 
 def _key_attacker(drive, frames, report):
     """The attacker sword object's responded path (the contact response) as a new action of
-    sparse keys (``strikes.fit_keys``, within the Strikes panel's tolerance of the path),
+    sparse keys (``strikes.fit_keys``, within the Strikes panel's tolerance of the path at
+    every model frame),
     assigned to it; None when no contact changed its path or it is a bone."""
     if drive.response is None:
         return None
@@ -176,9 +177,10 @@ def _key_attacker(drive, frames, report):
                                     normalized(path[:, 1] - path[:, 0])) @ world[:, :3, :3]
     world[:, :3, 3] = path[:, 0]
     mode = strikes.rotation_mode(obj)
+    # the responded path is known at the model frames only: the fit holds it there
     keys = core_strikes.fit_keys(_frame_sampler(frames - frames[0], world),
                                  int(round(frames[-1] - frames[0])), mode=mode,
-                                 parent=strikes.parent_matrix(obj),
+                                 parent=strikes.parent_matrix(obj), substeps=1,
                                  blade=float(np.linalg.norm(path[0, 1] - path[0, 0])))
     action = bpy.data.actions.new(free_name(f"{obj.name} meets {drive.arm.name}", [obj]))
     slot, _ = add_slot(action, obj)

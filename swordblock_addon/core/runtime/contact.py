@@ -40,11 +40,26 @@ def _ease(s):
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
+def _apart(att0, att1, sword0, sword1, contact):
+    """Whether the two blades stay farther than ``contact`` apart over the frame for sure:
+    each sweeps inside a ball about its midpoint at the frame's start of radius half its
+    longest length plus the farthest its ends move (in the L1 norm, which is no shorter),
+    and the balls are farther apart than that."""
+    ends = np.array((att0, att1, sword0, sword1))              # (4, 2, 3)
+    length = np.sqrt(np.add.reduce((ends[:, 1] - ends[:, 0]) ** 2, axis=-1))
+    move = np.abs(ends[1::2] - ends[::2]).sum(axis=-1).max(axis=-1)
+    reach = 0.5 * (max(length[0], length[1]) + max(length[2], length[3])) + move.sum()
+    gap = 0.5 * (ends[0, 0] + ends[0, 1] - ends[2, 0] - ends[2, 1])
+    return float(np.sqrt(gap @ gap)) > reach + contact
+
+
 def first_contact(att0, att1, sword0, sword1, *, contact=CONTACT, substeps=SUBSTEPS):
     """The first of ``substeps`` samples (fractions 1/substeps .. 1 of the frame) at which the
     attacker segment moving linearly from ``att0`` to ``att1`` (2, 3) comes closer than
     ``contact`` metres to the character's blade moving from ``sword0`` to ``sword1``:
     ``(fraction, attacker segment, character segment)`` there, or None."""
+    if _apart(att0, att1, sword0, sword1, contact):
+        return None
     f = np.arange(1, substeps + 1)[:, None, None] / float(substeps)
     att = att0 + (att1 - att0) * f
     sword = sword0 + (sword1 - sword0) * f
