@@ -29,11 +29,9 @@ from ...core.errors import SwordBlockError
 from ...core.generate import strikes as core_strikes
 from ...core.model.file import Model
 from ...core.motion.skeleton import (
-    continuous_quaternions,
-    matrix_to_quaternion,
+    interpolate_matrices,
     normalized,
     orthonormal_frame,
-    quaternion_to_matrix,
     rotation_channels,
     turn_between,
 )
@@ -191,16 +189,13 @@ def _key_attacker(drive, frames, report):
 
 def _frame_sampler(offsets, world):
     """``sample(x) -> (hilt (N, 3), rotation (N, 3, 3))`` of world matrices (K, 4, 4) given
-    at frame ``offsets`` (K,), between them linear in the hilt and in the quaternion
-    (normalised): the path ``fit_keys`` fits."""
-    q = continuous_quaternions(matrix_to_quaternion(world[:, :3, :3]))
-
+    at frame ``offsets`` (K,), between them interpolated (``skeleton.interpolate_matrices``):
+    the path ``fit_keys`` fits."""
     def sample(x):
-        x = np.clip(np.asarray(x, dtype=np.float64), offsets[0], offsets[-1])
-        k = np.clip(np.searchsorted(offsets, x, side="right") - 1, 0, len(offsets) - 2)
-        u = ((x - offsets[k]) / (offsets[k + 1] - offsets[k]))[:, None]
-        hilt = (1 - u) * world[k, :3, 3] + u * world[k + 1, :3, 3]
-        return hilt, quaternion_to_matrix(normalized((1 - u) * q[k] + u * q[k + 1]))
+        rows = np.interp(np.asarray(x, dtype=np.float64), offsets, np.arange(len(offsets)))
+        i0 = np.minimum(np.floor(rows).astype(int), len(offsets) - 1)
+        m = interpolate_matrices(world, i0, rows - i0)
+        return m[:, :3, 3], m[:, :3, :3]
     return sample
 
 def _assign(obj, action, slot, frame_start, nla):

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..generate.strikes import rotation_exp
 from .features import closest_points
-from .skeleton import continuous_quaternions, matrix_to_quaternion, normalized, quaternion_to_matrix
+from .skeleton import interpolate_matrices, normalized
 
 SPEEDS = (0.8, 1.25)
 CONTACT = 0.03      # blades closer than this (metres) meet (core/evaluation/body's CONTACT)
@@ -35,19 +35,6 @@ def _lerp(a, i0, f):
     """Rows of ``a`` at fractional positions ``i0 + f`` (i0 int, f in [0, 1))."""
     f = f.reshape((-1,) + (1,) * (a.ndim - 1))
     return a[i0] * (1.0 - f) + a[np.minimum(i0 + 1, len(a) - 1)] * f
-
-
-def _lerp_frames(m, i0, f):
-    """World matrices (T', ..., 4, 4) between rows of ``m``: heads linearly, rotations by
-    normalised quaternion interpolation, each axis's scale linearly."""
-    m = np.asarray(m, np.float64)
-    scale = np.linalg.norm(m[..., :3, :3], axis=-2)                      # (T, ..., 3)
-    q = continuous_quaternions(matrix_to_quaternion(m[..., :3, :3] / scale[..., None, :]))
-    out = np.zeros((len(i0),) + m.shape[1:])
-    out[..., :3, :3] = quaternion_to_matrix(_lerp(q, i0, f)) * _lerp(scale, i0, f)[..., None, :]
-    out[..., :3, 3] = _lerp(m[..., :3, 3], i0, f)
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def _lerp_blade(seg, i0, f):
@@ -71,8 +58,8 @@ def time_scaled(take, speed):
     normal = _lerp(np.asarray(take.sword_normal, np.float64), i0, f)
     normal = normalized(normal - np.sum(normal * way, axis=1, keepdims=True) * way)
     return dataclasses.replace(
-        take, name=f"{take.name} x{speed:g}", joints=_lerp_frames(take.joints, i0, f),
-        armature=_lerp_frames(take.armature, i0, f), sword=sword, sword_normal=normal,
+        take, name=f"{take.name} x{speed:g}", joints=interpolate_matrices(take.joints, i0, f),
+        armature=interpolate_matrices(take.armature, i0, f), sword=sword, sword_normal=normal,
         attacker=_lerp_blade(np.asarray(take.attacker, np.float64), i0, f),
         frames=_lerp(np.asarray(take.frames, np.float64), i0, f),
         roles=dict(take.roles), source={**take.source, "augment": f"speed {speed:g}"})

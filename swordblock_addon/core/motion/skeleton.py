@@ -89,6 +89,26 @@ def orthonormal_frame(x_axis, y_axis):
     return out
 
 
+def interpolate_matrices(m, i0, f):
+    """World matrices (N, ..., 4, 4) between rows of ``m`` (T, ..., 4, 4), at rows ``i0``
+    (N,) int plus fractions ``f`` (N,) in [0, 1]: heads linearly, rotations by normalised
+    quaternion interpolation (the short way), each axis's scale linearly."""
+    m = np.asarray(m, np.float64)
+    i1 = np.minimum(np.asarray(i0) + 1, len(m) - 1)
+    f = np.asarray(f, np.float64)
+
+    def lerp(a):
+        w = f.reshape((-1,) + (1,) * (a.ndim - 1))
+        return a[i0] * (1.0 - w) + a[i1] * w
+    scale = np.linalg.norm(m[..., :3, :3], axis=-2)                      # (T, ..., 3)
+    q = continuous_quaternions(matrix_to_quaternion(m[..., :3, :3] / scale[..., None, :]))
+    out = np.zeros((len(f),) + m.shape[1:])
+    out[..., :3, :3] = quaternion_to_matrix(lerp(q)) * lerp(scale)[..., None, :]
+    out[..., :3, 3] = lerp(m[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def turn_between(a, b):
     """Rotations (..., 3, 3) turning unit vectors ``a`` onto ``b`` (..., 3) the shortest way
     (Rodrigues' formula; opposite vectors give no finite turn)."""
