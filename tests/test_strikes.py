@@ -9,6 +9,7 @@ from swordblock_addon.core.errors import SwordBlockError
 from swordblock_addon.core.evaluation.body import Body, inside_body
 from swordblock_addon.core.generate import strikes
 from swordblock_addon.core.generate.sparring import generate_session
+from swordblock_addon.core.motion import skeleton
 from swordblock_addon.core.motion.features import root_frames
 
 DIRECTIONS = [k * math.pi / 4 for k in range(8)]
@@ -99,12 +100,12 @@ def test_hermite_is_the_cubic_through_keys_with_slopes():
 
 def test_rotation_channels_round_trip_and_stay_continuous():
     rng = np.random.default_rng(0)
-    turn = strikes.rotation_exp(np.outer(np.linspace(0, 3 * math.pi, 200), [0.3, 0.8, 0.5]))
+    turn = skeleton.rotation_exp(np.outer(np.linspace(0, 3 * math.pi, 200), [0.3, 0.8, 0.5]))
     for mode in strikes.EULER_ORDERS + ("QUATERNION",):
         ch = strikes.rotation_channels(turn, mode)
         assert np.abs(strikes.channel_rotation(ch, mode) - turn).max() < 1e-9
         assert np.abs(np.diff(ch, axis=0)).max() < 0.5        # no wrap or sign jump
-    r = strikes.rotation_exp(rng.normal(size=(1, 3)))
+    r = skeleton.rotation_exp(rng.normal(size=(1, 3)))
     e = strikes.rotation_channels(r, "XYZ")[0]
     near = strikes.rotation_channels(r, "XYZ", compat=e + 2 * math.pi)[0]
     assert np.allclose(near, e + 2 * math.pi)
@@ -376,7 +377,7 @@ def test_add_strike_winds_up_from_the_current_pose(session_scene):
     # out of reach, ahead and to the character's left, blade up: a reasonable start
     hilt = centre + root[:3, :3] @ np.array([-0.6, 2.0, 0.1])
     from mathutils import Matrix
-    rot = root[:3, :3] @ strikes.rotation_exp(np.array([0.4, 0.0, 0.3]))
+    rot = root[:3, :3] @ skeleton.rotation_exp(np.array([0.4, 0.0, 0.3]))
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = rot, hilt
     sword.matrix_world = Matrix(m.tolist())
@@ -442,7 +443,7 @@ def test_strike_from_the_animated_pose_joins_the_keys_around_it(session_scene):
 def test_euler_channels_match_mathutils():
     import bpy  # noqa: F401  (bpy provides mathutils)
     from mathutils import Matrix
-    turn = strikes.rotation_exp(np.outer(np.linspace(0, 3 * math.pi, 90), [0.3, 0.8, 0.5]))
+    turn = skeleton.rotation_exp(np.outer(np.linspace(0, 3 * math.pi, 90), [0.3, 0.8, 0.5]))
     for mode in strikes.EULER_ORDERS:
         ours = strikes.rotation_channels(turn, mode, compat=(0.1, 0.0, 2 * math.pi))
         prev = Matrix().to_euler(mode)

@@ -26,6 +26,8 @@ from ..motion.skeleton import (
     orthonormal_frame,
     quaternion_multiply,
     quaternion_to_matrix,
+    rotation_exp,
+    rotation_log,
 )
 from ..motion.skeleton import rotation_channels as skeleton_rotation_channels
 
@@ -43,28 +45,6 @@ def minimum_jerk(s):
     """The minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 of s clipped to [0, 1]."""
     s = np.clip(s, 0.0, 1.0)
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-
-
-def rotation_log(r):
-    """(..., 3) rotation vectors of rotation matrices (..., 3, 3)."""
-    q = matrix_to_quaternion(r)
-    v = q[..., 1:]
-    s = np.linalg.norm(v, axis=-1)
-    angle = 2.0 * np.arctan2(s, q[..., 0])
-    return v * np.where(s > 1e-12, angle / np.maximum(s, 1e-12), 2.0)[..., None]
-
-
-def rotation_exp(v):
-    """(..., 3, 3) rotation matrices of rotation vectors (..., 3) (Rodrigues)."""
-    v = np.asarray(v, dtype=np.float64)
-    angle = np.linalg.norm(v, axis=-1)
-    k = v / np.maximum(angle, 1e-12)[..., None]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
-                  np.stack([-ky, kx, zero], -1)], -2)
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
 @dataclass(frozen=True)

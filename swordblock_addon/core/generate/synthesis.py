@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import SwordBlockError
 from ..motion.features import root_frames
-from ..motion.skeleton import normalized, orthonormal_frame
+from ..motion.skeleton import normalized, orthonormal_frame, rotation_exp, rotation_log
 from .strikes import (
     BLADE,
     CONTACT_FRACTION,
@@ -26,8 +26,6 @@ from .strikes import (
     evaluate,
     idle_pose,
     minimum_jerk,
-    rotation_exp,
-    rotation_log,
 )
 
 MIN_SPEED = 4.0      # m/s: a blade tip slower than this is not moving into a block

@@ -21,9 +21,8 @@ import math
 
 import numpy as np
 
-from ..generate.strikes import rotation_exp
 from .features import closest_points
-from .skeleton import interpolate_matrices, normalized
+from .skeleton import interpolate_matrices, normalized, rotation_exp
 
 SPEEDS = (0.8, 1.25)
 CONTACT = 0.03      # blades closer than this (metres) meet (core/evaluation/body's CONTACT)

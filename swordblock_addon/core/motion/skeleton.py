@@ -89,6 +89,28 @@ def orthonormal_frame(x_axis, y_axis):
     return out
 
 
+def rotation_log(r):
+    """(..., 3) rotation vectors of rotation matrices (..., 3, 3)."""
+    q = matrix_to_quaternion(r)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 0])
+    return v * np.where(s > 1e-12, angle / np.maximum(s, 1e-12), 2.0)[..., None]
+
+
+def rotation_exp(v):
+    """(..., 3, 3) rotation matrices of rotation vectors (..., 3) (Rodrigues)."""
+    v = np.asarray(v, dtype=np.float64)
+    angle = np.linalg.norm(v, axis=-1)
+    k = v / np.maximum(angle, 1e-12)[..., None]
+    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
+    zero = np.zeros_like(kx)
+    K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
+                  np.stack([-ky, kx, zero], -1)], -2)
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+
+
 def interpolate_matrices(m, i0, f):
     """World matrices (N, ..., 4, 4) between rows of ``m`` (T, ..., 4, 4), at rows ``i0``
     (N,) int plus fractions ``f`` (N,) in [0, 1]: heads linearly, rotations by normalised
