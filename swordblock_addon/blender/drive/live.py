@@ -144,9 +144,7 @@ class LiveDrive:
         self.frame_start, self.frame_end = start, end
         frames = sample_frames(scene, fps, start, end)
         self.frames = frames if len(frames) else take.frames[:1]
-        self.attacker = read_track(scene, roles.attacker, self.frames, report=report)
-        if self.retarget is not None:
-            self.attacker = self.retarget.points_in(self.attacker)
+        self.attacker = self._attacker_track("auto")
         self.bones = read.joints
         constrained = [n for n in read.joints
                        if any(c.enabled for c in self.arm.pose.bones[n].constraints)]
@@ -231,10 +229,9 @@ class LiveDrive:
     def armature_matrices(self, locals_):
         """Armature-space matrices (..., M, 4, 4) of the driven bones for poses ``locals_``
         (..., J, 4, 4) in the drive's root frame (PoseResult.local)."""
-        world = self._root @ np.asarray(locals_)
         if self.retarget is None:
-            return np.linalg.inv(_matrix(self.arm.matrix_world)) @ world
-        out = self.retarget.joints_out(world)
+            return self.arm_root @ np.asarray(locals_)
+        out = self.retarget.joints_out(self._root @ np.asarray(locals_))
         out[..., :3, :3] *= self._bone_scale
         out = self._arm_inv @ out
         # the rig's own bone lengths put its feet and sword hand elsewhere: the body moves so
@@ -351,6 +348,15 @@ class LiveDrive:
         character) in the character's world."""
         return points if self.retarget is None else self.retarget.points_out(points)
 
+    def to_drive(self, points):
+        """World points (..., 3) in the drive's space (``to_world``'s inverse)."""
+        return points if self.retarget is None else self.retarget.points_in(points)
+
+    def _attacker_track(self, method):
+        """The keyed attacker track over the drive's frames (N, 2, 3), in the drive's space."""
+        return self.to_drive(read_track(self.scene, self.roles.attacker, self.frames,
+                                        method=method, report=self.report))
+
     def show_attacker(self):
         """Playback with the contact response: move an animated attacker sword object from
         its keyed pose at the shown step (``last``) to the response's, its blade turned the
@@ -378,10 +384,7 @@ class LiveDrive:
         digest = self._hash_attacker()
         if digest == self._attacker_hash:
             return False
-        self.attacker = read_track(self.scene, self.roles.attacker, self.frames,
-                                   method="fast", report=self.report)
-        if self.retarget is not None:
-            self.attacker = self.retarget.points_in(self.attacker)
+        self.attacker = self._attacker_track("fast")
         self._attacker_hash = digest
         self.reset()
         return True
@@ -395,10 +398,7 @@ class LiveDrive:
             hilt = self._root_m @ Vector(result.sword_local[0])
             sword.translation = hilt if self.retarget is None else Vector(
                 self.to_world(np.array(hilt)))
-        if self.retarget is None:
-            self.writer.write(result.local, self.arm_root)
-        else:
-            self.writer.write(self.armature_matrices(result.local))
+        self.writer.write(self.armature_matrices(result.local))
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = sword
 
@@ -431,8 +431,7 @@ class LiveDrive:
         if attacker_hilt is None:
             attacker_hilt, attacker_tip = self.read_attacker()
         if self.retarget is not None:
-            attacker_hilt, attacker_tip = self.retarget.points_in(
-                np.array((attacker_hilt, attacker_tip)))
+            attacker_hilt, attacker_tip = self.to_drive(np.array((attacker_hilt, attacker_tip)))
         res = self.controller.step(attacker_hilt, attacker_tip)
         if res.held:
             self.messages.append(res.message)

@@ -98,13 +98,10 @@ class PoseWriter:
         self._head_offsets = chain[:, :3, 3] + (chain[:, :3, :3] @ basis[self.feature, :3, 3,
                                                                         None])[..., 0]
 
-    def bases(self, matrices, frame=None):
-        """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``, or
-        for ``matrices`` in the frame ``frame`` (4, 4): armature space = frame @ matrices.
+    def bases(self, matrices):
+        """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``.
         Only feature roots take a location: the others keep their basis translation."""
         m = np.asarray(matrices, dtype=np.float64)
-        if frame is not None:
-            m = np.asarray(frame, dtype=np.float64) @ m
         out = skeleton.basis_for(self._chain, self.feature_parents, m)
         heads = out[..., :3, 3]                 # a view: (..., J, 3)
         heads[..., self._child_slots, :] = self._child_translation
@@ -124,11 +121,10 @@ class PoseWriter:
             return done[j]
         return np.stack([head(int(j)) for j in slots], axis=-2)
 
-    def write(self, matrices, frame=None):
+    def write(self, matrices):
         """Pose the armature so that the feature bones' armature-space matrices are
-        ``matrices`` (J, 4, 4) (or these in ``frame``, as ``bases``); all bones in one
-        ``foreach_set``."""
-        self._buffer[self.feature] = np.swapaxes(self.bases(matrices, frame), -1, -2)
+        ``matrices`` (J, 4, 4); all bones in one ``foreach_set``."""
+        self._buffer[self.feature] = np.swapaxes(self.bases(matrices), -1, -2)
         self.object.pose.bones.foreach_set("matrix_basis", self._buffer.ravel())
         self.object.update_tag()    # foreach_set does not tag the depsgraph itself
 
