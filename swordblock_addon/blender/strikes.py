@@ -18,6 +18,7 @@ from ..core.motion import canonical
 from ..core.motion.features import root_frame
 from ..core.motion.skeleton import rotation_channels
 from .panel import Section
+from .reporting import run_reported
 from .scene.animation import assigned_channelbag, ensure_channelbag, new_fcurve
 from .scene.blendfile import save_blend
 from .setup.roles import read_roles
@@ -418,13 +419,9 @@ class SWORDBLOCK_OT_add_strike(bpy.types.Operator):
 
     def execute(self, context):
         params = _params(context.scene)
-        try:
-            add_strike(context.scene, params.spec(), report=self.report,
-                       tolerance=params.tolerance, from_pose=params.from_pose)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: add_strike(
+            context.scene, params.spec(), report=self.report, tolerance=params.tolerance,
+            from_pose=params.from_pose))
 
 
 class SWORDBLOCK_OT_strike_sequence(bpy.types.Operator):
@@ -440,13 +437,9 @@ class SWORDBLOCK_OT_strike_sequence(bpy.types.Operator):
 
     def execute(self, context):
         params = _params(context.scene)
-        try:
-            strike_sequence(context.scene, params.count, params.seed, report=self.report,
-                            tolerance=params.tolerance, from_pose=params.from_pose)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: strike_sequence(
+            context.scene, params.count, params.seed, report=self.report,
+            tolerance=params.tolerance, from_pose=params.from_pose))
 
 
 class SWORDBLOCK_OT_synthesize_attacks(bpy.types.Operator):
@@ -469,12 +462,7 @@ class SWORDBLOCK_OT_synthesize_attacks(bpy.types.Operator):
         return True
 
     def execute(self, context):
-        try:
-            synthesize_attacker(context.scene, report=self.report)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: synthesize_attacker(context.scene, report=self.report))
 
 
 class SWORDBLOCK_PT_strikes(Section, bpy.types.Panel):

@@ -36,6 +36,7 @@ from ...core.motion.skeleton import (
     turn_between,
 )
 from .. import strikes
+from ..reporting import run_reported
 from ..scene.animation import add_slot, key_columns
 from ..scene.blendfile import save_blend
 from ..scene.take import read_matrices
@@ -303,13 +304,8 @@ class SWORDBLOCK_OT_bake(bpy.types.Operator):
         scene = context.scene
         start, end = (self.frame_start, self.frame_end) if self.frame_end > self.frame_start \
             else (scene.frame_start, scene.frame_end)
-        try:
-            model = load_model(scene_model_path(scene))
-            bake(scene, model, start, end, nla=self.nla, report=self.report)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: bake(scene, load_model(scene_model_path(scene)), start,
+                                               end, nla=self.nla, report=self.report))
 
 
 CLASSES = (SWORDBLOCK_OT_bake,)

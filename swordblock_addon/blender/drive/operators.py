@@ -7,6 +7,7 @@ import bpy
 from ...core import console
 from ...core.errors import SwordBlockError
 from ...core.model.file import bundled_model_path
+from ..reporting import run_reported
 from .handlers import (
     interactive_drive,
     playback_drive,
@@ -68,12 +69,8 @@ class SWORDBLOCK_OT_preview_playback(bpy.types.Operator):
             stop_playback(scene)
             self.report({'INFO'}, "Playback preview stopped; the character is restored")
             return {'FINISHED'}
-        try:
-            start_playback(scene, load_model(scene_model_path(scene)), report=console.report)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: start_playback(
+            scene, load_model(scene_model_path(scene)), report=console.report))
 
 
 class SWORDBLOCK_OT_preview_interactive(bpy.types.Operator):

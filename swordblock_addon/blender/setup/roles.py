@@ -15,6 +15,7 @@ from ...core import console
 from ...core.errors import SwordBlockError
 from ...core.generate import sparring
 from ...core.motion import canonical, rig_names
+from ..reporting import run_reported
 
 SCALE_TOLERANCE = 1e-4
 MIN_JOINTS = 3
@@ -489,12 +490,8 @@ class SWORDBLOCK_OT_auto_roles(bpy.types.Operator):
         return True
 
     def execute(self, context):
-        try:
-            auto_assign(context.scene, _target_armature(context), report=self.report)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: auto_assign(context.scene, _target_armature(context),
+                                                      report=self.report))
 
 
 def _target_armature(context):
@@ -523,12 +520,8 @@ class SWORDBLOCK_OT_add_sword_to_hand(bpy.types.Operator):
         return True
 
     def execute(self, context):
-        try:
-            add_sword_to_hand(context.scene, length=self.length, report=self.report)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: add_sword_to_hand(context.scene, length=self.length,
+                                                            report=self.report))
 
 
 class SWORDBLOCK_OT_add_attacker_sword(bpy.types.Operator):
@@ -541,12 +534,8 @@ class SWORDBLOCK_OT_add_attacker_sword(bpy.types.Operator):
     length: FloatProperty(name="Length", default=0.9, min=0.05, soft_max=2.0, unit='LENGTH')
 
     def execute(self, context):
-        try:
-            add_attacker_sword(context.scene, length=self.length, report=self.report)
-        except SwordBlockError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        return {'FINISHED'}
+        return run_reported(self, lambda: add_attacker_sword(context.scene, length=self.length,
+                                                             report=self.report))
 
 
 class SWORDBLOCK_OT_joint_add(bpy.types.Operator):
