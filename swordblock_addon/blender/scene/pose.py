@@ -90,19 +90,20 @@ class PoseWriter:
             chain[j] = m
             fparent[j] = slot[a] if a >= 0 else -1
         self.feature_parents = fparent
-        self._chain = chain
+        self._chain_inv = np.linalg.inv(chain)
         self._child_slots = np.flatnonzero(fparent >= 0)
         self._child_translation = basis[self.feature[self._child_slots], :3, 3]
         # a feature bone's head in its feature parent's frame (the chain and its own
-        # basis translation): ``placed_heads``
-        self._head_offsets = chain[:, :3, 3] + (chain[:, :3, :3] @ basis[self.feature, :3, 3,
-                                                                        None])[..., 0]
+        # basis translation), and the chains up to the feature roots: ``placed_heads``
+        own = (chain[:, :3, :3] @ basis[self.feature, :3, 3, None])[..., 0]
+        self._head_offsets = (chain[:, :3, 3] + own)[..., None]
+        self._fparent_index = np.maximum(fparent, 0)
+        self._root_of, self._ancestry = skeleton.chains(fparent)
 
     def bases(self, matrices):
         """Feature bones' ``matrix_basis`` (..., J, 4, 4) for armature-space ``matrices``.
         Only feature roots take a location: the others keep their basis translation."""
-        m = np.asarray(matrices, dtype=np.float64)
-        out = skeleton.basis_for(self._chain, self.feature_parents, m)
+        out = skeleton.basis_for(self._chain_inv, self.feature_parents, matrices)
         heads = out[..., :3, 3]                 # a view: (..., J, 3)
         heads[..., self._child_slots, :] = self._child_translation
         return out
@@ -111,15 +112,10 @@ class PoseWriter:
         """Armature-space heads (..., len(slots), 3) that the feature ``slots`` get when
         the feature bones are written as ``matrices`` (``write``): their rotations, but
         their own bone offsets from their parents (only feature roots take a location)."""
-        done = {}
-
-        def head(j):
-            if j not in done:
-                a = self.feature_parents[j]
-                done[j] = matrices[..., j, :3, 3] if a < 0 else \
-                    matrices[..., a, :3, :3] @ self._head_offsets[j] + head(a)
-            return done[j]
-        return np.stack([head(int(j)) for j in slots], axis=-2)
+        m = np.asarray(matrices)
+        turned = (m[..., self._fparent_index, :3, :3] @ self._head_offsets)[..., 0]
+        slots = np.asarray(slots)
+        return m[..., :3, 3][..., self._root_of[slots], :] + self._ancestry[slots] @ turned
 
     def write(self, matrices):
         """Pose the armature so that the feature bones' armature-space matrices are

@@ -38,19 +38,35 @@ def forward_kinematics(rest, parents, basis):
 def local_basis(rest, parents, pose):
     """The ``matrix_basis`` (..., B, 4, 4) that gives armature-space ``pose``: the inverse of
     ``forward_kinematics``."""
-    return basis_for(rest_offsets(rest, parents), parents, pose)
+    return basis_for(np.linalg.inv(rest_offsets(rest, parents)), parents, pose)
 
 
-def basis_for(offsets, parents, pose):
+def chains(parents):
+    """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
+    j up to its root: a joint's position is its root's plus the sum of the offsets along
+    its chain, each turned by its parent's matrix (forward kinematics in one product)."""
+    J = len(parents)
+    root_of = np.arange(J)
+    ancestry = np.zeros((J, J))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            root_of[j] = root_of[p]
+            ancestry[j] = ancestry[p]
+            ancestry[j, j] = 1.0
+    return root_of, ancestry
+
+
+def basis_for(inverse_offsets, parents, pose):
     """Bases (..., B, 4, 4) such that ``pose[b] = pose[p] @ offsets[b] @ basis[b]`` (p the
     parent, -1 for none: ``pose[b] = offsets[b] @ basis[b]``), all bones in one batched
-    product: ``local_basis`` with the rest offsets, the pose writer with the chains between
-    feature bones."""
+    product, from the offsets' inverses (constant for a skeleton, so callers that pose it
+    often invert them once): ``local_basis`` with the rest offsets, the pose writer with
+    the chains between feature bones."""
     pose = np.asarray(pose, dtype=np.float64)
     parents = np.asarray(parents)
     parent_inv = np.linalg.inv(pose.take(np.maximum(parents, 0), axis=-3))
     parent_inv[..., parents < 0, :, :] = np.eye(4)
-    return np.linalg.inv(offsets) @ parent_inv @ pose
+    return inverse_offsets @ parent_inv @ pose
 
 
 def normalized(v):
@@ -306,10 +322,6 @@ _SKEW = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])       # [v]x = v[_SKEW] * _S
 _SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 
 
-def _unit(v):
-    return v / np.maximum(np.sqrt(_dot(v, v)), 1e-12)[..., None]
-
-
 def _cross(x, y):
     return x.take(_NEXT, -1) * y.take(_AFTER, -1) - x.take(_AFTER, -1) * y.take(_NEXT, -1)
 
@@ -317,11 +329,12 @@ def _cross(x, y):
 def swings(a, b):
     """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
     (opposite directions: half a turn about a perpendicular)."""
-    a, b = _unit(np.asarray(a, np.float64)), _unit(np.asarray(b, np.float64))
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    a = a / np.maximum(np.sqrt(_dot(a, a) * _dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
     v, c = _cross(a, b), _dot(a, b)
     # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
-    out = v[..., _SKEW] * _SKEW_SIGN
-    out += v[..., :, None] * (v[..., None, :] / np.maximum(1.0 + c, 1e-9)[..., None, None])
+    out = v[..., None, :] * (v[..., :, None] / np.maximum(1.0 + c, 1e-9)[..., None, None])
+    out += v[..., _SKEW] * _SKEW_SIGN
     out += c[..., None, None] * np.eye(3)
     flip = c < -1.0 + 1e-9
     if flip.any():
@@ -335,14 +348,33 @@ def two_bone(shoulder, elbow, hand, target):
     rotations, applied on the left) that bring ``hand`` (the lower bone's end) to
     ``target`` (as near as the bone lengths allow), the elbow kept on its side of the
     shoulder-target line. All points (..., 3)."""
-    s, e, h, t = (np.asarray(x, np.float64) for x in (shoulder, elbow, hand, target))
-    upper, lower, reach = e - s, h - e, t - s
-    l1, l2, d = (np.sqrt(_dot(x, x)) for x in (upper, lower, reach))
-    u = reach / np.maximum(d, 1e-12)[..., None]
-    d = np.clip(d, np.abs(l1 - l2) + 1e-6, 0.9999 * (l1 + l2))
+    s, e = np.asarray(shoulder, np.float64), np.asarray(elbow, np.float64)
+    bones = np.stack([e, hand, target]) - np.stack([s, e, s])   # upper, lower, reach
+    l1, l2, d = np.sqrt(_dot(bones, bones))
+    upper = bones[0]
+    u = bones[2] / np.maximum(d, 1e-12)[..., None]
+    d = np.minimum(np.maximum(d, np.abs(l1 - l2) + 1e-6), 0.9999 * (l1 + l2))
     along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
     up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
-    pole = _unit(upper - _dot(upper, u)[..., None] * u)
-    new_elbow = along[..., None] * u + up[..., None] * pole          # from the shoulder
-    q = swings(np.stack([upper, lower]), np.stack([new_elbow, d[..., None] * u - new_elbow]))
+    pole = upper - _dot(upper, u)[..., None] * u
+    new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(_dot(pole, pole)), 1e-12)
+                                        )[..., None] * pole   # from the shoulder
+    q = swings(bones[:2], np.stack([new_elbow, d[..., None] * u - new_elbow]))
     return q[0], q[1]
+
+
+def turn_within(pivot, point, target, reach, most=np.pi / 3):
+    """The smallest turns (..., 3, 3) about ``pivot`` that bring ``point`` within ``reach``
+    (...,) of ``target`` (identity where it already is; at most ``most`` radians, the
+    nearest it comes then): a clavicle shrugging the shoulder towards a hand target that an
+    arm's two bones cannot reach. All points (..., 3)."""
+    p = np.asarray(point, np.float64) - pivot
+    q = np.asarray(target, np.float64) - pivot
+    lp, lq = np.sqrt(_dot(p, p)), np.sqrt(_dot(q, q))
+    axis = _cross(p, q)
+    sin = np.sqrt(_dot(axis, axis))
+    now = np.arctan2(sin, _dot(p, q))               # the angle between pivot-point and -target
+    # the angle at which |point - target| = reach (law of cosines; 0 when none is near enough)
+    cos = (lp * lp + lq * lq - np.asarray(reach) ** 2) / np.maximum(2.0 * lp * lq, 1e-12)
+    turn = np.clip(now - np.arccos(np.clip(cos, -1.0, 1.0)), 0.0, most)
+    return rotation_exp(axis * (turn / np.maximum(sin, 1e-12))[..., None])

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..errors import SwordBlockError
 from ..motion import features
-from ..motion.skeleton import normalized, orthonormal_frame
+from ..motion.skeleton import chains, normalized, orthonormal_frame
 from .contact import Contact
 
 TIP_FRAMES = features.HISTORY[-1] + 1   # frames of sword tips kept: t .. t-6
@@ -115,26 +115,11 @@ def world_swords(results):
 def _columns_read(layout, root_of):
     """Where a step reads the prediction, as output columns: the X and Y axes of the joints
     and of the blade (X its normal) (J + 1, 2, 3), and each joint's root's position (J, 3)
-    (``root_of``: each joint's root, from ``_chains``)."""
+    (``root_of``: each joint's root, from ``skeleton.chains``)."""
     out = {name: np.arange(a, b) for name, a, b in layout.outputs}
     J = layout.num_joints
     axes = np.concatenate([out["joint_rot"], out["sword_normal"], out["sword_dir"]])
     return axes.reshape(J + 1, 2, 3), out["joint_pos"].reshape(J, 3)[root_of]
-
-
-def _chains(parents):
-    """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
-    j up to its root: a joint's position is its root's plus the sum of the offsets along
-    its chain, each turned by its parent's matrix (forward kinematics in one product)."""
-    J = len(parents)
-    root_of = np.arange(J)
-    ancestry = np.zeros((J, J))
-    for j, p in enumerate(parents):
-        if p >= 0:
-            root_of[j] = root_of[p]
-            ancestry[j] = ancestry[p]
-            ancestry[j, j] = 1.0
-    return root_of, ancestry
 
 
 def speed_limits(takes):
@@ -222,7 +207,7 @@ class Controller:
         for j, p in enumerate(self.parents):
             if p >= 0:
                 self.offsets[j] = np.linalg.solve(joints[p], np.append(joints[j, :3, 3], 1.0))
-        self._root_of, self._ancestry = _chains(self.parents)
+        self._root_of, self._ancestry = chains(self.parents)
         heads = joints[:, :3, 3]
         self.height = max(float(np.ptp(heads, axis=0).max()), 1e-6)
         speeds = model_speeds(model) if speeds is None else speeds
