@@ -256,6 +256,70 @@ def test_mocap_rests_that_are_no_human_pose_retarget_with_the_right_rolls(scene,
     np.testing.assert_allclose(start[:, :3, :3], g_root[:3, :3].T @ guard[:, :3, :3], atol=1e-9)
 
 
+def _mapped_world(scene, bones):
+    """World matrices (M, 4, 4) of armature bones ``bones`` as Blender evaluates them now."""
+    arm = scene.swordblock.armature
+    return np.array([np.array(arm.matrix_world @ arm.pose.bones[b].matrix) for b in bones])
+
+
+def test_a_retargeted_drive_blends_in_from_the_rigs_own_pose(scene, tmp_path):
+    """CMU's first frame is far from the guard the drive steps from: the live drive and the
+    bake show the rig's own pose at the start frame (as Blender evaluated it before the
+    drive) and move each mapped bone's head and the sword tip no faster than the data's
+    speed limits (the controller's, scaled to the rig) while they blend to the guard."""
+    import os
+
+    from swordblock_addon.blender.drive.bake import bake
+    from swordblock_addon.blender.drive.live import BLEND_STEPS, LiveDrive
+    from swordblock_addon.blender.scene.take import sword_reader
+    from swordblock_addon.blender.setup.mocap_import import import_scene
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    scene = import_scene([mocap_file(CMU)], str(tmp_path / "s.blend"), report=lambda *_: None)
+    model = Model.load(bundled_model_path())
+    start = scene.frame_start
+    scene.frame_set(start)
+    mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+    sword = sword_reader(scene, read_roles(scene).sword, "character")
+    drive = LiveDrive(scene, model, frame_start=start, frame_end=start + 200,
+                      report=lambda *_: None)
+    bones = drive.retarget.bones
+    scene.frame_set(start)
+    drive.restore()
+    scene.frame_set(start)
+    own = _mapped_world(scene, bones)
+    drive.detach()
+    assert drive.blend_steps >= BLEND_STEPS
+    # the way from the own pose to the guard is long: a jump would break the limits
+    limit = drive.controller.max_step[drive.retarget.slots] / drive.retarget.scale
+    tip_limit = drive.controller.max_tip_step / drive.retarget.scale
+    heads, tips = [], []
+    for f in drive.frames[:drive.blend_steps + 3]:
+        drive.frame(f)
+        bpy_update(scene)
+        world = _mapped_world(scene, bones)
+        if f == start:
+            np.testing.assert_allclose(world, own, atol=1e-4)
+        heads.append(world[:, :3, 3])
+        tips.append(np.array(sword.current()[1]))
+    drive.restore()
+    heads, tips = np.array(heads), np.array(tips)
+    assert (np.linalg.norm(heads[-1] - heads[0], axis=-1) / limit).max() > 2
+    assert (np.linalg.norm(np.diff(heads, axis=0), axis=-1) < limit).all()
+    assert (np.linalg.norm(np.diff(tips, axis=0), axis=-1) < tip_limit).all()
+    bake(scene, model, start, start + 60, report=lambda *_: None)
+    scene.frame_set(start)
+    np.testing.assert_allclose(_mapped_world(scene, bones), own, atol=1e-4)
+    assert mapping["RightHand"] in bones
+
+
+def bpy_update(scene):
+    import bpy
+    bpy.context.view_layer.update()
+
+
 def test_reallusion_sword_is_its_own_hand_bone(scene, tmp_path):
     from swordblock_addon.blender.setup.mocap_import import import_scene
     scene = import_scene([mocap_file(REALLUSION)], str(tmp_path / "s.blend"),

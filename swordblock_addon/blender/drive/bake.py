@@ -59,7 +59,8 @@ def _bone_path(name, prop):
 def _key_armature(action, drive, poses, frames):
     arm, writer = drive.arm, drive.writer
     slot, bag = add_slot(action, arm)
-    bases = writer.bases(drive.armature_matrices(np.array([r.local for r in poses])))
+    bases = writer.bases(drive.armature_matrices(np.array([r.local for r in poses]),
+                                                 np.array([r.frame for r in poses])))
     pbones = arm.pose.bones
     feature = [pbones[int(b)] for b in writer.feature]
     rotations = _pure_rotation(bases)

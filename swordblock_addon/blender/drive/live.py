@@ -23,7 +23,14 @@ from ...core.errors import SwordBlockError
 from ...core.generate import sparring
 from ...core.model.file import Model, bundled_model_path
 from ...core.motion import canonical, features
-from ...core.motion.skeleton import normalized, orthonormal_frame, turn_between, two_bone
+from ...core.motion.skeleton import (
+    interpolate_matrices,
+    normalized,
+    orthonormal_frame,
+    turn_between,
+    turn_within,
+    two_bone,
+)
 from ...core.motion.take import MIN_FRAMES
 from ...core.runtime.contact import Contact
 from ...core.runtime.controller import Controller, world_swords
@@ -32,6 +39,9 @@ from ..scene.animation import TRANSFORM_CHANNELS, assigned_channelbag
 from ..scene.pose import PoseWriter
 from ..scene.take import read_take, read_track, sample_frames, sword_reader
 from ..setup.roles import read_roles
+
+REACH = 0.97    # a hand target farther than this share of the arm's length shrugs the shoulder
+BLEND_STEPS = 12    # model steps (0.4 s at 30 fps) at least from a rig's own pose to the guard
 
 
 def _matrix(m):
@@ -175,10 +185,12 @@ class LiveDrive:
                 self._root_m = Matrix(self._root.tolist())
                 self._root_rot_m = self._root_m.to_3x3()
                 self._sword_turn_m = Matrix(self._sword_turn.tolist())
+                self._sword_own = _matrix(self.sword_obj.matrix_world)
             self.detach()
         finally:
             scene.frame_set(current, subframe=sub)
         self.reset()
+        self.blend_steps = 0 if self.retarget is None else self._blend_length(take)
 
     def _own_rig(self, model):
         """Whether ``model`` is made on this character's own bones (no retarget)."""
@@ -206,9 +218,14 @@ class LiveDrive:
         # the bones' world scale (an armature scaled to metres), put back on the way out
         self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
         self._arm_inv = np.linalg.inv(take.armature[0])
+        self._own = self._arm_inv @ take.joints[0]     # the rig's own start pose: blend_steps
         self._feet = [take.roles["left_foot"], take.roles["right_foot"]]
-        self._arm = [take.joint_names.index(self.mapping[n])
-                     for n in ("RightArm", "RightForeArm", "RightHand")]
+        arm = [take.joint_names.index(self.mapping[n])
+               for n in ("RightArm", "RightForeArm", "RightHand")]
+        self._arm = [int(take.parents[arm[0]])] + arm       # the bone above the arm first
+        self._placed = self._feet + self._arm
+        heads = (self._arm_inv @ take.joints[0, arm])[:, :3, 3]      # armature space
+        self._arm_length = float(np.linalg.norm(heads[1:] - heads[:-1], axis=-1).sum())
 
     def _guard_start(self, take):
         """The canonical start of a retargeted drive: the generated guard (the pose the
@@ -226,9 +243,44 @@ class LiveDrive:
         sword = take.sword[0] @ to_guard[:3, :3].T + to_guard[:3, 3]
         return joints, sword, to_guard[:3, :3] @ take.sword_normal[0]
 
-    def armature_matrices(self, locals_):
+    def _blend_length(self, take):
+        """Model steps over which a retargeted drive blends from the rig's own start pose to
+        the guard it steps from (``_blended``): BLEND_STEPS, or more where the way is long,
+        so that the blend alone moves no joint head or sword tip faster than half its
+        speed limit (the smooth step's peak speed is 1.5 times its mean). ``take``: the
+        canonical take of the start."""
+        joints, sword, _ = self._start
+        c = self.controller
+        slots = self.retarget.slots
+        way = np.linalg.norm(take.joints[0, slots, :3, 3] - joints[slots, :3, 3], axis=-1)
+        tip = float(np.linalg.norm(take.sword[0, 1] - sword[1]))
+        need = max(float((way / c.max_step[slots]).max()), tip / c.max_tip_step)
+        return max(BLEND_STEPS, int(np.ceil(3.0 * need)))
+
+    def _blended(self, own, m, steps):
+        """World or armature matrices ``m`` (..., K, 4, 4) at model ``steps`` (...,) moved
+        from ``own`` (K, 4, 4), the start's, by a smooth step (3x^2 - 2x^3) over
+        ``blend_steps`` (``skeleton.interpolate_matrices``): a retargeted drive starts
+        from the rig's own pose, not with a jump to the guard."""
+        steps = np.asarray(steps)
+        if steps.min() >= self.blend_steps:
+            return m
+        x = np.minimum(steps / max(self.blend_steps, 1), 1.0)
+        x = np.broadcast_to(x, m.shape[:-3]).ravel()
+        rows = np.flatnonzero(x < 1.0)
+        if rows.size == 0:
+            return m
+        flat = m.reshape((-1,) + m.shape[-3:])
+        pairs = np.stack([np.broadcast_to(own, flat[rows].shape), flat[rows]], axis=1)
+        w = x[rows] * x[rows] * (3.0 - 2.0 * x[rows])
+        flat[rows] = interpolate_matrices(pairs.reshape((-1,) + m.shape[-3:]),
+                                          2 * np.arange(rows.size), w)
+        return flat.reshape(m.shape)
+
+    def armature_matrices(self, locals_, steps):
         """Armature-space matrices (..., M, 4, 4) of the driven bones for poses ``locals_``
-        (..., J, 4, 4) in the drive's root frame (PoseResult.local)."""
+        (..., J, 4, 4) in the drive's root frame at model ``steps`` (...,) (PoseResult.local
+        and .frame; a retargeted drive blends in from the rig's own pose)."""
         if self.retarget is None:
             return self.arm_root @ np.asarray(locals_)
         out = self.retarget.joints_out(self._root @ np.asarray(locals_))
@@ -236,18 +288,24 @@ class LiveDrive:
         out = self._arm_inv @ out
         # the rig's own bone lengths put its feet and sword hand elsewhere: the body moves so
         # that the feet are where the canonical feet are, the sword arm reaches so that the
-        # hand is where the canonical hand is (the sword where the model put it)
-        feet, (arm, fore, hand) = self._feet, self._arm
-        placed = self.writer.placed_heads(out, feet + self._arm)
+        # hand is where the canonical hand is (the sword where the model put it), the
+        # clavicle (or the bone above the arm) shrugging the shoulder towards it where the
+        # arm is too short
+        feet, (pivot, arm, fore, hand) = self._feet, self._arm
+        placed = self.writer.placed_heads(out, self._placed)
         heads = out[..., :3, 3]
         target = heads[..., hand, :].copy()
-        shift = (np.take(heads, feet, axis=-2) - placed[..., :2, :]).mean(axis=-2)
+        shift = 0.5 * (heads[..., feet[0], :] + heads[..., feet[1], :]
+                       - placed[..., 0, :] - placed[..., 1, :])
         heads += shift[..., None, :]
-        s, e, h = np.moveaxis(placed[..., 2:, :] + shift[..., None, :], -2, 0)
-        q1, q2 = two_bone(s, e, h, target)
+        c, s, e, h = np.moveaxis(placed[..., 2:, :] + shift[..., None, :], -2, 0)
+        turn = turn_within(c, s, target, REACH * self._arm_length)
+        moved = c + (turn @ (s - c)[..., None])[..., 0] - s
+        out[..., pivot, :3, :3] = turn @ out[..., pivot, :3, :3]
+        q1, q2 = two_bone(s + moved, e + moved, h + moved, target)
         out[..., arm, :3, :3] = q1 @ out[..., arm, :3, :3]
         out[..., fore, :3, :3] = q2 @ out[..., fore, :3, :3]
-        return out
+        return self._blended(self._own, out, steps)
 
     def _sword_setup(self, scene, roles):
         """Whether the character sword follows the hand (then Blender moves it) or is a free
@@ -396,9 +454,14 @@ class LiveDrive:
             sword = (self._root_rot_m @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
                      ).to_4x4()
             hilt = self._root_m @ Vector(result.sword_local[0])
-            sword.translation = hilt if self.retarget is None else Vector(
-                self.to_world(np.array(hilt)))
-        self.writer.write(self.armature_matrices(result.local))
+            if self.retarget is not None:
+                sword.translation = Vector(self.to_world(np.array(hilt)))
+                if result.frame < self.blend_steps:
+                    sword = Matrix(self._blended(self._sword_own[None], _matrix(sword)[None],
+                                                 result.frame)[0].tolist())
+            else:
+                sword.translation = hilt
+        self.writer.write(self.armature_matrices(result.local, result.frame))
         if self.sword_obj is not None:
             self.sword_obj.matrix_world = sword
 
@@ -411,7 +474,10 @@ class LiveDrive:
         hilt = world_swords(results)[0][:, 0]
         out[:, :3, 3] = self.to_world(hilt)
         out[:, 3, 3] = 1.0
-        return out
+        if self.retarget is None:
+            return out
+        steps = np.array([r.frame for r in results])
+        return self._blended(self._sword_own[None], out[:, None], steps[:, None])[:, 0]
 
     def frame(self, frame):
         """Playback: show the pose of scene ``frame``; returns its PoseResult."""
