@@ -89,6 +89,27 @@ def test_retarget_in_then_out_is_exact_and_faces_and_sizes_the_canonical_pose():
     np.testing.assert_allclose(d, (crest[:, :3, 3] - crest[0, :3, 3]) @ turn.T, atol=1e-9)
 
 
+def test_a_hilt_held_at_the_wrist_moves_the_canonical_hand_to_the_generated_grip():
+    """A rig whose hand bone runs from the hilt (the Reallusion fighter's): in the canonical
+    pose the hilt sits at the generated grip point in the hand's frame (sparring.GRIP, at
+    the canonical size), and retargeting out gives the rig's own hand head back."""
+    from swordblock_addon.core.generate import sparring
+    names, parents, rest = _other_rig()
+    mapping = {n: f"mixamorig:{n}" for n in canonical.JOINT_NAMES}
+    hand = names.index("mixamorig:RightHand")
+    blade = orthonormal_frame(rest[hand, :3, 0], rest[hand, :3, 1])     # along the hand
+    hilt = rest[hand, :3, 3]                                            # at the wrist
+    r = canonical.Retarget.build(mapping, dict(zip(names, rest)), names, np.eye(4),
+                                 grip=(rest[hand], blade, hilt))
+    canon = r.joints_in(rest)
+    k = canonical.JOINT_NAMES.index("RightHand")
+    held = canon[k, :3, :3].T @ (r.points_in(hilt) - canon[k, :3, 3])
+    np.testing.assert_allclose(held, sparring.GRIP, atol=1e-9)
+    np.testing.assert_allclose(r.joints_out(canon)[..., :3, 3], rest[:, :3, 3], atol=1e-9)
+    # the hilt at the wrist: the head moves by the whole grip (canonical metres)
+    assert np.linalg.norm(r.hand_shift) == pytest.approx(np.linalg.norm(sparring.GRIP))
+
+
 def test_an_a_pose_rest_gives_the_same_canonical_directions():
     cnames, parents, crest, _ = canonical.rig()
     names = list(cnames)
@@ -140,7 +161,8 @@ def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_featu
         sword_normal=session.sword_normal @ turn[:3, :3].T, attacker=move(session.attacker))
     hand = session.roles["hand"]
     grip = (world[0, hand], orthonormal_frame(rig_take.sword_normal[0],
-                                              rig_take.sword[0, 1] - rig_take.sword[0, 0]))
+                                              rig_take.sword[0, 1] - rig_take.sword[0, 0]),
+            rig_take.sword[0, 0])
     r = canonical.Retarget.build(dict(zip(canonical.JOINT_NAMES, names)), dict(zip(names, rest)),
                                  names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])))
     assert r.scale == pytest.approx(1.0 / k)

@@ -59,11 +59,25 @@ def _mapped(scene):
     return mapped.mapped_roles(scene.swordblock.armature, roles.read_roles(scene))
 
 
+def _canonical_hand(sword, local, root_rot, size, axes):
+    """The canonical hand's head and its X and Y axes (6,) in a root frame (``local``,
+    ``root_rot``) at the retarget's ``size``: it holds the sword object as the generated
+    character does, its hilt at the grip point (``GRIP``); of the flat's two sides the one
+    nearer ``axes`` (X along the blade either way)."""
+    world = sword.matrix_world
+    blade = np.array(world.to_3x3().normalized())
+    grips = [np.array(root_rot.transposed()) @ blade @ f @ sparring.GRIP_ROTATION.T
+             for f in (np.eye(3), np.diag([-1.0, 1.0, -1.0]))]
+    grip = min(grips, key=lambda g: np.abs(g[:, :2].T.ravel() - axes).max())
+    return size * np.array(local(world.translation)) - grip @ sparring.GRIP, grip[:, :2].T.ravel()
+
+
 def _check_against_pose_bones(scene, params, ds, step):
     """Dataset rows against an independent computation from pose.bones at a few frames:
     the canonical take is the rig's world scaled by the retarget's size (about a fixed
     centre, so root-frame coordinates scale), the canonical hand holds the sword as the
-    generated character does (``GRIP_ROTATION``, either side of the flat)."""
+    generated character does (``GRIP_ROTATION``, either side of the flat, its hilt at
+    ``GRIP``)."""
     arm = scene.objects[params.armature]
     sword = scene.objects[params.sword.object]
     layout = ds.layout
@@ -80,21 +94,18 @@ def _check_against_pose_bones(scene, params, ds, step):
         assert ds.takes[0].frames[t] == frame
         scene.frame_set(frame)
         local, root_rot = _root(arm, params)
-        bone = arm.matrix_world @ arm.pose.bones[params.joints[params.roles["hand"]]].matrix
-        np.testing.assert_allclose(ds.X[i, pos][3 * hand:3 * hand + 3],
-                                   size * np.array(local(bone.translation)), atol=2e-5)
+
+        axes = ds.X[i, rot][6 * hand:6 * hand + 6]
+        head, got = _canonical_hand(sword, local, root_rot, size, axes)
+        assert np.abs(got - axes).max() < 2e-5
+        np.testing.assert_allclose(ds.X[i, pos][3 * hand:3 * hand + 3], head, atol=2e-5)
         world = sword.matrix_world
-        blade = np.array(world.to_3x3().normalized())
-        grips = [root_rot.transposed() @ Matrix((blade @ f @ sparring.GRIP_ROTATION.T).tolist())
-                 for f in (np.eye(3), np.diag([-1.0, 1.0, -1.0]))]
-        x_axis = ds.X[i, rot][6 * hand:6 * hand + 3]
-        assert min(np.abs(np.array(g.col[0]) - x_axis).max() for g in grips) < 2e-5
         tip = world.translation + world.col[1].xyz.normalized() * params.sword.length
         np.testing.assert_allclose(ds.X[i, tips][:3], size * np.array(local(tip)), atol=2e-5)
         scene.frame_set(frame + step)  # the output is frame t+1 in the root of frame t
-        bone = arm.matrix_world @ arm.pose.bones[params.joints[params.roles["hand"]]].matrix
-        np.testing.assert_allclose(ds.Y[i, out_pos][3 * hand:3 * hand + 3],
-                                   size * np.array(local(bone.translation)), atol=2e-5)
+        axes = ds.Y[i, layout.group("outputs", "joint_rot")][6 * hand:6 * hand + 6]
+        head, _ = _canonical_hand(sword, local, root_rot, size, axes)
+        np.testing.assert_allclose(ds.Y[i, out_pos][3 * hand:3 * hand + 3], head, atol=2e-5)
 
 
 def test_cmu_round_trip(scene, cmu_bvh, tmp_path):

@@ -48,12 +48,12 @@ def mapped_roles(arm, roles):
 
 def build_retarget(arm, roles, take):
     """The Retarget of ``take`` (read with ``mapped_roles``' ``roles``) of ``arm``: the bone
-    rolls from its first row's pose, the sword hand's offset from its grip there."""
+    rolls from its first row's pose, the sword hand's offset and hilt from its grip there."""
     bones = arm.data.bones
     order = list(take.joint_names)
     hand = take.roles["hand"]
     grip = (take.joints[0, hand], orthonormal_frame(
-        take.sword_normal[0], take.sword[0, 1] - take.sword[0, 0]))
+        take.sword_normal[0], take.sword[0, 1] - take.sword[0, 0]), take.sword[0, 0])
     posed = np.linalg.inv(take.armature[0]) @ take.joints[0]
     return canonical.Retarget.build(
         roles.mapping, {n: np.array(bones[n].matrix_local, dtype=np.float64) for n in order},

@@ -20,8 +20,10 @@ first frame against the canonical rest or the generated guard, whichever is near
 rest can be no human pose at all (CMU's folds the legs up, Bandai's turns the chest from the
 hips), and only a pose shows which way a bone is rolled. The sword hand's offset is taken
 from the grip instead: the canonical hand holds the sword as the generated character does
-(``sparring.GRIP_ROTATION``, on the flat's side nearer the hand's own bone), so the model
-sees the hand-sword relation it learned.
+(``sparring.GRIP_ROTATION``, on the flat's side nearer the hand's own bone), and the
+canonical hand's head is moved along its own axes so that the hilt sits at the generated
+grip point (``sparring.GRIP``; a rig whose hand bone runs from the hilt, as the Reallusion
+fighter's, holds it at the wrist), so the model sees the hand-sword relation it learned.
 
 Canonical joints without a bone are virtual: between two mapped joints of a chain (spine
 joints, a missing neck or clavicle) they take the blend of their neighbours' rotations and
@@ -270,7 +272,9 @@ class Retarget:
     ``bones``: the mapped bone names, parents first (the order of the character's arrays);
     ``slots`` (M,): the canonical joint of each; ``offsets`` (M, 3, 3) the O_b; ``scale`` s;
     ``centre`` c (3,), world; ``virtual``: (joint, a, b, t) for a virtual joint between
-    canonical joints a and b (b = -1: rigid with parent a) at fraction t.
+    canonical joints a and b (b = -1: rigid with parent a) at fraction t; ``hand`` the sword
+    hand's row, ``hand_shift`` (3,) the canonical hand head's move in its own frame
+    (canonical metres) that puts the hilt at the generated grip.
     """
 
     bones: tuple
@@ -280,19 +284,21 @@ class Retarget:
     centre: np.ndarray
     virtual: tuple
     rest: np.ndarray            # canonical rest (J, 4, 4)
+    hand: int
+    hand_shift: np.ndarray
 
     @classmethod
     def build(cls, mapping, bone_rest, order, armature_world, *, grip=None, posed=None):
         """From ``mapping`` {canonical joint: bone or None}, the bones' armature-space rest
         matrices ``bone_rest`` {bone: (4, 4)}, ``order`` (bone names parents first), the
         armature's world matrix (its scale sets the height in metres) and, for the sword
-        hand, ``grip`` = (hand world (4, 4), sword world rotation (3, 3)) at one frame
-        (None: the hand's offset from the rests like any bone). ``posed`` {bone: (4, 4)}
-        armature space: the bones at one moment (the drive's start), whose roll the offsets
-        then take from the canonical guard or rest, whichever that pose is nearer; without it
-        from the rests (a mocap rest can be no human pose: limbs folded along the body, the
-        chest turned from the hips, so only a pose shows the rolls). SwordBlockError for an
-        incomplete mapping."""
+        hand, ``grip`` = (hand world (4, 4), sword world rotation (3, 3), hilt world (3,))
+        at one frame (None: the hand's offset from the rests like any bone, its head kept).
+        ``posed`` {bone: (4, 4)} armature space: the bones at one moment (the drive's
+        start), whose roll the offsets then take from the canonical guard or rest, whichever
+        that pose is nearer; without it from the rests (a mocap rest can be no human pose:
+        limbs folded along the body, the chest turned from the hips, so only a pose shows
+        the rolls). SwordBlockError for an incomplete mapping."""
         problem = mapping_problem(mapping, set(bone_rest))
         if problem:
             raise SwordBlockError(problem)
@@ -315,14 +321,18 @@ class Retarget:
             pose = np.array([posed[b] for b in bones], dtype=np.float64)
             offsets, _ = min((_offsets(pose, c, mapped, where) for c in (crest, _guard_pose())),
                              key=lambda o: o[1])
+        k = where[ROLES["hand"]]
+        shift = np.zeros(3)
         if grip is not None:
-            hand_world, sword_rot = grip
-            k = where[ROLES["hand"]]
+            hand_world, sword_rot, hilt = (np.asarray(g, dtype=np.float64) for g in grip)
             turn = _rotations(hand_world).T @ _rotations(sword_rot)
             # the flat's two sides are alike: the one that keeps the hand nearer its bone
             grips = [turn @ flip @ sparring.GRIP_ROTATION.T for flip in (
                 np.eye(3), np.diag([-1.0, 1.0, -1.0]))]
             offsets[k] = max(grips, key=lambda g: np.trace(offsets[k].T @ g))
+            hand_rot = _rotations(hand_world) @ offsets[k]          # the canonical hand's
+            held = hand_rot.T @ (hilt - hand_world[:3, 3]) * CANONICAL_HEIGHT / height
+            shift = held - sparring.GRIP
         chead = crest[:, :3, 3]
         virtual = []
         for j, name in enumerate(names):
@@ -336,7 +346,7 @@ class Retarget:
                 t = float(np.linalg.norm(chead[j] - chead[a]) / max(span, 1e-9))
             virtual.append((j, a, b, t))
         return cls(bones, np.array(mapped), offsets, CANONICAL_HEIGHT / height,
-                   arm[:3, 3].copy(), tuple(virtual), crest)
+                   arm[:3, 3].copy(), tuple(virtual), crest, k, shift)
 
     # -------------------------------------------------------------- in
 
@@ -358,6 +368,7 @@ class Retarget:
         mapped = np.zeros(world.shape)
         mapped[..., :3, :3] = _rotations(world) @ self.offsets
         mapped[..., :3, 3] = self.points_in(world[..., :3, 3])
+        mapped[..., self.hand, :3, 3] += mapped[..., self.hand, :3, :3] @ self.hand_shift
         mapped[..., 3, 3] = 1.0
         out[..., self.slots, :, :] = mapped
         crest = self.rest
@@ -401,6 +412,8 @@ class Retarget:
         c = np.asarray(canonical, dtype=np.float64)[..., self.slots, :, :]
         out = np.empty(c.shape)
         out[..., :3, :3] = c[..., :3, :3] @ np.swapaxes(self.offsets, -1, -2)
-        out[..., :3, 3] = self.points_out(c[..., :3, 3])
+        heads = c[..., :3, 3].copy()
+        heads[..., self.hand, :] -= c[..., self.hand, :3, :3] @ self.hand_shift
+        out[..., :3, 3] = self.points_out(heads)
         out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
         return out
