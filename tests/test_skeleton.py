@@ -1,5 +1,7 @@
 """Skeleton maths against mathutils (a second implementation) and hand-worked cases."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -143,3 +145,30 @@ def test_two_bone_reaches_the_target_and_keeps_the_lengths():
     assert np.allclose(np.linalg.det(q1), 1.0) and np.allclose(q1 @ np.swapaxes(q1, 1, 2), np.eye(3))
     np.testing.assert_allclose(swings([[0.0, 0.0, 1.0]], [[0.0, 0.0, -1.0]])[0] @ [0, 0, 1.0],
                                [0, 0, -1.0], atol=1e-12)
+
+
+def test_turn_within_brings_a_point_just_within_reach_by_the_smallest_turn():
+    from swordblock_addon.core.motion.skeleton import turn_within
+    # hand-worked: a unit clavicle along +x, the target 2 along +y: the point (1, 0, 0) is
+    # sqrt(5) from it; within reach 1.5 it must turn by the angle a with
+    # 1 + 4 - 4 cos(90 deg - a) = 2.25, about z (towards the target)
+    r = turn_within(np.zeros(3), [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], 1.5)
+    a = math.pi / 2 - math.acos((1 + 4 - 2.25) / 4)
+    np.testing.assert_allclose(r, [[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0],
+                                   [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(r @ [1.0, 0, 0] - [0, 2.0, 0]), 1.5)
+    # batched: already within reach stays; too far turns at most ``most``
+    rng = np.random.default_rng(0)
+    p, t = rng.normal(size=(40, 3)), rng.normal(size=(40, 3)) * 2
+    c = rng.normal(size=(40, 3)) * 0.1
+    reach = rng.uniform(0.5, 3.0, 40)
+    r = turn_within(c, p, t, reach, most=math.pi)
+    moved = c + np.einsum("nij,nj->ni", r, p - c)
+    before = np.linalg.norm(p - t, axis=1)
+    after = np.linalg.norm(moved - t, axis=1)
+    near = before <= reach
+    np.testing.assert_allclose(r[near], np.broadcast_to(np.eye(3), r[near].shape), atol=1e-12)
+    can = ~near & (np.linalg.norm(t - c, axis=1) - np.linalg.norm(p - c, axis=1) < reach)
+    assert can.sum() > 5
+    np.testing.assert_allclose(after[can], reach[can], atol=1e-9)
+    assert np.allclose(np.linalg.det(r), 1.0)

@@ -122,7 +122,8 @@ class LiveDrive:
 
     ``frame_start``/``frame_end``: the simulated range (default the scene's); frame_start is
     the frame whose pose the drive starts from (a character retargeted onto the canonical
-    skeleton starts from the guard, stood where it stands then). The scene is sampled at its Model fps
+    skeleton steps from the guard, stood where it stands then, and is shown blending into
+    it from its own pose over ``blend_steps``). The scene is sampled at its Model fps
     setting. Raises SwordBlockError, before changing anything, when the roles are
     incomplete or the model does not fit the character (joints, parents, roles, fps, layout
     version). ``contact``: the blades' contact response on the attacker's track (default:
@@ -294,15 +295,15 @@ class LiveDrive:
         feet, (pivot, arm, fore, hand) = self._feet, self._arm
         placed = self.writer.placed_heads(out, self._placed)
         heads = out[..., :3, 3]
-        target = heads[..., hand, :].copy()
-        shift = 0.5 * (heads[..., feet[0], :] + heads[..., feet[1], :]
-                       - placed[..., 0, :] - placed[..., 1, :])
+        shift = 0.5 * (heads[..., feet, :] - placed[..., :2, :]).sum(axis=-2)
+        target = heads[..., hand, :] - shift        # where the placed arm must reach
         heads += shift[..., None, :]
-        c, s, e, h = np.moveaxis(placed[..., 2:, :] + shift[..., None, :], -2, 0)
+        c, s, e, h = (placed[..., i, :] for i in range(2, 6))
         turn = turn_within(c, s, target, REACH * self._arm_length)
-        moved = c + (turn @ (s - c)[..., None])[..., 0] - s
         out[..., pivot, :3, :3] = turn @ out[..., pivot, :3, :3]
-        q1, q2 = two_bone(s + moved, e + moved, h + moved, target)
+        # the shrug moves the arm's head: the same as the target moving the other way
+        target = target + s - c - (turn @ (s - c)[..., None])[..., 0]
+        q1, q2 = two_bone(s, e, h, target)
         out[..., arm, :3, :3] = q1 @ out[..., arm, :3, :3]
         out[..., fore, :3, :3] = q2 @ out[..., fore, :3, :3]
         return self._blended(self._own, out, steps)

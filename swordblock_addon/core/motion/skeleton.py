@@ -370,6 +370,9 @@ def turn_within(pivot, point, target, reach, most=np.pi / 3):
     arm's two bones cannot reach. All points (..., 3)."""
     p = np.asarray(point, np.float64) - pivot
     q = np.asarray(target, np.float64) - pivot
+    far = q - p
+    if not (_dot(far, far) > np.asarray(reach) ** 2).any():
+        return np.broadcast_to(np.eye(3), p.shape + (3,))
     lp, lq = np.sqrt(_dot(p, p)), np.sqrt(_dot(q, q))
     axis = _cross(p, q)
     sin = np.sqrt(_dot(axis, axis))
