@@ -13,6 +13,8 @@ parents before children.
 
 import numpy as np
 
+_EYE3, _EYE4 = np.eye(3), np.eye(4)      # (made once: np.eye costs more than the sums)
+
 
 def rest_offsets(rest, parents):
     """(B, 4, 4) each bone's rest matrix relative to its parent's (its own rest for roots)."""
@@ -65,7 +67,7 @@ def basis_for(inverse_offsets, parents, pose):
     pose = np.asarray(pose, dtype=np.float64)
     parents = np.asarray(parents)
     parent_inv = np.linalg.inv(pose.take(np.maximum(parents, 0), axis=-3))
-    parent_inv[..., parents < 0, :, :] = np.eye(4)
+    parent_inv[..., parents < 0, :, :] = _EYE4
     return inverse_offsets @ parent_inv @ pose
 
 
@@ -119,12 +121,9 @@ def rotation_exp(v):
     v = np.asarray(v, dtype=np.float64)
     angle = np.linalg.norm(v, axis=-1)
     k = v / np.maximum(angle, 1e-12)[..., None]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
-                  np.stack([-ky, kx, zero], -1)], -2)
+    K = k[..., _SKEW] * _SKEW_SIGN                                      # [k]x
     s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    return _EYE3 + s * K + (1.0 - c) * (K @ K)
 
 
 def interpolate_matrices(m, i0, f):
@@ -335,7 +334,7 @@ def swings(a, b):
     # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
     out = v[..., None, :] * (v[..., :, None] / np.maximum(1.0 + c, 1e-9)[..., None, None])
     out += v[..., _SKEW] * _SKEW_SIGN
-    out += c[..., None, None] * np.eye(3)
+    out += c[..., None, None] * _EYE3
     flip = c < -1.0 + 1e-9
     if flip.any():
         n = orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], a.shape), a)[..., :, 2][flip]
@@ -349,7 +348,7 @@ def two_bone(shoulder, elbow, hand, target):
     ``target`` (as near as the bone lengths allow), the elbow kept on its side of the
     shoulder-target line. All points (..., 3)."""
     s, e = np.asarray(shoulder, np.float64), np.asarray(elbow, np.float64)
-    bones = np.stack([e, hand, target]) - np.stack([s, e, s])   # upper, lower, reach
+    bones = np.array([e, hand, target]) - np.array([s, e, s])   # upper, lower, reach
     l1, l2, d = np.sqrt(_dot(bones, bones))
     upper = bones[0]
     u = bones[2] / np.maximum(d, 1e-12)[..., None]
@@ -359,7 +358,7 @@ def two_bone(shoulder, elbow, hand, target):
     pole = upper - _dot(upper, u)[..., None] * u
     new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(_dot(pole, pole)), 1e-12)
                                         )[..., None] * pole   # from the shoulder
-    q = swings(bones[:2], np.stack([new_elbow, d[..., None] * u - new_elbow]))
+    q = swings(bones[:2], np.array([new_elbow, d[..., None] * u - new_elbow]))
     return q[0], q[1]
 
 
@@ -372,12 +371,13 @@ def turn_within(pivot, point, target, reach, most=np.pi / 3):
     q = np.asarray(target, np.float64) - pivot
     far = q - p
     if not (_dot(far, far) > np.asarray(reach) ** 2).any():
-        return np.broadcast_to(np.eye(3), p.shape + (3,))
+        return np.broadcast_to(_EYE3, p.shape + (3,))
     lp, lq = np.sqrt(_dot(p, p)), np.sqrt(_dot(q, q))
     axis = _cross(p, q)
     sin = np.sqrt(_dot(axis, axis))
     now = np.arctan2(sin, _dot(p, q))               # the angle between pivot-point and -target
     # the angle at which |point - target| = reach (law of cosines; 0 when none is near enough)
     cos = (lp * lp + lq * lq - np.asarray(reach) ** 2) / np.maximum(2.0 * lp * lq, 1e-12)
-    turn = np.clip(now - np.arccos(np.clip(cos, -1.0, 1.0)), 0.0, most)
+    turn = np.minimum(np.maximum(now - np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0)), 0.0),
+                      most)
     return rotation_exp(axis * (turn / np.maximum(sin, 1e-12))[..., None])
