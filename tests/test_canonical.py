@@ -164,7 +164,8 @@ def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_featu
                                               rig_take.sword[0, 1] - rig_take.sword[0, 0]),
             rig_take.sword[0, 0])
     r = canonical.Retarget.build(dict(zip(canonical.JOINT_NAMES, names)), dict(zip(names, rest)),
-                                 names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])))
+                                 names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])),
+                                 guard=sparring.guard()[0])
     assert r.scale == pytest.approx(1.0 / k)
     got, want = features.take_features(r.take_in(rig_take)), features.take_features(session)
     for a, b in zip(got[:3], want[:3]):
@@ -194,32 +195,61 @@ def _hilt_in_hand_mm(scene, frames):
     return float(np.abs(local - local[0]).max() * 1000.0)
 
 
-def _drive_and_check(scene, count=2):
-    """Key ``count`` strikes, bake the bundled model, check keys and the hilt; returns the
-    block figures."""
+STRIKES = 40        # keyed strikes (random_sequence(STRIKES, 0)) every rig is judged on
+_GENERATED = {}
+
+
+def _bake_block_rates(scene, count):
+    """Key ``count`` strikes (seed 0) from the scene's start, bake the bundled model over
+    them and judge the baked scene (demo.bake_block_rate): (rates, first, last frame)."""
     from swordblock_addon.blender.demo import bake_block_rate
     from swordblock_addon.blender.drive.bake import bake
-    from swordblock_addon.blender.drive.live import LiveDrive
-    from swordblock_addon.blender.scene.animation import assigned_channelbag
     from swordblock_addon.blender.strikes import strike_sequence
     from swordblock_addon.core.generate import strikes as core_strikes
     from swordblock_addon.core.model.file import Model, bundled_model_path
-    model = Model.load(bundled_model_path())
     first, last = strike_sequence(scene, count, 0, scene.frame_start, report=lambda *_: None)
     scene.frame_end = last
-    drive = LiveDrive(scene, model, frame_start=first, frame_end=first + 10,
-                      report=lambda *_: None)
+    bake(scene, Model.load(bundled_model_path()), first, last, report=lambda *_: None)
+    return bake_block_rate(scene, core_strikes.random_sequence(count, 0))[0], first, last
+
+
+def _generated_block_rate():
+    """The block rate of the generated character (the canonical rig itself) on the same
+    STRIKES strikes: what every retargeted rig is held to. Computed once; leaves an empty
+    scene (take ``bpy.context.scene`` after it)."""
+    import bpy
+
+    from swordblock_addon.blender.data.sparring import build_session
+    from swordblock_addon.core.generate.sparring import generate_session
+    if "rate" not in _GENERATED:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        take, info = generate_session(10 / (30.0 * 60.0), 0, 30.0)
+        build_session(take, bpy.context.scene, info=info, report=lambda *_: None)
+        _GENERATED["rate"] = _bake_block_rates(bpy.context.scene, STRIKES)[0]["block_rate"]
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return _GENERATED["rate"]
+
+
+def _drive_and_check(scene, count=STRIKES):
+    """Key ``count`` strikes, step the bundled model interactively, bake it, check keys and
+    the hilt; returns the block figures, which must be those of the generated character
+    on the same strikes, give or take two strikes."""
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.scene.animation import assigned_channelbag
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    drive = LiveDrive(scene, Model.load(bundled_model_path()), frame_start=scene.frame_start,
+                      frame_end=scene.frame_start + 10, report=lambda *_: None)
     for _ in range(5):                                    # interactive steps
         assert np.all(np.isfinite(drive.step().joints))
     drive.restore()
     arm = scene.swordblock.armature
-    bake(scene, model, first, last, report=lambda *_: None)
+    rates, first, last = _bake_block_rates(scene, count)
     bag = assigned_channelbag(arm)
     keyed = {fc.data_path.split('"')[1] for fc in bag.fcurves if fc.data_path.startswith("pose")}
     mapped = {row.bone for row in scene.swordblock.mapping if row.bone}
     assert keyed and keyed <= set(arm.data.bones.keys()) and mapped <= keyed | set()
     assert _hilt_in_hand_mm(scene, range(first, last, 7)) < 1.0
-    rates, _ = bake_block_rate(scene, core_strikes.random_sequence(count, 0))
+    assert rates["strikes"] == count
     return rates
 
 
@@ -232,12 +262,12 @@ def test_shared_rigs_are_mapped_and_driven_by_the_bundled_model(scene, clip, tmp
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
     path = mocap_file(clip)
+    reference = _generated_block_rate()
     scene = import_scene([path], str(tmp_path / "scene.blend"), report=lambda *_: None)
     assert (tmp_path / "scene.blend").is_file()
     mapping = {row.name: row.bone for row in scene.swordblock.mapping}
     assert canonical.mapping_problem(mapping) is None
-    rates = _drive_and_check(scene)
-    assert rates["strikes"] == 2
+    assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
 
 
 @pytest.mark.parametrize("clip", [CMU, BANDAI], ids=["cmu", "bandai"])
@@ -389,9 +419,11 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
     from swordblock_addon.core.model.file import bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
+    import bpy
+    reference = _generated_block_rate()
+    scene = bpy.context.scene
     _build_mixamo(scene)
-    rates = _drive_and_check(scene)
-    assert rates["strikes"] == 2
+    assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
 
 
 def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
@@ -405,6 +437,8 @@ def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
     from swordblock_addon.core.model.file import bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
+    reference = _generated_block_rate()
+    scene = bpy.context.scene
     addon_utils.enable("rigify", default_set=True)
     try:
         bpy.ops.object.armature_human_metarig_add()
@@ -416,7 +450,7 @@ def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
         assert (mapping["Hips"], mapping["Spine3"], mapping["Neck"], mapping["Head"]) == (
             "spine", "spine.003", "spine.004", "spine.006")
         assert (mapping["RightHand"], mapping["LeftFoot"]) == ("hand.R", "foot.L")
-        assert _drive_and_check(scene)["strikes"] == 2
+        assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
     finally:
         addon_utils.disable("rigify", default_set=True)
 

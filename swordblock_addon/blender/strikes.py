@@ -13,6 +13,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 
 from ..core import console
 from ..core.errors import SwordBlockError
+from ..core.generate import sparring
 from ..core.generate import strikes as core_strikes
 from ..core.motion import canonical
 from ..core.motion.features import root_frame
@@ -51,7 +52,8 @@ def character_frame(scene, roles, frame):
         if roles.mapping and not all(n in bones for n in canonical.JOINT_NAMES) \
                 and canonical.mapping_problem(roles.mapping, set(bones.keys())) is None:
             heads = {b.name: tuple(b.head_local) for b in bones}
-            local = canonical.guard_centre(roles.mapping, heads, np.cbrt(abs(np.linalg.det(mw[:3, :3]))))
+            local = canonical.guard_centre(roles.mapping, heads, sparring.guard()[0],
+                                           np.cbrt(abs(np.linalg.det(mw[:3, :3]))))
             return root, root[:3, :3] @ local + root[:3, 3]
         return root, head("centre")
     finally:

@@ -6,6 +6,7 @@ its takes, poses and datasets are the canonical skeleton's."""
 import numpy as np
 
 from ...core.errors import SwordBlockError
+from ...core.generate import sparring
 from ...core.motion import canonical, rig_names
 from ...core.motion.skeleton import orthonormal_frame
 from ..setup.roles import RoleParams
@@ -48,7 +49,8 @@ def mapped_roles(arm, roles):
 
 def build_retarget(arm, roles, take):
     """The Retarget of ``take`` (read with ``mapped_roles``' ``roles``) of ``arm``: the bone
-    rolls from its first row's pose, the sword hand's offset and hilt from its grip there."""
+    rolls from its first row's pose (against the canonical rest or the generated guard),
+    the sword hand's offset and hilt from its grip there."""
     bones = arm.data.bones
     order = list(take.joint_names)
     hand = take.roles["hand"]
@@ -57,4 +59,5 @@ def build_retarget(arm, roles, take):
     posed = np.linalg.inv(take.armature[0]) @ take.joints[0]
     return canonical.Retarget.build(
         roles.mapping, {n: np.array(bones[n].matrix_local, dtype=np.float64) for n in order},
-        order, take.armature[0], grip=grip, posed=dict(zip(order, posed)))
+        order, take.armature[0], grip=grip, posed=dict(zip(order, posed)),
+        guard=sparring.guard()[0])

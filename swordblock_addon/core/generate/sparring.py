@@ -23,6 +23,15 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import SwordBlockError
+from ..motion.humanoid import (  # noqa: F401  (the rig's names are the session's too)
+    GRIP,
+    GRIP_ROTATION,
+    JOINT_NAMES,
+    PARENTS,
+    ROLES,
+    rig,
+    role_indices,
+)
 from ..motion.skeleton import normalized, orthonormal_frame, rest_offsets
 from ..motion.take import MIN_FRAMES, Take
 from .strikes import (
@@ -37,46 +46,7 @@ from .strikes import (
     strike_segments,
 )
 
-# ------------------------------------------------------------------ the rig
-
-# name, parent, head, tail (armature space, metres), X axis hint (the bone roll)
-_BONES = (
-    ("Hips", None, (0, 0, 0.95), (0, 0, 1.03), (1, 0, 0)),
-    ("Spine", "Hips", (0, 0, 1.03), (0, 0, 1.13), (1, 0, 0)),
-    ("Spine1", "Spine", (0, 0, 1.13), (0, 0, 1.23), (1, 0, 0)),
-    ("Spine2", "Spine1", (0, 0, 1.23), (0, 0, 1.33), (1, 0, 0)),
-    ("Spine3", "Spine2", (0, 0, 1.33), (0, 0, 1.45), (1, 0, 0)),
-    ("Neck", "Spine3", (0, 0, 1.45), (0, 0, 1.55), (1, 0, 0)),
-    ("Head", "Neck", (0, 0, 1.55), (0, 0, 1.70), (1, 0, 0)),
-    ("HeadTop_End", "Head", (0, 0, 1.70), (0, 0, 1.75), (1, 0, 0)),
-    ("LeftShoulder", "Spine3", (0.03, 0, 1.41), (0.17, 0, 1.43), (0, -1, 0)),
-    ("LeftArm", "LeftShoulder", (0.17, 0, 1.43), (0.46, 0, 1.43), (0, -1, 0)),
-    ("LeftForeArm", "LeftArm", (0.46, 0, 1.43), (0.73, 0, 1.43), (0, -1, 0)),
-    ("LeftHand", "LeftForeArm", (0.73, 0, 1.43), (0.82, 0, 1.43), (0, -1, 0)),
-    ("RightShoulder", "Spine3", (-0.03, 0, 1.41), (-0.17, 0, 1.43), (0, 1, 0)),
-    ("RightArm", "RightShoulder", (-0.17, 0, 1.43), (-0.46, 0, 1.43), (0, 1, 0)),
-    ("RightForeArm", "RightArm", (-0.46, 0, 1.43), (-0.73, 0, 1.43), (0, 1, 0)),
-    ("RightHand", "RightForeArm", (-0.73, 0, 1.43), (-0.82, 0, 1.43), (0, 1, 0)),
-    ("LeftUpLeg", "Hips", (0.09, 0, 0.93), (0.09, 0, 0.50), (1, 0, 0)),
-    ("LeftLeg", "LeftUpLeg", (0.09, 0, 0.50), (0.09, 0, 0.09), (1, 0, 0)),
-    ("LeftFoot", "LeftLeg", (0.09, 0, 0.09), (0.09, -0.12, 0.02), (1, 0, 0)),
-    ("LeftToeBase", "LeftFoot", (0.09, -0.12, 0.02), (0.09, -0.19, 0.02), (1, 0, 0)),
-    ("RightUpLeg", "Hips", (-0.09, 0, 0.93), (-0.09, 0, 0.50), (1, 0, 0)),
-    ("RightLeg", "RightUpLeg", (-0.09, 0, 0.50), (-0.09, 0, 0.09), (1, 0, 0)),
-    ("RightFoot", "RightLeg", (-0.09, 0, 0.09), (-0.09, -0.12, 0.02), (1, 0, 0)),
-    ("RightToeBase", "RightFoot", (-0.09, -0.12, 0.02), (-0.09, -0.19, 0.02), (1, 0, 0)),
-)
-JOINT_NAMES = tuple(b[0] for b in _BONES)
-PARENTS = tuple(-1 if b[1] is None else JOINT_NAMES.index(b[1]) for b in _BONES)
-ROLES = {"left_foot": "LeftFoot", "right_foot": "RightFoot", "left_hip": "LeftUpLeg",
-         "right_hip": "RightUpLeg", "centre": "Spine3", "hand": "RightHand"}
 _J = {name: j for j, name in enumerate(JOINT_NAMES)}
-
-# The sword in the right hand: hilt (crossguard) just past the fist on the thumb side, blade
-# along the thumb (-X of the hand at rest), flat normal = the sword's X axis (the hand's Z),
-# edge towards the knuckles.
-GRIP = np.array([-0.05, 0.06, -0.025])
-GRIP_ROTATION = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 # root frame (planned) -> world: x = -X, y = -Y, origin between the planted ankles
 _M = np.diag([-1.0, -1.0, 1.0])
@@ -94,30 +64,12 @@ _STAB_BLADE = np.array([-0.15, 0.2, 0.95])
 STAB_SHARE = 0.25          # of the strikes (they need the most precision)
 
 
-def rig():
-    """(joint_names, parents (J,), rest (J, 4, 4) armature-space matrices, lengths (J,))."""
-    rest = np.zeros((len(_BONES), 4, 4))
-    lengths = np.zeros(len(_BONES))
-    for j, (_, _, head, tail, x_hint) in enumerate(_BONES):
-        head, tail = np.array(head, float), np.array(tail, float)
-        rest[j, :3, :3] = orthonormal_frame(np.array(x_hint, float), tail - head)
-        rest[j, :3, 3] = head
-        rest[j, 3, 3] = 1.0
-        lengths[j] = np.linalg.norm(tail - head)
-    return JOINT_NAMES, np.array(PARENTS), rest, lengths
-
-
 def guard():
     """The guard every session starts from: world joints (J, 4, 4), sword hilt and tip
     (2, 3) and flat normal (3,), in the rig's own coordinates (a drive of another rig starts
     from it: it is the pose the bundled model was trained from)."""
     take, _ = generate_session(0.05, 0)
     return take.joints[0], take.sword[0], take.sword_normal[0]
-
-
-def role_indices():
-    """Role name -> joint index of the generated rig."""
-    return {role: _J[name] for role, name in ROLES.items()}
 
 
 # ------------------------------------------------------------------ small maths

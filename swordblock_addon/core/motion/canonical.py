@@ -1,8 +1,9 @@
 """The canonical skeleton that models are defined on, the mapping of a character's bones
 onto it, and the retarget maths both ways (no Blender).
 
-The canonical skeleton is the generated humanoid's 24 joints (core/generate/sparring.py):
-the bundled model is trained on it, so any mapped rig uses it without retraining.
+The canonical skeleton is the humanoid's 24 joints (core/motion/humanoid.py), which the
+generated sessions are recorded on: the bundled model is trained on it, so any mapped rig
+uses it without retraining.
 
 Retarget in (a character's world pose -> canonical world pose) is a similarity of the world
 and one rotation offset per mapped bone:
@@ -20,9 +21,9 @@ first frame against the canonical rest or the generated guard, whichever is near
 rest can be no human pose at all (CMU's folds the legs up, Bandai's turns the chest from the
 hips), and only a pose shows which way a bone is rolled. The sword hand's offset is taken
 from the grip instead: the canonical hand holds the sword as the generated character does
-(``sparring.GRIP_ROTATION``, on the flat's side nearer the hand's own bone), and the
+(``humanoid.GRIP_ROTATION``, on the flat's side nearer the hand's own bone), and the
 canonical hand's head is moved along its own axes so that the hilt sits at the generated
-grip point (``sparring.GRIP``; a rig whose hand bone runs from the hilt, as the Reallusion
+grip point (``humanoid.GRIP``; a rig whose hand bone runs from the hilt, as the Reallusion
 fighter's, holds it at the wrist), so the model sees the hand-sword relation it learned.
 
 Canonical joints without a bone are virtual: between two mapped joints of a chain (spine
@@ -39,13 +40,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import SwordBlockError
-from ..generate import sparring
-from . import features, rig_names
+from . import features, humanoid, rig_names
 from .skeleton import matrix_to_quaternion, normalized, orthonormal_frame, quaternion_to_matrix
 
-JOINT_NAMES = sparring.JOINT_NAMES
-PARENTS = sparring.PARENTS
-ROLES = sparring.ROLES
+JOINT_NAMES = humanoid.JOINT_NAMES
+PARENTS = humanoid.PARENTS
+ROLES = humanoid.ROLES
 _J = {n: j for j, n in enumerate(JOINT_NAMES)}
 
 # The joints a mapping must give (the others can be virtual).
@@ -70,7 +70,7 @@ _LIMB_PARTS = {"clavicle": "Shoulder", "upperarm": "Arm", "forearm": "ForeArm", 
 
 def rig():
     """(joint_names, parents, rest (J, 4, 4), lengths (J,)) of the canonical skeleton."""
-    return sparring.rig()
+    return humanoid.rig()
 
 
 def _height(heads, index):
@@ -85,19 +85,15 @@ def _height(heads, index):
 CANONICAL_HEIGHT = _height(rig()[2][:, :3, 3], _J)
 
 
-def _guard_pose():
-    """The canonical guard (J, 4, 4), world = the canonical rig's armature space."""
-    return sparring.guard()[0]
-
-
-def guard_centre(mapping, heads, unit=1.0):
-    """Where the canonical guard's centre (chest) is in a mapped rig's root frame (3,),
-    metres, at the rig's size: a retargeted drive starts from the guard, so strikes aim
-    there. ``heads`` {bone: rest head}, armature units of ``unit`` metres."""
+def guard_centre(mapping, heads, guard, unit=1.0):
+    """Where the centre (chest) of the canonical ``guard`` (J, 4, 4; the generated
+    session's, core/generate/sparring.guard) is in a mapped rig's root frame (3,), metres,
+    at the rig's size: a retargeted drive steps from the guard, so strikes aim there.
+    ``heads`` {bone: rest head}, armature units of ``unit`` metres."""
     index = {j: k for k, j in enumerate(n for n in JOINT_NAMES if mapping.get(n))}
     rows = np.array([heads[mapping[n]] for n in index], dtype=np.float64)
-    joints = _guard_pose()
-    r = sparring.role_indices()
+    joints = np.asarray(guard, dtype=np.float64)
+    r = humanoid.role_indices()
     root = features.root_frame(*(joints[r[k], :3, 3] for k in (
         "left_foot", "right_foot", "left_hip", "right_hip")))
     local = (joints[r["centre"], :3, 3] - root[:3, 3]) @ root[:3, :3]
@@ -288,17 +284,19 @@ class Retarget:
     hand_shift: np.ndarray
 
     @classmethod
-    def build(cls, mapping, bone_rest, order, armature_world, *, grip=None, posed=None):
+    def build(cls, mapping, bone_rest, order, armature_world, *, grip=None, posed=None,
+              guard=None):
         """From ``mapping`` {canonical joint: bone or None}, the bones' armature-space rest
         matrices ``bone_rest`` {bone: (4, 4)}, ``order`` (bone names parents first), the
         armature's world matrix (its scale sets the height in metres) and, for the sword
         hand, ``grip`` = (hand world (4, 4), sword world rotation (3, 3), hilt world (3,))
         at one frame (None: the hand's offset from the rests like any bone, its head kept).
         ``posed`` {bone: (4, 4)} armature space: the bones at one moment (the drive's
-        start), whose roll the offsets then take from the canonical guard or rest, whichever
-        that pose is nearer; without it from the rests (a mocap rest can be no human pose:
-        limbs folded along the body, the chest turned from the hips, so only a pose shows
-        the rolls). SwordBlockError for an incomplete mapping."""
+        start), whose roll the offsets then take from the canonical rest or ``guard``
+        (J, 4, 4; the generated session's guard), whichever that pose is nearer; without it
+        from the rests (a mocap rest can be no human pose: limbs folded along the body, the
+        chest turned from the hips, so only a pose shows the rolls). SwordBlockError for an
+        incomplete mapping."""
         problem = mapping_problem(mapping, set(bone_rest))
         if problem:
             raise SwordBlockError(problem)
@@ -319,7 +317,8 @@ class Retarget:
             offsets, _ = _offsets(rest, crest, mapped, where)
         else:                       # a moment's pose, against the canonical rest or guard
             pose = np.array([posed[b] for b in bones], dtype=np.float64)
-            offsets, _ = min((_offsets(pose, c, mapped, where) for c in (crest, _guard_pose())),
+            poses = (crest,) if guard is None else (crest, np.asarray(guard, np.float64))
+            offsets, _ = min((_offsets(pose, c, mapped, where) for c in poses),
                              key=lambda o: o[1])
         k = where[ROLES["hand"]]
         shift = np.zeros(3)
@@ -327,12 +326,12 @@ class Retarget:
             hand_world, sword_rot, hilt = (np.asarray(g, dtype=np.float64) for g in grip)
             turn = _rotations(hand_world).T @ _rotations(sword_rot)
             # the flat's two sides are alike: the one that keeps the hand nearer its bone
-            grips = [turn @ flip @ sparring.GRIP_ROTATION.T for flip in (
+            grips = [turn @ flip @ humanoid.GRIP_ROTATION.T for flip in (
                 np.eye(3), np.diag([-1.0, 1.0, -1.0]))]
             offsets[k] = max(grips, key=lambda g: np.trace(offsets[k].T @ g))
             hand_rot = _rotations(hand_world) @ offsets[k]          # the canonical hand's
             held = hand_rot.T @ (hilt - hand_world[:3, 3]) * CANONICAL_HEIGHT / height
-            shift = held - sparring.GRIP
+            shift = held - humanoid.GRIP
         chead = crest[:, :3, 3]
         virtual = []
         for j, name in enumerate(names):
@@ -397,7 +396,7 @@ class Retarget:
         names, parents, rest, lengths = rig()
         return Take(
             name=take.name, fps=take.fps, joint_names=names, parents=np.array(parents),
-            rest=rest, lengths=lengths, roles=sparring.role_indices(),
+            rest=rest, lengths=lengths, roles=humanoid.role_indices(),
             joints=self.joints_in(take.joints), armature=take.armature,
             sword=self.points_in(take.sword), sword_normal=take.sword_normal,
             attacker=self.points_in(take.attacker), frames=take.frames,
