@@ -172,3 +172,17 @@ def test_turn_within_brings_a_point_just_within_reach_by_the_smallest_turn():
     assert can.sum() > 5
     np.testing.assert_allclose(after[can], reach[can], atol=1e-9)
     assert np.allclose(np.linalg.det(r), 1.0)
+
+
+def test_affine_inverse_equals_numpys_for_pose_and_sheared_matrices():
+    from swordblock_addon.core.motion.skeleton import affine_inverse, rotation_exp
+    rng = np.random.default_rng(4)
+    m = np.zeros((5, 7, 4, 4))
+    m[..., 3, 3] = 1.0
+    m[..., :3, :3] = rotation_exp(rng.normal(size=(5, 7, 3))) * rng.uniform(0.01, 2.0, (5, 7, 1, 3))
+    m[..., :3, 3] = rng.normal(size=(5, 7, 3))
+    np.testing.assert_allclose(affine_inverse(m), np.linalg.inv(m), atol=1e-12)
+    sheared = m.copy()
+    sheared[..., 0, 1] += 0.3                       # columns no longer orthogonal
+    np.testing.assert_allclose(affine_inverse(sheared), np.linalg.inv(sheared), atol=1e-12)
+    np.testing.assert_allclose(affine_inverse(m[0, 0]) @ m[0, 0], np.eye(4), atol=1e-12)
