@@ -89,6 +89,27 @@ def test_retarget_in_then_out_is_exact_and_faces_and_sizes_the_canonical_pose():
     np.testing.assert_allclose(d, (crest[:, :3, 3] - crest[0, :3, 3]) @ turn.T, atol=1e-9)
 
 
+def test_a_hilt_held_at_the_wrist_moves_the_canonical_hand_to_the_generated_grip():
+    """A rig whose hand bone runs from the hilt (the Reallusion fighter's): in the canonical
+    pose the hilt sits at the generated grip point in the hand's frame (sparring.GRIP, at
+    the canonical size), and retargeting out gives the rig's own hand head back."""
+    from swordblock_addon.core.generate import sparring
+    names, parents, rest = _other_rig()
+    mapping = {n: f"mixamorig:{n}" for n in canonical.JOINT_NAMES}
+    hand = names.index("mixamorig:RightHand")
+    blade = orthonormal_frame(rest[hand, :3, 0], rest[hand, :3, 1])     # along the hand
+    hilt = rest[hand, :3, 3]                                            # at the wrist
+    r = canonical.Retarget.build(mapping, dict(zip(names, rest)), names, np.eye(4),
+                                 grip=(rest[hand], blade, hilt))
+    canon = r.joints_in(rest)
+    k = canonical.JOINT_NAMES.index("RightHand")
+    held = canon[k, :3, :3].T @ (r.points_in(hilt) - canon[k, :3, 3])
+    np.testing.assert_allclose(held, sparring.GRIP, atol=1e-9)
+    np.testing.assert_allclose(r.joints_out(canon)[..., :3, 3], rest[:, :3, 3], atol=1e-9)
+    # the hilt at the wrist: the head moves by the whole grip (canonical metres)
+    assert np.linalg.norm(r.hand_shift) == pytest.approx(np.linalg.norm(sparring.GRIP))
+
+
 def test_an_a_pose_rest_gives_the_same_canonical_directions():
     cnames, parents, crest, _ = canonical.rig()
     names = list(cnames)
@@ -140,9 +161,11 @@ def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_featu
         sword_normal=session.sword_normal @ turn[:3, :3].T, attacker=move(session.attacker))
     hand = session.roles["hand"]
     grip = (world[0, hand], orthonormal_frame(rig_take.sword_normal[0],
-                                              rig_take.sword[0, 1] - rig_take.sword[0, 0]))
+                                              rig_take.sword[0, 1] - rig_take.sword[0, 0]),
+            rig_take.sword[0, 0])
     r = canonical.Retarget.build(dict(zip(canonical.JOINT_NAMES, names)), dict(zip(names, rest)),
-                                 names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])))
+                                 names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])),
+                                 guard=sparring.guard()[0])
     assert r.scale == pytest.approx(1.0 / k)
     got, want = features.take_features(r.take_in(rig_take)), features.take_features(session)
     for a, b in zip(got[:3], want[:3]):
@@ -172,32 +195,61 @@ def _hilt_in_hand_mm(scene, frames):
     return float(np.abs(local - local[0]).max() * 1000.0)
 
 
-def _drive_and_check(scene, count=2):
-    """Key ``count`` strikes, bake the bundled model, check keys and the hilt; returns the
-    block figures."""
+STRIKES = 40        # keyed strikes (random_sequence(STRIKES, 0)) every rig is judged on
+_GENERATED = {}
+
+
+def _bake_block_rates(scene, count):
+    """Key ``count`` strikes (seed 0) from the scene's start, bake the bundled model over
+    them and judge the baked scene (demo.bake_block_rate): (rates, first, last frame)."""
     from swordblock_addon.blender.demo import bake_block_rate
     from swordblock_addon.blender.drive.bake import bake
-    from swordblock_addon.blender.drive.live import LiveDrive
-    from swordblock_addon.blender.scene.animation import assigned_channelbag
     from swordblock_addon.blender.strikes import strike_sequence
     from swordblock_addon.core.generate import strikes as core_strikes
     from swordblock_addon.core.model.file import Model, bundled_model_path
-    model = Model.load(bundled_model_path())
     first, last = strike_sequence(scene, count, 0, scene.frame_start, report=lambda *_: None)
     scene.frame_end = last
-    drive = LiveDrive(scene, model, frame_start=first, frame_end=first + 10,
-                      report=lambda *_: None)
+    bake(scene, Model.load(bundled_model_path()), first, last, report=lambda *_: None)
+    return bake_block_rate(scene, core_strikes.random_sequence(count, 0))[0], first, last
+
+
+def _generated_block_rate():
+    """The block rate of the generated character (the canonical rig itself) on the same
+    STRIKES strikes: what every retargeted rig is held to. Computed once; leaves an empty
+    scene (take ``bpy.context.scene`` after it)."""
+    import bpy
+
+    from swordblock_addon.blender.data.sparring import build_session
+    from swordblock_addon.core.generate.sparring import generate_session
+    if "rate" not in _GENERATED:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        take, info = generate_session(10 / (30.0 * 60.0), 0, 30.0)
+        build_session(take, bpy.context.scene, info=info, report=lambda *_: None)
+        _GENERATED["rate"] = _bake_block_rates(bpy.context.scene, STRIKES)[0]["block_rate"]
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return _GENERATED["rate"]
+
+
+def _drive_and_check(scene, count=STRIKES):
+    """Key ``count`` strikes, step the bundled model interactively, bake it, check keys and
+    the hilt; returns the block figures, which must be those of the generated character
+    on the same strikes, give or take two strikes."""
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.blender.scene.animation import assigned_channelbag
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    drive = LiveDrive(scene, Model.load(bundled_model_path()), frame_start=scene.frame_start,
+                      frame_end=scene.frame_start + 10, report=lambda *_: None)
     for _ in range(5):                                    # interactive steps
         assert np.all(np.isfinite(drive.step().joints))
     drive.restore()
     arm = scene.swordblock.armature
-    bake(scene, model, first, last, report=lambda *_: None)
+    rates, first, last = _bake_block_rates(scene, count)
     bag = assigned_channelbag(arm)
     keyed = {fc.data_path.split('"')[1] for fc in bag.fcurves if fc.data_path.startswith("pose")}
     mapped = {row.bone for row in scene.swordblock.mapping if row.bone}
     assert keyed and keyed <= set(arm.data.bones.keys()) and mapped <= keyed | set()
     assert _hilt_in_hand_mm(scene, range(first, last, 7)) < 1.0
-    rates, _ = bake_block_rate(scene, core_strikes.random_sequence(count, 0))
+    assert rates["strikes"] == count
     return rates
 
 
@@ -210,12 +262,12 @@ def test_shared_rigs_are_mapped_and_driven_by_the_bundled_model(scene, clip, tmp
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
     path = mocap_file(clip)
+    reference = _generated_block_rate()
     scene = import_scene([path], str(tmp_path / "scene.blend"), report=lambda *_: None)
     assert (tmp_path / "scene.blend").is_file()
     mapping = {row.name: row.bone for row in scene.swordblock.mapping}
     assert canonical.mapping_problem(mapping) is None
-    rates = _drive_and_check(scene)
-    assert rates["strikes"] == 2
+    assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
 
 
 @pytest.mark.parametrize("clip", [CMU, BANDAI], ids=["cmu", "bandai"])
@@ -254,6 +306,70 @@ def test_mocap_rests_that_are_no_human_pose_retarget_with_the_right_rolls(scene,
         "left_foot", "right_foot", "left_hip", "right_hip")))
     start = drive.controller.current().local
     np.testing.assert_allclose(start[:, :3, :3], g_root[:3, :3].T @ guard[:, :3, :3], atol=1e-9)
+
+
+def _mapped_world(scene, bones):
+    """World matrices (M, 4, 4) of armature bones ``bones`` as Blender evaluates them now."""
+    arm = scene.swordblock.armature
+    return np.array([np.array(arm.matrix_world @ arm.pose.bones[b].matrix) for b in bones])
+
+
+def test_a_retargeted_drive_blends_in_from_the_rigs_own_pose(scene, tmp_path):
+    """CMU's first frame is far from the guard the drive steps from: the live drive and the
+    bake show the rig's own pose at the start frame (as Blender evaluated it before the
+    drive) and move each mapped bone's head and the sword tip no faster than the data's
+    speed limits (the controller's, scaled to the rig) while they blend to the guard."""
+    import os
+
+    from swordblock_addon.blender.drive.bake import bake
+    from swordblock_addon.blender.drive.live import BLEND_STEPS, LiveDrive
+    from swordblock_addon.blender.scene.take import sword_reader
+    from swordblock_addon.blender.setup.mocap_import import import_scene
+    from swordblock_addon.blender.setup.roles import read_roles
+    from swordblock_addon.core.model.file import Model, bundled_model_path
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    scene = import_scene([mocap_file(CMU)], str(tmp_path / "s.blend"), report=lambda *_: None)
+    model = Model.load(bundled_model_path())
+    start = scene.frame_start
+    scene.frame_set(start)
+    mapping = {row.name: row.bone for row in scene.swordblock.mapping}
+    sword = sword_reader(scene, read_roles(scene).sword, "character")
+    drive = LiveDrive(scene, model, frame_start=start, frame_end=start + 200,
+                      report=lambda *_: None)
+    bones = drive.retarget.bones
+    scene.frame_set(start)
+    drive.restore()
+    scene.frame_set(start)
+    own = _mapped_world(scene, bones)
+    drive.detach()
+    assert drive.blend_steps >= BLEND_STEPS
+    # the way from the own pose to the guard is long: a jump would break the limits
+    limit = drive.controller.max_step[drive.retarget.slots] / drive.retarget.scale
+    tip_limit = drive.controller.max_tip_step / drive.retarget.scale
+    heads, tips = [], []
+    for f in drive.frames[:drive.blend_steps + 3]:
+        drive.frame(f)
+        bpy_update(scene)
+        world = _mapped_world(scene, bones)
+        if f == start:
+            np.testing.assert_allclose(world, own, atol=1e-4)
+        heads.append(world[:, :3, 3])
+        tips.append(np.array(sword.current()[1]))
+    drive.restore()
+    heads, tips = np.array(heads), np.array(tips)
+    assert (np.linalg.norm(heads[-1] - heads[0], axis=-1) / limit).max() > 2
+    assert (np.linalg.norm(np.diff(heads, axis=0), axis=-1) < limit).all()
+    assert (np.linalg.norm(np.diff(tips, axis=0), axis=-1) < tip_limit).all()
+    bake(scene, model, start, start + 60, report=lambda *_: None)
+    scene.frame_set(start)
+    np.testing.assert_allclose(_mapped_world(scene, bones), own, atol=1e-4)
+    assert mapping["RightHand"] in bones
+
+
+def bpy_update(scene):
+    import bpy
+    bpy.context.view_layer.update()
 
 
 def test_reallusion_sword_is_its_own_hand_bone(scene, tmp_path):
@@ -303,9 +419,11 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
     from swordblock_addon.core.model.file import bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
+    import bpy
+    reference = _generated_block_rate()
+    scene = bpy.context.scene
     _build_mixamo(scene)
-    rates = _drive_and_check(scene)
-    assert rates["strikes"] == 2
+    assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
 
 
 def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
@@ -319,6 +437,8 @@ def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
     from swordblock_addon.core.model.file import bundled_model_path
     if not os.path.isfile(bundled_model_path()):
         pytest.skip("no bundled model")
+    reference = _generated_block_rate()
+    scene = bpy.context.scene
     addon_utils.enable("rigify", default_set=True)
     try:
         bpy.ops.object.armature_human_metarig_add()
@@ -330,7 +450,7 @@ def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
         assert (mapping["Hips"], mapping["Spine3"], mapping["Neck"], mapping["Head"]) == (
             "spine", "spine.003", "spine.004", "spine.006")
         assert (mapping["RightHand"], mapping["LeftFoot"]) == ("hand.R", "foot.L")
-        assert _drive_and_check(scene)["strikes"] == 2
+        assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
     finally:
         addon_utils.disable("rigify", default_set=True)
 

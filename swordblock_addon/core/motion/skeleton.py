@@ -13,6 +13,8 @@ parents before children.
 
 import numpy as np
 
+_EYE3, _EYE4 = np.eye(3), np.eye(4)      # (made once: np.eye costs more than the sums)
+
 
 def rest_offsets(rest, parents):
     """(B, 4, 4) each bone's rest matrix relative to its parent's (its own rest for roots)."""
@@ -38,19 +40,56 @@ def forward_kinematics(rest, parents, basis):
 def local_basis(rest, parents, pose):
     """The ``matrix_basis`` (..., B, 4, 4) that gives armature-space ``pose``: the inverse of
     ``forward_kinematics``."""
-    return basis_for(rest_offsets(rest, parents), parents, pose)
+    return basis_for(np.linalg.inv(rest_offsets(rest, parents)), parents, pose)
 
 
-def basis_for(offsets, parents, pose):
+def chains(parents):
+    """Each joint's root, and the (J, J) matrix whose row j marks the non-root joints from
+    j up to its root: a joint's position is its root's plus the sum of the offsets along
+    its chain, each turned by its parent's matrix (forward kinematics in one product)."""
+    J = len(parents)
+    root_of = np.arange(J)
+    ancestry = np.zeros((J, J))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            root_of[j] = root_of[p]
+            ancestry[j] = ancestry[p]
+            ancestry[j, j] = 1.0
+    return root_of, ancestry
+
+
+def basis_for(inverse_offsets, parents, pose):
     """Bases (..., B, 4, 4) such that ``pose[b] = pose[p] @ offsets[b] @ basis[b]`` (p the
     parent, -1 for none: ``pose[b] = offsets[b] @ basis[b]``), all bones in one batched
-    product: ``local_basis`` with the rest offsets, the pose writer with the chains between
-    feature bones."""
+    product, from the offsets' inverses (constant for a skeleton, so callers that pose it
+    often invert them once): ``local_basis`` with the rest offsets, the pose writer with
+    the chains between feature bones."""
     pose = np.asarray(pose, dtype=np.float64)
     parents = np.asarray(parents)
-    parent_inv = np.linalg.inv(pose.take(np.maximum(parents, 0), axis=-3))
-    parent_inv[..., parents < 0, :, :] = np.eye(4)
-    return np.linalg.inv(offsets) @ parent_inv @ pose
+    parent_inv = affine_inverse(pose.take(np.maximum(parents, 0), axis=-3))
+    parent_inv[..., parents < 0, :, :] = _EYE4
+    return inverse_offsets @ parent_inv @ pose
+
+
+def affine_inverse(m):
+    """Inverses (..., 4, 4) of affine matrices (..., 4, 4). Pose matrices (a rotation with a
+    scale per axis: orthogonal columns) invert by their transpose, each row divided by its
+    column's squared length; any other (sheared) matrix by ``np.linalg.inv``. (Per call,
+    LAPACK's batched inverse of a few 4x4 matrices costs more than the rest of a pose: its
+    threads.)"""
+    m = np.asarray(m, dtype=np.float64)
+    a = m[..., :3, :3]
+    gram = np.swapaxes(a, -1, -2) @ a                   # column dot products
+    squared = np.diagonal(gram, axis1=-2, axis2=-1)     # (..., 3) squared column lengths
+    if not (np.abs(gram - squared[..., None] * _EYE3).max(initial=0.0)
+            <= 1e-12 * squared.max(initial=1.0)) or not squared.min(initial=1.0) > 0.0:
+        return np.linalg.inv(m)
+    out = np.zeros(m.shape)
+    inv = np.swapaxes(a, -1, -2) / squared[..., :, None]
+    out[..., :3, :3] = inv
+    out[..., :3, 3] = -(inv @ m[..., :3, 3, None])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def normalized(v):
@@ -103,12 +142,9 @@ def rotation_exp(v):
     v = np.asarray(v, dtype=np.float64)
     angle = np.linalg.norm(v, axis=-1)
     k = v / np.maximum(angle, 1e-12)[..., None]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
-                  np.stack([-ky, kx, zero], -1)], -2)
+    K = k[..., _SKEW] * _SKEW_SIGN                                      # [k]x
     s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    return _EYE3 + s * K + (1.0 - c) * (K @ K)
 
 
 def interpolate_matrices(m, i0, f):
@@ -306,10 +342,6 @@ _SKEW = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])       # [v]x = v[_SKEW] * _S
 _SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 
 
-def _unit(v):
-    return v / np.maximum(np.sqrt(_dot(v, v)), 1e-12)[..., None]
-
-
 def _cross(x, y):
     return x.take(_NEXT, -1) * y.take(_AFTER, -1) - x.take(_AFTER, -1) * y.take(_NEXT, -1)
 
@@ -317,12 +349,13 @@ def _cross(x, y):
 def swings(a, b):
     """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
     (opposite directions: half a turn about a perpendicular)."""
-    a, b = _unit(np.asarray(a, np.float64)), _unit(np.asarray(b, np.float64))
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    a = a / np.maximum(np.sqrt(_dot(a, a) * _dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
     v, c = _cross(a, b), _dot(a, b)
     # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
-    out = v[..., _SKEW] * _SKEW_SIGN
-    out += v[..., :, None] * (v[..., None, :] / np.maximum(1.0 + c, 1e-9)[..., None, None])
-    out += c[..., None, None] * np.eye(3)
+    out = v[..., None, :] * (v[..., :, None] / np.maximum(1.0 + c, 1e-9)[..., None, None])
+    out += v[..., _SKEW] * _SKEW_SIGN
+    out += c[..., None, None] * _EYE3
     flip = c < -1.0 + 1e-9
     if flip.any():
         n = orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], a.shape), a)[..., :, 2][flip]
@@ -335,14 +368,37 @@ def two_bone(shoulder, elbow, hand, target):
     rotations, applied on the left) that bring ``hand`` (the lower bone's end) to
     ``target`` (as near as the bone lengths allow), the elbow kept on its side of the
     shoulder-target line. All points (..., 3)."""
-    s, e, h, t = (np.asarray(x, np.float64) for x in (shoulder, elbow, hand, target))
-    upper, lower, reach = e - s, h - e, t - s
-    l1, l2, d = (np.sqrt(_dot(x, x)) for x in (upper, lower, reach))
-    u = reach / np.maximum(d, 1e-12)[..., None]
-    d = np.clip(d, np.abs(l1 - l2) + 1e-6, 0.9999 * (l1 + l2))
+    s, e = np.asarray(shoulder, np.float64), np.asarray(elbow, np.float64)
+    bones = np.array([e, hand, target]) - np.array([s, e, s])   # upper, lower, reach
+    l1, l2, d = np.sqrt(_dot(bones, bones))
+    upper = bones[0]
+    u = bones[2] / np.maximum(d, 1e-12)[..., None]
+    d = np.minimum(np.maximum(d, np.abs(l1 - l2) + 1e-6), 0.9999 * (l1 + l2))
     along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
     up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
-    pole = _unit(upper - _dot(upper, u)[..., None] * u)
-    new_elbow = along[..., None] * u + up[..., None] * pole          # from the shoulder
-    q = swings(np.stack([upper, lower]), np.stack([new_elbow, d[..., None] * u - new_elbow]))
+    pole = upper - _dot(upper, u)[..., None] * u
+    new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(_dot(pole, pole)), 1e-12)
+                                        )[..., None] * pole   # from the shoulder
+    q = swings(bones[:2], np.array([new_elbow, d[..., None] * u - new_elbow]))
     return q[0], q[1]
+
+
+def turn_within(pivot, point, target, reach, most=np.pi / 3):
+    """The smallest turns (..., 3, 3) about ``pivot`` that bring ``point`` within ``reach``
+    (...,) of ``target`` (identity where it already is; at most ``most`` radians, the
+    nearest it comes then): a clavicle shrugging the shoulder towards a hand target that an
+    arm's two bones cannot reach. All points (..., 3)."""
+    p = np.asarray(point, np.float64) - pivot
+    q = np.asarray(target, np.float64) - pivot
+    far = q - p
+    if not (_dot(far, far) > np.asarray(reach) ** 2).any():
+        return np.broadcast_to(_EYE3, p.shape + (3,))
+    lp, lq = np.sqrt(_dot(p, p)), np.sqrt(_dot(q, q))
+    axis = _cross(p, q)
+    sin = np.sqrt(_dot(axis, axis))
+    now = np.arctan2(sin, _dot(p, q))               # the angle between pivot-point and -target
+    # the angle at which |point - target| = reach (law of cosines; 0 when none is near enough)
+    cos = (lp * lp + lq * lq - np.asarray(reach) ** 2) / np.maximum(2.0 * lp * lq, 1e-12)
+    turn = np.minimum(np.maximum(now - np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0)), 0.0),
+                      most)
+    return rotation_exp(axis * (turn / np.maximum(sin, 1e-12))[..., None])
