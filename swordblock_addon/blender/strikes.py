@@ -4,6 +4,7 @@ mocap. The trajectories are core's (``core.strikes``, ``core.synthesis``); this 
 the character's frame from the scene and writes plain, editable F-curve keys: for authoring a
 few Bezier keys per phase (core.strikes.strike_keys), for synthesis every frame."""
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -273,9 +274,50 @@ def key_sequence(scene, sequence, frame, *, report=console.report, tolerance=Non
         count = (f"{len(keys.frames)} keys per channel, tip within "
                  f"{keys.error * 100:.1f} cm of the path")
     first, last = int(frames[0]), int(frames[-1])
+    record_strikes(obj, sequence, frame, fps)
     report({'INFO'}, f"Keyed {len(sequence)} strike(s) on '{obj.name}', frames {first}-{last} "
                      f"({count})")
     return first, last
+
+
+RECORD = "swordblock_strikes"   # an attacker object's record of the strikes keyed on it
+
+
+def record_strikes(obj, sequence, frame, fps):
+    """Note in ``obj``'s record (custom property ``RECORD``, JSON) the strikes of
+    ``sequence`` [(start s, StrikeSpec)] keyed from ``frame`` at ``fps``: each one's scene
+    frames from its wind-up to the end of its recovery, its direction and whether it is a
+    stab. Strikes recorded earlier whose frames overlap the new ones are dropped (their keys
+    were replaced). The evaluation judges a keyed scene by this record, since a character
+    whose mocap moves away from where the strikes were aimed (a clip that steps, then holds
+    its last pose) leaves the tip's distance no way to find them."""
+    new = [{"start": frame + t * fps, "stop": frame + (t + spec.total) * fps,
+            "theta": float(spec.theta), "stab": spec.kind == "stab"} for t, spec in sequence]
+    first, last = min(s["start"] for s in new), max(s["stop"] for s in new)
+    kept = [s for s in keyed_strikes(obj) if s["stop"] < first or s["start"] > last]
+    obj[RECORD] = json.dumps(sorted(kept + new, key=lambda s: s["start"]))
+
+
+def keyed_strikes(obj):
+    """The strikes recorded on ``obj`` by ``record_strikes`` (a list of dicts, empty when
+    none); SwordBlockError when the record is not one."""
+    text = obj.get(RECORD) if obj is not None else None
+    if text is None:
+        return []
+    try:
+        record = json.loads(text)
+        return [{"start": float(s["start"]), "stop": float(s["stop"]),
+                 "theta": float(s["theta"]), "stab": bool(s["stab"])} for s in record]
+    except (TypeError, ValueError, KeyError) as err:
+        raise SwordBlockError(f"'{obj.name}': its record of keyed strikes ({RECORD}) is "
+                              f"damaged ({err}); key the strikes again") from None
+
+
+def scene_strikes(scene):
+    """The strikes recorded on the scene's attacker sword object (``keyed_strikes``); empty
+    for an attacker bone or none."""
+    attacker = scene.swordblock.attacker
+    return keyed_strikes(attacker.object) if attacker.kind == 'OBJECT' else []
 
 
 def add_strike(scene, spec, frame=None, *, report=console.report, tolerance=core_strikes.TOLERANCE,

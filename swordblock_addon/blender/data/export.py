@@ -4,6 +4,7 @@ The operator, the ``export`` subcommand and the ``bench export`` figures all go 
 ``export_takes``.
 """
 
+import dataclasses
 import os
 import pathlib
 import sys
@@ -38,6 +39,9 @@ def scene_take(scene, *, fps=None, report=console.report, **options):
     if retarget:
         result = mapped.build_retarget(arm, params, result).take_in(result)
     result.source["file"] = bpy.data.filepath or None
+    keyed = strikes.scene_strikes(scene)
+    if keyed:
+        result.source["strikes"] = keyed
     return result
 
 
@@ -182,7 +186,10 @@ def paired_with(result, attacks, *, per_block=3, report=console.report):
     (``core.generate.pairing.paired_takes``), or ``[result]`` as it is where none pairs."""
     from ...core.generate import pairing, synthesis
     rows = synthesis.detect_blocks(result.sword, result.fps, ahead=synthesis.hilt_ahead(result))
-    paired = pairing.paired_takes(result, rows, attacks, per_block=per_block)
+    # a recorded attacker replaces the scene's: its record of keyed strikes no longer holds
+    alone = dataclasses.replace(result, source={k: v for k, v in result.source.items()
+                                                if k != "strikes"})
+    paired = pairing.paired_takes(alone, rows, attacks, per_block=per_block)
     if not paired:
         report({'WARNING'}, f"'{result.name}': no block to pair a recorded attack with; kept "
                             "with its own attacker sword")

@@ -10,6 +10,13 @@ Keyed strikes (unblocked paths through the body) meet the character's blade with
 contact response (core/runtime/contact), as in the bake; ``speed_bands`` drives them at 0.7
 to 1.4 times the generated session's swing speed. A strike fails when the sword tip whips
 (moves farther in one frame than the training data ever moves it, ``whip_limit``).
+
+A take keyed by ``strikes`` is judged on the strikes its scene recorded
+(``metrics.take_strikes``). Jitter is the mean joint acceleration, the same formula, rate and
+joints on the model's free rollout and on the mocap; the mocap's is taken over the rows it
+recorded, not over a pose held past the clip's end (``metrics.held_rows``: a keyed scene runs
+on after a short parry clip, and a held pose's zero acceleration would make any motion look
+tens of times as jittery).
 """
 
 import dataclasses
@@ -130,13 +137,16 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
     out["free"] = {"joints": joints, "sword": sword, "held": int(np.sum(free["held"]))}
     out["whips"] = metrics.whips(sword[:, 1], whip_limit(model))
     out["jitter_rollout"] = metrics.jitter(joints[:, :, :3, 3], take.fps)
-    out["jitter_mocap"] = metrics.jitter(take.joints[rows, :, :3, 3], take.fps)
+    mocap = take.joints[rows, :, :3, 3]
+    held = metrics.held_rows(mocap)
+    out["jitter_mocap"] = metrics.jitter(mocap, take.fps, skip=held)
+    out["mocap_rows"] = int(np.sum(~held))
     hand = take.roles["hand"]
     offset = metrics.grip_offset(take.joints[first], take.sword[first], hand)
     out["sword_in_hand_m"] = metrics.sword_in_hand(free["joints"], free["sword"], hand, offset)
     recorded = dataclasses.replace(take.slice(first, T), attacker=np.concatenate(
         [take.attacker[first:first + 1], free["attacker"]]))
-    found = metrics.detect_strikes(take.slice(first, T))
+    found = metrics.take_strikes(take.slice(first, T))
     out["strike_theta"] = np.array([s["theta"] for s in found])
     out["strike_stab"] = np.array([s["stab"] for s in found], dtype=bool)
     out["strike_blocked"] = metrics.strike_outcomes_for(recorded, joints, sword, found) & ~(
@@ -197,13 +207,18 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, guard=None,
                            ("rollout", [w for p in parts for w in p["windows"]])):
         fig[f"{prefix}_hand_cm"] = metrics.summary(np.concatenate(
             [e["joint_pos_m"][:, hand] for e in errors]), 100.0)["mean"]
-    both = [(p["jitter_rollout"], p["jitter_mocap"], t.num_frames) for p, t in zip(parts, takes)
-            if p["jitter_rollout"] is not None]
-    jr, jm, weights = zip(*both) if both else ((None,), (None,), (1,))
-    fig["jitter_rollout"] = float(np.average(jr, weights=weights)) if both else None
-    fig["jitter_mocap"] = float(np.average(jm, weights=weights)) if both else None
+    def pooled(key, weight):
+        known = [(p[key], w) for p, w in zip(parts, weight) if p[key] is not None]
+        if not known:
+            return None
+        values, weights = zip(*known)
+        return float(np.average(values, weights=weights))
+
+    fig["jitter_rollout"] = pooled("jitter_rollout", [t.num_frames for t in takes])
+    fig["jitter_mocap"] = pooled("jitter_mocap", [p["mocap_rows"] for p in parts])
     fig["jitter_ratio"] = (fig["jitter_rollout"] / fig["jitter_mocap"]
-                           if both and fig["jitter_mocap"] else None)
+                           if fig["jitter_rollout"] is not None and fig["jitter_mocap"]
+                           else None)
     hand = metrics.summary(np.concatenate([p["sword_in_hand_m"] for p in parts]), 1000.0)
     fig["sword_in_hand_mm_mean"], fig["sword_in_hand_mm_max"] = hand["mean"], hand["max"]
     raw = metrics.summary(np.concatenate([p["one_step"]["raw_sword_in_hand_m"] for p in parts]),

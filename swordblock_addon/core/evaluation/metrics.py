@@ -61,11 +61,29 @@ def accelerations(positions, fps):
     return (p[2:] - 2.0 * p[1:-1] + p[:-2]) * float(fps) ** 2
 
 
-def jitter(positions, fps):
-    """Mean joint acceleration magnitude (m/s^2) of a (T, J, 3) motion; None under 3 frames."""
+def jitter(positions, fps, *, skip=None):
+    """Mean joint acceleration magnitude (m/s^2) of a (T, J, 3) motion, over the rows whose
+    acceleration (rows t-1, t, t+1) touches no row of ``skip`` ((T,) bool, default none);
+    None when no row is left."""
     if len(positions) < 3:
         return None
-    return _mean(np.linalg.norm(accelerations(positions, fps), axis=-1))
+    acc = np.linalg.norm(accelerations(positions, fps), axis=-1)
+    if skip is not None:
+        skip = np.asarray(skip, bool)
+        acc = acc[~(skip[:-2] | skip[1:-1] | skip[2:])]
+    return _mean(acc) if len(acc) else None
+
+
+def held_rows(positions):
+    """(T,) bool: rows of a (T, ...) motion equal, bit for bit, to the row before or after:
+    a pose held by repeating it (as Blender holds a clip's last key past its end), not
+    recorded motion, whose poses never repeat exactly."""
+    p = np.asarray(positions).reshape(len(positions), -1)
+    same = np.all(p[1:] == p[:-1], axis=1)
+    out = np.zeros(len(p), bool)
+    out[1:] |= same
+    out[:-1] |= same
+    return out
 
 
 def direction_bins(theta, bins=DIRECTION_BINS):
@@ -122,6 +140,37 @@ def detect_strikes(take, *, near=0.9, stab_offset=0.3):
     return out
 
 
+def recorded_strikes(take):
+    """``detect_strikes``-style dicts of the strikes keyed on a take's attacker, from the
+    record its scene kept (``take.source["strikes"]``: scene frames from each wind-up to
+    the end of its recovery, direction, stab), for the strikes that lie inside the take's
+    rows (a recovery may end up to a row past the last: resampling can end the rows a
+    fraction of a frame before the scene does): start is the last row at or before the
+    wind-up, stop (exclusive) one past the first row at or after the recovery's end. None
+    when the take has no record."""
+    record = (take.source or {}).get("strikes")
+    if record is None:
+        return None
+    frames = np.asarray(take.frames, np.float64)
+    step = float(frames[1] - frames[0]) if len(frames) > 1 else 0.0
+    out = []
+    for s in record:
+        if s["start"] < frames[0] - 1e-6 or s["stop"] > frames[-1] + step + 1e-6:
+            continue
+        start = int(np.searchsorted(frames, s["start"] + 1e-6, side="right")) - 1
+        stop = int(np.searchsorted(frames, s["stop"] - 1e-6, side="left")) + 1
+        out.append({"start": max(start, 0), "stop": min(stop, len(frames)),
+                    "theta": float(s["theta"]), "stab": bool(s["stab"])})
+    return out
+
+
+def take_strikes(take):
+    """The strikes of a take: its keyed record (``recorded_strikes``) where its scene kept
+    one, else those found in its attacker's motion (``detect_strikes``)."""
+    recorded = recorded_strikes(take)
+    return detect_strikes(take) if recorded is None else recorded
+
+
 def sequence_strikes(sequence, fps, *, row=0):
     """``detect_strikes``-style dicts of a keyed strike sequence [(start s, StrikeSpec)] whose
     time 0 is ``row``: each strike's rows from its wind-up to the end of its recovery, its
@@ -173,8 +222,8 @@ def strike_outcomes_for(take, joints, sword, strikes=None, *, contact=CONTACT):
     """Blocked (S,) bool of each strike of a recorded take when the character moves as
     ``joints`` (T, J, 4, 4) / ``sword`` (T, 2, 3) instead (a rollout; same rows): the
     blades met before the attacker tip entered the body volume (``strike_results``).
-    ``strikes``: ``detect_strikes`` dicts (default: detected on the take)."""
-    strikes = detect_strikes(take) if strikes is None else strikes
+    ``strikes``: ``detect_strikes`` dicts (default: the take's, ``take_strikes``)."""
+    strikes = take_strikes(take) if strikes is None else strikes
     moved = dataclasses.replace(take, joints=np.asarray(joints), sword=np.asarray(sword))
     outcomes = strike_results(moved, [(s["start"], s["stop"]) for s in strikes],
                               contact=contact)
