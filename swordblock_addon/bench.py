@@ -8,6 +8,9 @@ models they run on (the tests use them too).
 - ``live``: one live step (read the attacker, features, the model file's graph, pose
   write) with the attacker held and moved, and the bake, for the bundled model on the
   generated character and for a hidden-512 network on the bench rig.
+- ``reallusion``: the goal on real mocap: block rate, jitter and training time of the
+  default ``train`` and ``--init none`` on the shared Reallusion fighter, evaluated on
+  strikes keyed on a parry clip held out of training (and the bundled model's).
 
 Mocap comes from ``SWORDBLOCK_MOCAP`` (default ``../shared/mocap`` beside the checkout); a
 bench whose clip is missing says so and is skipped.
@@ -353,4 +356,78 @@ def live(repeat, as_json):
     console.figures(figures, as_json)
 
 
-BENCHES = {"export": export, "sample": sample, "train": train, "live": live}
+# ---------------------------------------------------------------------- reallusion
+
+HELD_OUT = "RL_Avatar_Sword_ParryDown_Motion.bvh"
+HELD_OUT_STRIKES = 24
+
+
+def reallusion_files(folder):
+    """The shared Reallusion fighter's clips in ``folder``: (training parries and idles,
+    attacks, the held-out parry), or None when the folder lacks them."""
+    parries = sorted(folder.glob("RL_Avatar_Sword_Parry*_Motion.bvh"))
+    held = folder / HELD_OUT
+    if not held.is_file() or len(parries) < 2:
+        return None
+    blocks = [p for p in parries if p != held] + sorted(folder.glob("RL_Avatar_Idle_*_Motion.bvh"))
+    return blocks, sorted(folder.glob("RL_Avatar_Atk_*_Motion.bvh")), held
+
+
+def _cli(*argv):
+    """One subcommand of the command line in this process, its output on stderr."""
+    from .cli import main
+    with _stdout_to_stderr():
+        code = main([str(a) for a in argv])
+    if code:
+        raise RuntimeError(f"bench reallusion: '{' '.join(map(str, argv[:1]))}' failed ({code})")
+
+
+def reallusion(repeat, as_json):
+    """``bench reallusion``: the goal on real mocap. The shared Reallusion fighter's parries
+    but ParryDown, its idles and, as recorded attackers, its attacks are exported and
+    trained on by the default ``train`` (fine-tuning the bundled model) and by ``train
+    --init none`` (seeds 0 .. repeat-1); ``HELD_OUT_STRIKES`` strikes keyed by ``strikes`` on
+    the imported ParryDown clip are exported and evaluated whole for the bundled model and
+    each trained one. Figures: block rate and jitter ratio (the rollout's against the
+    mocap's) of each, and the training time (medians over the seeds)."""
+    from .core.evaluation.evaluate import evaluate
+    from .core.motion.dataset import Dataset
+    files = reallusion_files(mocap_folder() / "reallusion")
+    if files is None:
+        print(f"bench reallusion: skipped: the Reallusion clips are not in "
+              f"{mocap_folder() / 'reallusion'}", file=sys.stderr, flush=True)
+        return
+    blocks, attacks, held = files
+    with tempfile.TemporaryDirectory() as folder:
+        path = pathlib.Path(folder)
+        _cli("import", held, "--out", path / "held.blend")
+        _cli("strikes", path / "held.blend", "--count", HELD_OUT_STRIKES,
+             "--out", path / "keyed.blend")
+        _cli("export", path / "keyed.blend", "--out", path / "held.npz")
+        _cli("export", *blocks, "--attackers", *attacks, "--out", path / "train.npz")
+        held_out = Dataset.load(path / "held.npz")
+
+        def figures(model_path):
+            fig = evaluate(Model.load(model_path), held_out, report=console.quiet)
+            return {"block_rate": fig["block_rate"], "strikes": fig["strikes"],
+                    "jitter_ratio": fig["jitter_ratio"], "jitter_rollout": fig["jitter_rollout"],
+                    "jitter_mocap": fig["jitter_mocap"], "whips": fig["whips"]}
+
+        out = {f"bundled_{k}": v for k, v in figures(bundled_model_path()).items()}
+        for name, extra in (("default", ()), ("scratch", ("--init", "none"))):
+            runs = []
+            for seed in range(repeat):
+                model = path / f"{name}{seed}.onnx"
+                t0 = time.perf_counter()
+                _cli("train", path / "train.npz", "--out", model, "--seed", seed, *extra)
+                runs.append(dict(figures(model), train_s=time.perf_counter() - t0))
+            for key in runs[0]:
+                values = [r[key] for r in runs if r[key] is not None]
+                out[f"{name}_{key}"] = float(statistics.median(values)) if values else None
+        out.update(train_rows=len(Dataset.load(path / "train.npz")), repeat=repeat,
+                   held_out=held.name, cpu_count=os.cpu_count())
+    console.figures(out, as_json)
+
+
+BENCHES = {"export": export, "sample": sample, "train": train, "live": live,
+           "reallusion": reallusion}

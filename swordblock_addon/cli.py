@@ -233,7 +233,7 @@ def _add_demo(sub):
     p.set_defaults(run=_demo)
 
 
-BENCHES = ("export", "live", "sample", "train")
+BENCHES = ("export", "live", "reallusion", "sample", "train")
 
 
 def _add_bench(sub):

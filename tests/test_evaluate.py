@@ -294,3 +294,40 @@ def test_strike_track_uses_the_blade_length_given():
                                    rtol=1e-9)
     np.testing.assert_array_equal(ev.strike_track(sequence, centre, times),
                                   ev.strike_track(sequence, centre, times, blade=0.9))
+
+
+def test_recorded_strikes_are_the_keyed_record_in_rows():
+    from swordblock_addon.core.evaluation import metrics
+    take = still_take(T=40)
+    # rows at scene frames 10, 11.5, 13, ... (a 45 fps scene sampled at 30 fps)
+    take.frames = 10.0 + 1.5 * np.arange(40)
+    assert metrics.recorded_strikes(take) is None            # no record: detection
+    assert metrics.take_strikes(take) == metrics.detect_strikes(take)
+    take.source = {"strikes": [
+        {"start": 8.0, "stop": 20.0, "theta": 1.0, "stab": False},     # starts before row 0
+        {"start": 14.0, "stop": 25.0, "theta": 2.0, "stab": True},
+        {"start": 30.0, "stop": 69.5, "theta": 3.0, "stab": False},    # ends past the last
+        {"start": 60.0, "stop": 75.0, "theta": 4.0, "stab": False}]}   # ... by more than a row
+    # 14.0 lies between rows 2 (13.0) and 3 (14.5): start row 2; 25.0 is row 10: stop 11
+    # 30.0 is between rows 13 (29.5) and 14: start 13; 69.5 is a frame past the last row
+    # (39, at 68.5), less than a row: stop at the end
+    assert metrics.take_strikes(take) == [
+        {"start": 2, "stop": 11, "theta": 2.0, "stab": True},
+        {"start": 13, "stop": 40, "theta": 3.0, "stab": False}]
+
+
+def test_jitter_of_held_rows_is_left_out():
+    from swordblock_addon.core.evaluation import metrics
+    # one joint: x = t^2 / 2 at 10 fps for 5 rows (acceleration 1 m/s^2 everywhere), then
+    # the last pose held for 5 rows
+    t = np.arange(5) / 10.0
+    x = np.concatenate([t ** 2 / 2, np.full(5, t[-1] ** 2 / 2)])
+    p = np.zeros((10, 1, 3))
+    p[:, 0, 0] = x
+    held = metrics.held_rows(p)
+    np.testing.assert_array_equal(held, [False] * 4 + [True] * 6)
+    assert metrics.jitter(p, 10.0, skip=held) == pytest.approx(1.0)    # rows 1, 2
+    # all rows: 1, 1, 1 (rows 1-3), then row 4 turns the velocity of 0.35 m/s to 0:
+    # -0.35 m/s over 0.1 s = 3.5 m/s^2 (row 4: x3 - 2 x4 + x4 = x3 - x4), then zeros
+    assert metrics.jitter(p, 10.0) == pytest.approx((3 * 1.0 + 3.5) / 8)
+    assert metrics.jitter(p[4:], 10.0, skip=metrics.held_rows(p[4:])) is None

@@ -510,3 +510,39 @@ def test_operators_key_the_attacker(session_scene):
     scene.frame_set(200)
     assert bpy.ops.swordblock.strike_sequence() == {'FINISHED'}
     assert _keys(fc)[:, 0].max() > 200
+
+
+def test_keyed_strikes_are_recorded_and_exported(session_scene, tmp_path):
+    from swordblock_addon.blender import strikes as blender_strikes
+    from swordblock_addon.blender.data.export import scene_take
+    from swordblock_addon.core.evaluation import metrics
+    scene = session_scene
+    fps = scene.render.fps / scene.render.fps_base
+    sequence = strikes.random_sequence(3, 5)
+    blender_strikes.strike_sequence(scene, 3, 5, 20, report=lambda *a: None)
+    want = [{"start": 20 + t * fps, "stop": 20 + (t + s.total) * fps, "theta": s.theta,
+             "stab": s.kind == "stab"} for t, s in sequence]
+    obj = scene.swordblock.attacker.object
+    got = blender_strikes.keyed_strikes(obj)
+    assert [g["stab"] for g in got] == [w["stab"] for w in want]
+    for g, w in zip(got, want):
+        for key in ("start", "stop", "theta"):
+            assert g[key] == pytest.approx(w[key])
+    # one more strike over the second one's frames replaces it, the others stay
+    one = strikes.StrikeSpec(kind="cut", theta=1.0)
+    at = int(want[1]["start"]) + 2
+    blender_strikes.add_strike(scene, one, at, report=lambda *a: None)
+    got = blender_strikes.keyed_strikes(obj)
+    end = at + one.total * fps
+    kept = [w["start"] for w in want if w["stop"] < at or w["start"] > end]
+    assert len(kept) < len(want)
+    assert [g["start"] for g in got] == pytest.approx(sorted(kept + [at]))
+    take = scene_take(scene, report=lambda *a: None)
+    assert take.source["strikes"] == got
+    rows = metrics.take_strikes(take)
+    assert len(rows) == len(got)
+    for r, g in zip(rows, got):
+        assert take.frames[r["start"]] <= g["start"] < take.frames[r["start"] + 1]
+    obj[blender_strikes.RECORD] = "not json"
+    with pytest.raises(SwordBlockError, match="damaged"):
+        blender_strikes.keyed_strikes(obj)
