@@ -238,12 +238,13 @@ BENCHES = ("export", "live", "reallusion", "sample", "train")
 
 def _add_bench(sub):
     p = _command(sub, "bench", "print speed figures (medians)", (
-        "live", "train --json --repeat 3"))
+        "live", "train --json --repeat 3", "reallusion --json --repeat 1"))
     p.add_argument("what", choices=BENCHES, help="what to measure")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (default: a line a figure)")
     p.add_argument("--repeat", type=COUNT, default=5,
-                   help="repetitions, of which the median is reported (default %(default)s)")
+                   help="repetitions, of which the median is reported (default %(default)s; "
+                        "reallusion: training seeds, two trainings of minutes each)")
     p.set_defaults(run=_bench)
 
 

@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import math
 
 import numpy as np
 import pytest
@@ -99,64 +98,3 @@ def test_train_says_it_fine_tunes_the_bundled_model(small, tmp_path, capsys):
     report = json.loads((tmp_path / "tuned.report.json").read_text())
     assert report["figures"]["init"] == "model.onnx"
 
-
-def test_training_stats_weigh_each_part_by_its_share():
-    from swordblock_addon.core.motion import features
-    layout = features.Layout.for_take(generate_session(0.05, 0)[0])
-    D, E = layout.in_dim, layout.out_dim
-    # part A: rows 0 and 2 (weight 1 each), part B: one row 10 at weight 2; so the pooled
-    # rows 0, 2, 10, 10: mean 5.5, mean of squares (0 + 4 + 100 + 100) / 4 = 51, std
-    # sqrt(51 - 5.5^2) = sqrt(20.75) in every feature, so in every group
-    a = np.array([[0.0], [2.0]])
-    b = np.array([[10.0]])
-    x_mean, x_std, y_mean, y_std = finetune.training_stats(
-        [(np.repeat(a, D, 1), np.repeat(a, E, 1), 1.0),
-         (np.repeat(b, D, 1), np.repeat(b, E, 1), 2.0)], layout)
-    np.testing.assert_allclose(x_mean, 5.5)
-    np.testing.assert_allclose(y_std, math.sqrt(20.75), rtol=1e-6)
-    assert x_std.shape == (D,) and y_mean.shape == (E,)
-    # equal weights: what dataset.group_stats gives on the rows themselves
-    from swordblock_addon.core.motion.dataset import group_stats
-    rng = np.random.default_rng(0)
-    X1, X2 = rng.normal(size=(7, D)), rng.normal(2.0, 3.0, size=(5, D))
-    Y1, Y2 = rng.normal(size=(7, E)), rng.normal(size=(5, E))
-    got = finetune.training_stats([(X1, Y1, 1.0), (X2, Y2, 1.0)], layout)
-    want = (group_stats(np.concatenate([X1, X2]), layout.inputs)
-            + group_stats(np.concatenate([Y1, Y2]), layout.outputs))
-    for g, w in zip(got, want):
-        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
-
-
-@pytest.mark.parametrize("arch", ["direction", "mlp"])
-def test_rebase_keeps_the_function_of_the_raw_features(small, arch):
-    from swordblock_addon.core.model.network import Network
-    rng = np.random.default_rng(1)
-    D, E = small.layout.in_dim, small.layout.out_dim
-    net = Network(arch, D, E, hidden=24, sets=4, seed=2,
-                  x_mean=rng.normal(size=D), x_std=rng.uniform(0.5, 2.0, D),
-                  y_mean=rng.normal(size=E), y_std=rng.uniform(0.5, 2.0, E))
-    for W, b in zip(net.W, net.b):            # sets that differ, biases that are not zero
-        W += rng.normal(0.0, 0.1, W.shape).astype(np.float32)
-        b += rng.normal(0.0, 0.1, b.shape).astype(np.float32)
-    net.sync()
-    X, d = small.X[:300], small.direction[:300]
-    before = net.predict(X, d)
-    new = (small.x_mean, small.x_std, small.y_mean, small.y_std)
-    finetune.rebase(net, *new)
-    for got, want in zip((net.x_mean, net.x_std, net.y_mean, net.y_std), new):
-        np.testing.assert_array_equal(got, want)
-    np.testing.assert_allclose(net.predict(X, d), before, atol=2e-5 * np.abs(before).max())
-
-
-def test_fine_tuning_starts_from_the_same_function_in_the_rows_statistics(small, tmp_path):
-    cfg = dataclasses.replace(TINY, hidden=None, sets=None, init=bundled_model_path(),
-                              mix_share=1.0, mix_minutes=0.3)
-    tr = train.Trainer(small, tmp_path / "m.onnx", cfg)
-    bundled = Model.load(bundled_model_path())
-    X, d = small.X[:200], small.direction[:200]
-    np.testing.assert_allclose(tr.net.predict(X, d), bundled.predict(X, d), atol=1e-3)
-    # the statistics are those of the training rows and the generated ones, not the bundled
-    # model's: the recorded training rows z-score to about mean 0 with the generated ones
-    assert not np.allclose(tr.net.x_mean, bundled.initializers()["x_mean"].reshape(-1))
-    both = np.concatenate([tr.Xn[tr.train_idx], tr.mix[0][:len(tr.train_idx)]])
-    assert np.abs(both.mean(axis=0)).max() < 0.5

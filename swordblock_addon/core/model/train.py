@@ -31,9 +31,8 @@ the self-rollout rows outnumber the recorded ones and the one-step loss alone ke
 that drifts. On enough data the one-step loss alone chooses: there the closed-loop term is
 noisier than the differences between epochs it would judge.
 
-``init``: a model file of the same layout whose weights training starts from, to fine-tune
-it on new data (its width and sets unless given); its network is first re-expressed, exactly,
-in the statistics of the rows it is fine-tuned on (``finetune.rebase``). ``augment`` adds, to the
+``init``: a model file of the same layout whose weights (and normalisation) training starts
+from, to fine-tune it on new data (its width and sets unless given). ``augment`` adds, to the
 training rows only, the time-scaled and attack-varied copies (core/motion/augment) of each
 run of consecutive training rows; ``mix_share`` adds that many rows of a generated session
 (``mix_minutes`` long) per recorded training row each epoch, drawn afresh, so that a
@@ -273,20 +272,14 @@ class Trainer:
                            sets=cfg.sets or (init and init.sets),
                            x_mean=dataset.x_mean, x_std=dataset.x_std, y_mean=dataset.y_mean,
                            y_std=dataset.y_std, seed=cfg.seed)
-        self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
-                                                        cfg.val_every, cfg.gap)
-        mix = self._mix_features() if cfg.mix_share > 0 else None
         if init:
             self._init_from(init)
-            from .finetune import rebase, training_stats
-            parts = [(X[self.train_idx], Y[self.train_idx], 1.0)]
-            if mix is not None:
-                parts.append((mix[0], mix[1], cfg.mix_share * len(self.train_idx) / len(mix[0])))
-            rebase(self.net, *training_stats(parts, self.layout))
         direction = np.asarray(dataset.direction, np.float32)
         self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
         self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
         self.seg, self.coef = self.net.blend_of(direction)
+        self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
+                                                        cfg.val_every, cfg.gap)
         self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
                                      float(Y[:, 0].sum())], np.float64)
         self.takes = getattr(dataset, "takes", None)
@@ -302,7 +295,7 @@ class Trainer:
         self.passes = max(1, math.ceil(cfg.min_steps * self.batch / rows)) if self.small else 1
         self.rollout_starts = self._rollout_starts(cfg.rollout_steps, self.train_idx)
         self.val_starts, self.val_steps = self._val_rollout_starts()
-        self.mix = self._normalised([mix]) if mix is not None else None
+        self.mix = self._mix_rows() if cfg.mix_share > 0 else None
         mean = self.Yn[self.train_idx].mean(axis=0)
         self.mean_val_loss = float(np.mean((self.Yn[self.val_idx] - mean) ** 2))
         self.adam = _Adam(self.net.parameters(), cfg.lr)
@@ -384,9 +377,9 @@ class Trainer:
                     parts.append(take_features(extra))
         return self._normalised(parts) if parts else None
 
-    def _mix_features(self):
-        """``take_features`` of a generated session (``mix_minutes``, seed ``seed + 1``) on
-        the dataset's layout, which must be the canonical one."""
+    def _mix_rows(self):
+        """Normalised rows of a generated session (``mix_minutes``, seed ``seed + 1``) on the
+        dataset's layout, which must be the canonical one."""
         from ..generate.sparring import generate_session
         from ..motion.features import Layout, take_features
         take, _ = generate_session(self.config.mix_minutes, self.config.seed + 1,
@@ -396,7 +389,7 @@ class Trainer:
         if problem:
             raise SwordBlockError("generated rows can only be mixed into a dataset on the "
                                   f"canonical skeleton: {problem}")
-        return take_features(take)
+        return self._normalised([take_features(take)])
 
     def _val_rollout_starts(self):
         """Validation examples that start the closed-loop runs (evenly spread, at most
