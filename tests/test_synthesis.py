@@ -100,6 +100,13 @@ def test_bandai_markers(scene, bandai_bvh):
     take, dist = _paired(scene)
     for frame in (60, 150, 300):
         assert dist[int(np.argmin(np.abs(take.frames - frame)))] < 0.02
+    # synthesis re-keys the attacker: a record of strikes keyed before no longer holds
+    from swordblock_addon.blender.strikes import RECORD, keyed_strikes
+    obj = scene.swordblock.attacker.object
+    obj[RECORD] = '[{"start": 1, "stop": 30, "theta": 0, "stab": false}]'
+    assert len(keyed_strikes(obj)) == 1
+    synthesize_attacker(scene, report=lambda *a: None)
+    assert RECORD not in obj and keyed_strikes(obj) == []
 
 
 def test_no_blocks_leaves_the_scene_as_it_was(scene):

@@ -379,6 +379,8 @@ def synthesize_attacker(scene, roles=None, report=console.report):
     scale = np.array(obj.matrix_world.to_scale())
     world[:, :3, :3], world[:, :3, 3], world[:, 3, 3] = rot * scale, hilt, 1.0
     key_object(obj, take.frames, world)
+    if RECORD in obj:           # keyed strikes over these frames are replaced
+        del obj[RECORD]
     source = "markers" if marks else "the sword's motion"
     report({'INFO'}, f"Synthesised {len(used)} strike(s) on '{obj.name}' at blocks from {source}")
     return obj
