@@ -31,8 +31,8 @@ def _renamed(ds):
 def test_small_canonical_data_fine_tunes_the_bundled_model(small, monkeypatch):
     cfg, note = finetune.start(small, train.TrainConfig())
     assert cfg.init == bundled_model_path() and "bundled model" in note and "--init none" in note
-    assert (cfg.lr, cfg.epochs, cfg.patience, cfg.mix_share, cfg.augment) == (
-        5e-4, 12, 4, 1.0, False)
+    assert (cfg.lr, cfg.epochs, cfg.patience, cfg.mix_share, cfg.dropout, cfg.augment) == (
+        5e-4, 12, 4, 1.0, 0.2, False)
     cfg, _ = finetune.start(small, train.TrainConfig(epochs=3))
     assert cfg.epochs == 3 and cfg.init                      # what is given stays
     cfg, note = finetune.start(small, train.TrainConfig(), auto=False)
