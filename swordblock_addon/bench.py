@@ -178,9 +178,9 @@ def train(repeat, as_json):
         model = Model.load(out)
         times = []
         for j in np.arange(1000, 1000 + 200 * repeat) % len(data):
-            x, d = data.X[j:j + 1], data.direction[j:j + 1]
+            x, d, s = data.X[j:j + 1], data.direction[j:j + 1], data.thrust[j:j + 1]
             t0 = time.perf_counter()
-            model.predict(x, d)
+            model.predict(x, d, s)
             times.append(time.perf_counter() - t0)
     console.figures({"train_samples_per_s": float(np.median(speeds)),
                      "infer_ms_p50": float(np.median(times[20:]) * 1e3),
@@ -262,7 +262,7 @@ def bench_model(scene, path, *, hidden=None, sets=None):
     from .core.model.onnx_export import export_onnx
     take = read_take(scene, read_roles(scene), report=console.quiet)
     layout = features.Layout.for_take(take)
-    X, Y, _, _ = features.take_features(take)
+    X, Y, *_ = features.take_features(take)
     net = Network("direction", layout.in_dim, layout.out_dim, hidden=hidden, sets=sets,
                   x_mean=X.mean(0), x_std=X.std(0) + 1e-2, y_mean=Y[0], y_std=np.full(
                       layout.out_dim, 1e-3, np.float32), seed=0)
@@ -321,8 +321,8 @@ def _live_figures(scene, model, frames, repeat, prefix=""):
 def live(repeat, as_json):
     """``bench live``: the live step and the bake of the bundled model (hidden 256) on the
     generated character and its strikes (``bundled_``) and on the shared CMU rig (100 bones,
-    retargeted: ``cmu_``), and of a hidden-512 network on the bench rig; 24 joints, K = 8,
-    one onnxruntime thread."""
+    retargeted: ``cmu_``), and of a hidden-512 network on the bench rig; 24 joints, 8 weight
+    sets (4 directions x 2 thrust levels), one onnxruntime thread."""
     from .blender.data.sparring import build_session
     from .core.generate.sparring import generate_session
     frames = 300
@@ -349,7 +349,8 @@ def live(repeat, as_json):
     with tempfile.TemporaryDirectory() as folder:
         model = bench_model(scene, os.path.join(folder, "bench.onnx"))
         figures.update(_live_figures(scene, model, frames, repeat))
-    figures.update(joints=model.layout.num_joints, hidden=model.hidden, sets=model.sets)
+    figures.update(joints=model.layout.num_joints, hidden=model.hidden, sets=model.sets,
+                   levels=model.levels)
     console.figures(figures, as_json)
 
 

@@ -149,7 +149,7 @@ def _add_strikes(sub):
 
 
 def _add_train(sub):
-    from .core.model.network import DEFAULT_HIDDEN, DEFAULT_SETS
+    from .core.model.network import DEFAULT_HIDDEN, DEFAULT_LEVELS, DEFAULT_SETS
     from .core.model.train import TrainConfig
     p = _command(sub, "train", "train a model on a dataset and export it as .onnx", (
         "data.npz --out model.onnx",
@@ -159,7 +159,7 @@ def _add_train(sub):
     p.add_argument("--out", required=True, help="model file to write (.onnx); its report "
                    "and checkpoint go beside it")
     p.add_argument("--arch", choices=("direction", "mlp"), default=TrainConfig.arch,
-                   help="the direction-functioned network or the MLP baseline "
+                   help="the grid-functioned network (direction x thrust) or the MLP baseline "
                         "(default %(default)s)")
     p.add_argument("--epochs", type=COUNT, default=TrainConfig.epochs,
                    help="most epochs; training stops early when the validation loss stops "
@@ -168,7 +168,11 @@ def _add_train(sub):
                    help=f"hidden width (default {DEFAULT_HIDDEN}; for mlp: the width matching "
                         "the default direction network's parameter count)")
     p.add_argument("--sets", type=COUNT,
-                   help=f"weight sets K of the direction network (default {DEFAULT_SETS})")
+                   help=f"strike directions K of the direction network's grid of weight sets "
+                        f"(default {DEFAULT_SETS})")
+    p.add_argument("--levels", type=COUNT,
+                   help=f"thrust levels T of the direction network's grid of weight sets "
+                        f"(K T sets in all; default {DEFAULT_LEVELS})")
     p.add_argument("--seed", type=SEED, default=TrainConfig.seed,
                    help="random seed (default %(default)s)")
     p.add_argument("--batch", type=COUNT,
@@ -295,11 +299,13 @@ def _strikes(args):
 def _train(args):
     from .core.model.finetune import SCRATCH
     from .core.model.train import TrainConfig, train_file
-    if args.sets is not None and args.arch != "direction":
-        raise SwordBlockError(f"--sets is for the direction network; --arch {args.arch} has "
-                              "one weight set")
+    for flag in ("sets", "levels"):
+        if getattr(args, flag) is not None and args.arch != "direction":
+            raise SwordBlockError(f"--{flag} is for the direction network; --arch {args.arch} "
+                                  "has one weight set")
     scratch = args.init is not None and args.init.lower() == SCRATCH
-    options = {k: getattr(args, k) for k in ("hidden", "sets", "batch", "rollouts", "init")
+    options = {k: getattr(args, k) for k in ("hidden", "sets", "levels", "batch", "rollouts",
+                                             "init")
                if getattr(args, k) is not None}
     if args.augment:
         options["augment"] = True

@@ -28,7 +28,7 @@ class Wobble:
         if problem:
             raise SwordBlockError(f"model does not fit: {problem}")
 
-    def predict(self, x, direction):
+    def predict(self, x, direction, thrust):
         L, J = self.layout, self.layout.num_joints
         x = np.asarray(x, dtype=np.float64)[0]
         y = np.zeros(L.out_dim)
@@ -50,7 +50,7 @@ class Wobble:
 
 
 class NaNModel(Wobble):
-    def predict(self, x, direction):
+    def predict(self, x, direction, thrust):
         return np.full((1, self.layout.out_dim), np.nan, np.float32)
 
 
@@ -385,7 +385,8 @@ def test_bench_live_prints_its_figures(scene, capsys):
     if os.path.isfile(bundled_model_path()):
         keys += ["bundled_" + k for k in keys]
     assert all(figures[k] > 0 for k in keys), figures
-    assert (figures["joints"], figures["hidden"], figures["sets"]) == (24, 512, 8)
+    assert (figures["joints"], figures["hidden"], figures["sets"], figures["levels"]) == (
+        24, 512, 4, 2)
 
 
 def tracks(ob):
@@ -504,10 +505,10 @@ class Deaf(Wobble):
     """Wobble that does not look at the attacker (the character moves the same whatever the
     attacker does)."""
 
-    def predict(self, x, direction):
+    def predict(self, x, direction, thrust):
         x = np.array(x, dtype=np.float64)
         x[0, self.layout.group("inputs", "attacker_tips")] = 0.0
-        return super().predict(x, np.zeros_like(direction))
+        return super().predict(x, np.zeros_like(direction), np.zeros_like(thrust))
 
 
 def _key_crossing_attacker(scene, layout):

@@ -145,7 +145,7 @@ def test_a_retargeted_take_of_a_turned_scaled_rolled_rig_has_the_canonical_featu
                                  names, np.eye(4), grip=grip, posed=dict(zip(names, world[0])))
     assert r.scale == pytest.approx(1.0 / k)
     got, want = features.take_features(r.take_in(rig_take)), features.take_features(session)
-    for a, b in zip(got[:3], want[:3]):
+    for a, b in zip(got[:4], want[:4]):
         np.testing.assert_allclose(a, b, atol=2e-4)
 
 

@@ -175,6 +175,8 @@ def test_evaluate_report_and_demo_out_that_cannot_be_written(work, read_only, ca
      "--sets: must be at least 1, not 0"),
     (["train", "data.npz", "--out", "model.onnx", "--arch", "mlp", "--sets", "4"],
      "--sets is for the direction network"),
+    (["train", "data.npz", "--out", "model.onnx", "--arch", "mlp", "--levels", "2"],
+     "--levels is for the direction network"),
     (["train", "data.npz", "--out", "model.onnx", "--seed", "-1"],
      "--seed: must be at least 0, not -1"),
     (["bake", "session.blend", "--model", "model.onnx", "--frames", "50-10",
@@ -265,7 +267,7 @@ def test_help_shows_defaults_and_examples_and_hides_the_internal_option(capsys):
     expected = {"export": ["--fps", "examples:"], "sample": ["default 15", "default 0",
                                                               "default 30"],
                 "strikes": ["default 10", "default 0", "default 0.015"],
-                "train": ["default direction", "default 30", "default 512", "default 8",
+                "train": ["default direction", "default 30", "default 512", "default 4", "default 2",
                           "default 0"],
                 "bake": ["default: the scene's range"], "evaluate": ["--report DIR"],
                 "demo": ["default 0"], "bench": ["default 5"]}

@@ -60,12 +60,13 @@ class Oracle:
 
     def __init__(self, take):
         self.layout = features.Layout.for_take(take)
-        self.X, self.Y, self.direction, self.rows = features.take_features(take)
+        self.X, self.Y, self.direction, self.thrust, self.rows = features.take_features(take)
         self.errors = []
 
-    def predict(self, x, direction):
+    def predict(self, x, direction, thrust):
         i = int(np.argmin(np.abs(self.X - x).max(axis=1)))
-        self.errors.append((np.abs(self.X[i] - x[0]).max(), abs(self.direction[i] - direction[0])))
+        self.errors.append((np.abs(self.X[i] - x[0]).max(), abs(self.direction[i] - direction[0]),
+                            abs(self.thrust[i] - thrust[0])))
         return self.Y[i][None]
 
 
@@ -75,7 +76,7 @@ class Constant:
     def __init__(self, layout, y):
         self.layout, self.y = layout, np.asarray(y, dtype=np.float32)
 
-    def predict(self, x, direction):
+    def predict(self, x, direction, thrust):
         return np.tile(self.y, (len(x), 1))
 
 
@@ -85,8 +86,9 @@ def test_oracle_rollout_reproduces_the_take():
     ctl = Controller.from_take(oracle, take, 6)
     out = ctl.run(take.attacker[6:30])
     # every input the controller built equals the training features of the same row
-    assert max(e for e, _ in oracle.errors) < 1e-5
-    assert max(d for _, d in oracle.errors) < 1e-5
+    assert max(e for e, _, _ in oracle.errors) < 1e-5
+    assert max(d for _, d, _ in oracle.errors) < 1e-5
+    assert max(s for _, _, s in oracle.errors) < 1e-5
     np.testing.assert_allclose(out["joints"], take.joints[7:31], atol=1e-5)
     np.testing.assert_allclose(out["sword"], take.sword[7:31], atol=1e-5)
     np.testing.assert_allclose(out["sword_normal"], take.sword_normal[7:31], atol=1e-5)
@@ -95,7 +97,7 @@ def test_oracle_rollout_reproduces_the_take():
 
 def _target(take, row):
     """Output vector that predicts row ``row`` of the take in the frame of the fixed root."""
-    X, Y, _, rows = features.take_features(take)
+    _, Y, _, _, rows = features.take_features(take)
     return Y[list(rows).index(row - 1)]
 
 
@@ -197,9 +199,10 @@ class RowWise:
         self.x_std = self.oracle.X.std(0) + 1e-6
         self.batches = []
 
-    def predict(self, x, direction):
+    def predict(self, x, direction, thrust):
         self.batches.append(len(x))
-        return np.concatenate([self.oracle.predict(x[i:i + 1], direction[i:i + 1])
+        return np.concatenate([self.oracle.predict(x[i:i + 1], direction[i:i + 1],
+                                                   thrust[i:i + 1])
                                for i in range(len(x))])
 
 
@@ -215,12 +218,13 @@ def test_controllers_stepped_together_equal_each_stepped_alone():
     for k in range(10):
         out = step_together(model, together + [refused],
                             [take.attacker[r + k] for r in rows] + [take.attacker[6 + k]])
-        for (res, x, theta), ctl, r in zip(out, alone, rows):
+        for (res, x, theta, thrust), ctl, r in zip(out, alone, rows):
             want = ctl.step(*take.attacker[r + k])
             np.testing.assert_array_equal(res.joints, want.joints)
             np.testing.assert_array_equal(res.sword, want.sword)
             assert not res.held and x.shape == (model.layout.in_dim,) and 0 <= theta < 2 * np.pi
-        res, x, _ = out[-1]
+            assert 0 <= thrust <= 1
+        res, x, _, _ = out[-1]
         assert res.held and x is None and "standard deviations" in res.message
     assert model.batches == [3] * 10                       # one batch a frame, refused left out
 

@@ -41,7 +41,7 @@ def test_from_takes_save_load_round_trip(tmp_path):
     assert ds.X.shape == (23 + 13, 315) and ds.Y.shape == (36, 297)
     np.testing.assert_array_equal(ds.take, [0] * 23 + [1] * 13)
     np.testing.assert_array_equal(ds.row, list(range(6, 29)) + list(range(6, 19)))
-    X1, Y1, d1, _ = ft.take_features(takes[1])
+    X1, Y1, d1, s1, _ = ft.take_features(takes[1])
     np.testing.assert_array_equal(ds.X[ds.take == 1], X1)
     # stats computed a second way: std of each feature, averaged over the group
     sl = ds.layout.group("inputs", "joint_pos")
@@ -52,7 +52,9 @@ def test_from_takes_save_load_round_trip(tmp_path):
     ds.save(path)
     assert sorted(os.listdir(tmp_path)) == ["data.npz"]          # no temporary left behind
     back = dsm.Dataset.load(path)
-    for key in ("X", "Y", "direction", "take", "row", "x_mean", "x_std", "y_mean", "y_std"):
+    np.testing.assert_array_equal(ds.thrust[ds.take == 1], s1)
+    for key in ("X", "Y", "direction", "thrust", "take", "row", "x_mean", "x_std", "y_mean",
+                "y_std"):
         np.testing.assert_array_equal(getattr(back, key), getattr(ds, key), err_msg=key)
     assert back.X.dtype == np.float32 and back.take.dtype == np.int32
     assert back.layout == ds.layout
@@ -61,7 +63,7 @@ def test_from_takes_save_load_round_trip(tmp_path):
     # the rebuilt takes give the very same features
     np.testing.assert_array_equal(ft.take_features(back.takes[0])[0], ds.X[ds.take == 0])
     meta = back.meta
-    assert meta["format"] == "swordblock-dataset" and meta["version"] == 1
+    assert meta["format"] == "swordblock-dataset" and meta["version"] == 2
     assert meta["blender_version"] == "5.0.1" and meta["created"]
     assert meta["takes"][1] == {"name": "b", "fps": 30.0, "rows": 20, "frames": [1.0, 39.0],
                                 "roles": takes[1].roles, "source": takes[1].source}
@@ -132,8 +134,12 @@ def test_load_refuses_bad_files(tmp_path):
 
     with pytest.raises(SwordBlockError, match=r"foreign\.npz is not a SwordBlock dataset \(format 'other'\)"):
         dsm.Dataset.load(rewrite("foreign.npz", lambda m: m.update(format="other")))
-    with pytest.raises(SwordBlockError, match=r"newer\.npz has version 2, newer"):
-        dsm.Dataset.load(rewrite("newer.npz", lambda m: m.update(version=2)))
+    with pytest.raises(SwordBlockError, match=r"newer\.npz has version 3, newer"):
+        dsm.Dataset.load(rewrite("newer.npz", lambda m: m.update(version=3)))
+    # version 1 (no thrusts) is refused naming both versions
+    with pytest.raises(SwordBlockError, match=r"older\.npz has version 1, older than this "
+                                              r"SwordBlock reads \(2: with each example's thrust"):
+        dsm.Dataset.load(rewrite("older.npz", lambda m: m.update(version=1), drop="thrust"))
     with pytest.raises(SwordBlockError, match=r"noX\.npz is damaged or incomplete"):
         dsm.Dataset.load(rewrite("noX.npz", drop="X"))
     with pytest.raises(SwordBlockError, match=r"noraw\.npz is damaged or incomplete"):

@@ -60,13 +60,13 @@ class Oracle:
 
     def __init__(self, take, shift=(0.0, 0.0, 0.0)):
         self.layout = features.Layout.for_take(take)
-        X, Y, _, _ = features.take_features(take)
+        X, Y, *_ = features.take_features(take)
         self.X, self.Y = X.astype(np.float64), Y.copy()
         pos = self.layout.group("outputs", "joint_pos")
         self.Y[:, pos] += np.tile(np.asarray(shift, np.float32), self.layout.num_joints)
         self.scale = np.maximum(self.X.std(axis=0), 1e-3)
 
-    def predict(self, X, direction):
+    def predict(self, X, direction, thrust):
         d = (((np.asarray(X, np.float64)[:, None] - self.X[None]) / self.scale) ** 2).sum(-1)
         return self.Y[np.argmin(d, axis=1)]
 

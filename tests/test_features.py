@@ -193,6 +193,33 @@ def test_strike_direction():
     assert 0 <= theta[4] < 2 * np.pi
 
 
+def test_strike_thrust_by_hand():
+    # centre at (0, 0, 1); tips 0.8 in front of it. A blade pointing straight at the centre:
+    # cos 1 -> thrust 1. Across it: cos 0 -> 0. Pointing away: 0. At 41.41 degrees
+    # (cos 0.75): (0.75 - 0.5) / 0.5 = 0.5. At 60 degrees (cos 0.5, the floor): 0.
+    centre = np.array([0.0, 0.0, 1.0])
+    tip = np.array([0.0, 0.8, 1.0])
+    at = np.array([0.0, -1.0, 0.0])                      # from the tip towards the centre
+    side = np.array([1.0, 0.0, 0.0])
+
+    def blade(cos):                                      # a blade at angle acos(cos) to it
+        return cos * at + np.sqrt(1 - cos * cos) * side
+
+    hilts = np.array([tip - 0.9 * blade(c) for c in (1.0, 0.0, -1.0, 0.75, 0.5)])
+    thrust = ft.strike_thrust(hilts, np.broadcast_to(tip, hilts.shape), centre)
+    assert thrust.dtype == np.float32
+    np.testing.assert_allclose(thrust, [1, 0, 0, 0.5, 0], atol=1e-6)
+    # off the axis: a tip to the side whose blade points at the centre is a full thrust
+    # wherever it is; turned a right angle about the vertical, a cut
+    tip2 = np.array([0.6, 0.8, 1.0])
+    towards = (centre - tip2) / np.linalg.norm(centre - tip2)
+    across = np.array([-towards[1], towards[0], 0.0])
+    assert ft.strike_thrust(tip2 - 0.9 * towards, tip2, centre) == pytest.approx(1.0)
+    assert ft.strike_thrust(tip2 - 0.9 * across, tip2, centre) == pytest.approx(0.0)
+    # the blade's length and where it is along the line do not matter; only its direction
+    assert ft.strike_thrust(tip - 0.1 * at, tip, centre) == pytest.approx(1.0)
+
+
 # --- root frame -------------------------------------------------------------------------------
 
 def _feet_and_hips(turn, shift):
@@ -259,7 +286,7 @@ def _tiny_take(T=10):
 
 def test_tiny_take_features_by_hand():
     take = _tiny_take(10)
-    X, Y, direction, rows = ft.take_features(take)
+    X, Y, direction, thrust, rows = ft.take_features(take)
     layout = ft.Layout.for_take(take)
     assert X.shape == (3, 12 * 3 + 27) and Y.shape == (3, 12 * 3 + 9)
     np.testing.assert_array_equal(rows, [6, 7, 8])
@@ -287,6 +314,9 @@ def test_tiny_take_features_by_hand():
     # attacker tip relative to centre: (0.4, 0, 0): yaw pi/2, pitch 0, direction 0
     np.testing.assert_allclose(g("inputs", "yaw_pitch"), [np.pi / 2, 0], atol=1e-6)
     np.testing.assert_allclose(direction, 0, atol=1e-6)
+    # the attacker blade points along -y, the line from its tip to the centre along -x: at
+    # right angles, a cut (thrust 0)
+    np.testing.assert_allclose(thrust, 0, atol=1e-6)
     # outputs: frame t+1 in root(t): one step forward
     np.testing.assert_allclose(g("outputs", "joint_pos"), [-0.15, 0.1, 0, 0.15, 0.1, 0, 0, 0.1, 1.2],
                                atol=1e-6)
@@ -312,7 +342,7 @@ def test_velocity_uses_root_of_t_for_both_positions():
     still[..., :3, 3] -= centre
     take.joints = spin[:, None] @ still
     take.joints[..., :3, 3] += centre
-    X, _, _, rows = ft.take_features(take)
+    X, _, _, _, rows = ft.take_features(take)
     layout = ft.Layout.for_take(take)
     vel = X[:, layout.group("inputs", "joint_vel")].reshape(len(rows), 3, 3)
     # the body joint sits 1.2 above the root origin on the spin axis: no velocity
@@ -327,9 +357,10 @@ def test_velocity_uses_root_of_t_for_both_positions():
 
 def test_shapes_and_finite_for_24_joints():
     take = make_take(40)
-    X, Y, direction, rows = ft.take_features(take)
+    X, Y, direction, thrust, rows = ft.take_features(take)
     assert X.shape == (33, 315) and Y.shape == (33, 297)   # rows 6 .. T-2
-    assert X.dtype == Y.dtype == direction.dtype == np.float32
+    assert X.dtype == Y.dtype == direction.dtype == thrust.dtype == np.float32
+    assert np.all((thrust >= 0) & (thrust <= 1))
     np.testing.assert_array_equal(rows, np.arange(6, 39))
     assert np.all(np.isfinite(X)) and np.all(np.isfinite(Y))
     assert np.all((direction >= 0) & (direction < 2 * np.pi))
@@ -348,16 +379,17 @@ def test_features_do_not_depend_on_where_the_character_stands():
     b.joints = move @ b.joints
     b.sword = b.sword + move[:3, 3]
     b.attacker = b.attacker + move[:3, 3]
-    xa, ya, da, _ = ft.take_features(a)
-    xb, yb, db, _ = ft.take_features(b)
+    xa, ya, da, sa, _ = ft.take_features(a)
+    xb, yb, db, sb, _ = ft.take_features(b)
     np.testing.assert_allclose(xa, xb, atol=2e-5)
     np.testing.assert_allclose(ya, yb, atol=2e-5)
     np.testing.assert_allclose(da, db, atol=2e-5)
+    np.testing.assert_allclose(sa, sb, atol=2e-5)
 
 
 def test_step_input_equals_take_features_row():
     take = make_take(30, seed=3)
-    X, _, direction, rows = ft.take_features(take)
+    X, _, direction, thrust, rows = ft.take_features(take)
     layout = ft.Layout.for_take(take)
     root = ft.root_frames(take)
     heads = take.joints[:, :, :3, 3]
@@ -371,13 +403,14 @@ def test_step_input_equals_take_features_row():
 
         axes = np.stack([take.joints[t, :, :3, 0], take.joints[t, :, :3, 1]], axis=1)
         rot_xy = (axes.reshape(-1, 3) @ inv[:3, :3].T).reshape(-1, 2, 3)
-        x, theta = ft.step_input(
+        x, theta, s = ft.step_input(
             layout, to(heads[t]), to(heads[t - 1]), rot_xy,
             to(take.sword[[t, t - 3, t - 6], 1]), to(take.attacker[[t, t - 3, t - 6], 1]),
             to(take.sword[t]), to(take.attacker[t]), to(heads[t, take.roles["centre"]][None])[0])
         assert x.shape == (315,) and x.dtype == np.float32
         np.testing.assert_allclose(x, X[i], atol=1e-5)
         assert theta == pytest.approx(float(direction[i]), abs=1e-5)
+        assert s == pytest.approx(float(thrust[i]), abs=1e-5)
     with pytest.raises(ValueError):
         ft.step_input(layout, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 2, 3)), np.zeros((3, 3)),
                       np.zeros((3, 3)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(3))
@@ -385,7 +418,7 @@ def test_step_input_equals_take_features_row():
 
 def test_outputs_against_a_row_by_row_reference():
     take = make_take(16, seed=6)
-    _, Y, _, rows = ft.take_features(take)
+    _, Y, _, _, rows = ft.take_features(take)
     root = ft.root_frames(take)
     for i, t in enumerate(rows):
         inv = np.linalg.inv(root[t])
@@ -402,7 +435,7 @@ def test_outputs_against_a_row_by_row_reference():
 
 def test_outputs_of_row_t_are_next_rows_frame_seen_from_t():
     take = make_take(20, seed=4)
-    X, Y, _, rows = ft.take_features(take)
+    X, Y, _, _, rows = ft.take_features(take)
     lay = ft.Layout.for_take(take)
     # when the root does not move between t and t+1 (it does here only through the hips'
     # motion), output pos of row i equals input pos of row i+1 moved by root(t)^-1 root(t+1)

@@ -93,7 +93,7 @@ def test_train_says_it_fine_tunes_the_bundled_model(small, tmp_path, capsys):
     assert "warning" in records[0]
     assert records[1]["init"] == bundled_model_path() and "bundled" in records[1]["start"]
     model = Model.load(out)
-    assert (model.hidden, model.sets) == (256, 8)
+    assert (model.hidden, model.sets, model.levels) == (256, 4, 2)
     assert model.meta["training"]["config"]["init"] == bundled_model_path()
     report = json.loads((tmp_path / "tuned.report.json").read_text())
     assert report["figures"]["init"] == "model.onnx"

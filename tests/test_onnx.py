@@ -28,7 +28,7 @@ def random_net(arch, layout, seed=0, hidden=None):
     rng = np.random.default_rng(seed)
     din, dout = layout.in_dim, layout.out_dim
     hidden = hidden or (40 if arch == "direction" else 90)
-    net = Network(arch, din, dout, hidden=hidden, sets=8,
+    net = Network(arch, din, dout, hidden=hidden, sets=4, levels=2,
                   x_mean=rng.normal(size=din), x_std=rng.uniform(0.2, 3, din),
                   y_mean=rng.normal(size=dout), y_std=rng.uniform(0.2, 3, dout))
     for l in range(3):
@@ -59,13 +59,19 @@ def test_onnxruntime_equals_numpy(arch, layout, tmp_path):
     n = 1100          # more than one onnxruntime chunk (model.PREDICT_CHUNK)
     x = (rng.normal(size=(n, layout.in_dim)) * net.x_std + net.x_mean).astype(np.float32)
     d = _directions(rng, n)
-    expect = net.predict(x, d)
-    got = model.predict(x, d)
+    s = rng.uniform(-0.3, 1.3, n).astype(np.float32)    # clamped to [0, 1] in both
+    s[:4] = [0.0, 1.0, 0.5, 1e-7]
+    expect = net.predict(x, d, s)
+    got = model.predict(x, d, s)
     scale = np.abs(expect).max()
     assert np.abs(got - expect).max() <= 1e-5 * scale
-    # Batch 1 (the controller's case) gives the same rows.
+    # The thrust matters (the grid's two levels differ) ...
+    if arch == "direction":
+        other = model.predict(x[:50], d[:50], 1.0 - np.clip(s[:50], 0, 1))
+        assert np.abs(other - expect[:50]).max() > 1e-2 * scale
+    # ... and batch 1 (the controller's case) gives the same rows.
     for i in (0, 3, 5, 17):
-        one = model.predict(x[i:i + 1], d[i:i + 1])
+        one = model.predict(x[i:i + 1], d[i:i + 1], s[i:i + 1])
         assert np.abs(one[0] - expect[i]).max() <= 1e-5 * scale
 
 
@@ -74,12 +80,12 @@ def test_metadata_describes_the_model(layout, tmp_path):
     export_onnx(net, layout, tmp_path / "m.onnx", {"val_loss": 0.25, "epoch": 3})
     model = Model.load(tmp_path / "m.onnx")
     assert model.layout == layout
-    assert (model.arch, model.sets, model.hidden) == ("direction", 8, 40)
+    assert (model.arch, model.sets, model.levels, model.hidden) == ("direction", 4, 2, 40)
     assert model.meta["training"] == {"val_loss": 0.25, "epoch": 3}
     assert float(model.meta["fps"]) == 30.0
     proto = onnx.load(str(tmp_path / "m.onnx"))
     assert proto.opset_import[0].version >= 17
-    assert [i.name for i in proto.graph.input] == ["features", "direction"]
+    assert [i.name for i in proto.graph.input] == ["features", "direction", "thrust"]
     assert [o.name for o in proto.graph.output] == ["prediction"]
 
 
@@ -117,6 +123,19 @@ def test_newer_format_is_refused(layout, tmp_path):
     path = tmp_path / "new.onnx"
     onnx.save(proto, str(path))
     with pytest.raises(SwordBlockError, match="newer than this SwordBlock reads"):
+        Model.load(path)
+
+
+def test_older_format_is_refused_naming_both_versions(layout, tmp_path):
+    # a format 1 model (direction only, no thrust input) is refused before it runs
+    proto = build_model(random_net("direction", layout), layout.to_json())
+    for p in proto.metadata_props:
+        if p.key == "format_version":
+            p.value = "1"
+    path = tmp_path / "old.onnx"
+    onnx.save(proto, str(path))
+    with pytest.raises(SwordBlockError, match=f"format version 1, older than this SwordBlock "
+                                              rf"reads \({FORMAT_VERSION}: a thrust input"):
         Model.load(path)
 
 

@@ -78,7 +78,7 @@ def test_fingerprint_is_of_the_examples():
     assert fingerprint(Dataset.from_takes([other], report=lambda *a: None)) != fingerprint(ds)
     import hashlib
     h = hashlib.sha256()
-    for key in ("X", "Y", "direction", "take", "row"):
+    for key in ("X", "Y", "direction", "thrust", "take", "row"):
         a = np.ascontiguousarray(getattr(ds, key))
         h.update(f"{key}{a.dtype.str}{a.shape}".encode() + a.tobytes())
     assert fingerprint(ds) == h.hexdigest()[:32]
@@ -132,7 +132,7 @@ def test_init_starts_from_the_model_and_records_the_fingerprint(tmp_path):
     start = tuned.net.state()
     for k in ("W0", "b2", "x_mean", "y_std"):
         np.testing.assert_allclose(start[k].reshape(-1), a.initializers()[k].reshape(-1))
-    with pytest.raises(Exception, match="sets 4, hidden 16"):
+    with pytest.raises(Exception, match="sets 4, levels 2, hidden 16"):
         train.Trainer(ds, tmp_path / "c.onnx", dataclasses.replace(
             cfg, hidden=32, init=str(tmp_path / "a.onnx")))
     # another dataset is evaluated whole, with a note when it has few strikes

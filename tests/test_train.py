@@ -60,7 +60,7 @@ def test_training_beats_predicting_the_mean(ds, tmp_path):
     # The exported best model reproduces the reported validation loss.
     tr = Trainer(ds, tmp_path / "probe.onnx", SMALL)
     idx = tr.val_idx
-    pred = model.predict(ds.X[idx], ds.direction[idx])
+    pred = model.predict(ds.X[idx], ds.direction[idx], ds.thrust[idx])
     loss = np.mean(((pred - ds.Y[idx]) / ds.y_std) ** 2)
     assert loss == pytest.approx(final["best_val_loss"], rel=1e-3)
     report = json.loads((tmp_path / "m.report.json").read_text())
@@ -77,7 +77,7 @@ def test_self_rollouts_start_at_recorded_rows(ds, tmp_path):
     tr.step()
     Xn, Yn, seg, coef = tr._self_rollouts()
     assert 5 <= len(Xn) <= 30 and Yn.shape == (len(Xn), ds.Y.shape[1])
-    assert seg.shape == (len(Xn),) and coef.shape == (len(Xn), 4)
+    assert seg.shape == (len(Xn),) and coef.shape == (len(Xn), 4 * tr.net.T)
     # each rollout's first input is a recorded training row (the controller starts on the
     # recorded pose) and its target that row's own target; later inputs are the network's
     # own states, never validation rows
@@ -96,7 +96,7 @@ def test_targets_in_a_fixed_root():
     from swordblock_addon.core.generate.sparring import generate_session
     from swordblock_addon.core.motion import features
     take, _ = generate_session(0.2, 0, 30.0)
-    X, Y, _, rows = features.take_features(take)
+    X, Y, _, _, rows = features.take_features(take)
     layout = features.Layout.for_take(take)
     roots = features.root_frames(take)
     pick = np.array([0, 40, len(rows) - 1])

@@ -146,13 +146,14 @@ class TimeLeft:
         per example follows (every step's gradients and Adam update touch each of them);
         the multiply-adds do not (the MLP of the direction network's parameter count does
         twice as many, and its epochs took 1 to 1.3 times as long in the full demo)."""
-        from ..core.model.network import DEFAULT_SETS
+        from ..core.model.network import DEFAULT_LEVELS, DEFAULT_SETS, MLP_EXTRA
         cfg, (n_in, n_out) = self.configs[arch], self.dims
         if arch == "direction":
-            sets, hidden = cfg.sets or DEFAULT_SETS, cfg.hidden or DEFAULT_HIDDEN
+            sets = (cfg.sets or DEFAULT_SETS) * (cfg.levels or DEFAULT_LEVELS)
+            hidden = cfg.hidden or DEFAULT_HIDDEN
         else:
             sets, hidden = 1, cfg.hidden or mlp_hidden_for(n_in, n_out)
-            n_in += 2
+            n_in += MLP_EXTRA
         return sets * (n_in * hidden + hidden + hidden * hidden + hidden + hidden * n_out + n_out)
 
     def probe(self, arch, path):

@@ -32,6 +32,7 @@ from bpy.props import (
 )
 
 from ..core.errors import SwordBlockError
+from ..core.model.network import DEFAULT_LEVELS, DEFAULT_SETS
 from .panel import Section
 
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -47,11 +48,13 @@ class TrainingJob:
     """
 
     def __init__(self, dataset, out, *, arch="direction", epochs=None, hidden=None, sets=None,
-                 seed=0, resume=False, from_scratch=False, augment=False, python=None):
+                 levels=None, seed=0, resume=False, from_scratch=False, augment=False,
+                 python=None):
         self.dataset, self.out = os.path.abspath(dataset), os.path.abspath(out)
         self.args = ["train", self.dataset, "--out", self.out, "--arch", arch, "--seed", str(seed),
                      "--stdin-cancel"]
-        for flag, value in (("--epochs", epochs), ("--hidden", hidden), ("--sets", sets)):
+        for flag, value in (("--epochs", epochs), ("--hidden", hidden), ("--sets", sets),
+                            ("--levels", levels)):
             if value:
                 self.args += [flag, str(int(value))]
         if resume:
@@ -198,14 +201,17 @@ class SWORDBLOCK_PG_training(bpy.types.PropertyGroup):
     are ``scene.swordblock.dataset_path`` and ``model_path``, shared with Evaluate."""
 
     arch: EnumProperty(name="Network", default='direction', items=(
-        ('direction', "Direction", "The direction-functioned network (K weight sets)"),
+        ('direction', "Direction", "The grid-functioned network (K directions x T thrust "
+                                   "levels of weight sets)"),
         ('mlp', "MLP", "The plain network baseline of the same parameter count")))
     epochs: IntProperty(name="Epochs", default=30, min=1, max=1000,
                         description="Most epochs (training stops earlier when it stalls)")
     hidden: IntProperty(name="Hidden", default=0, min=0, max=4096,
                         description="Hidden width (0: the default)")
-    sets: IntProperty(name="Sets", default=8, min=1, max=64,
-                      description="Weight sets K of the direction network")
+    sets: IntProperty(name="Sets", default=DEFAULT_SETS, min=1, max=64,
+                      description="Strike directions K of the network's grid of weight sets")
+    levels: IntProperty(name="Levels", default=DEFAULT_LEVELS, min=1, max=8,
+                        description="Thrust levels T of the network's grid of weight sets")
     seed: IntProperty(name="Seed", default=0, min=0)
     from_scratch: BoolProperty(
         name="From Scratch", default=False,
@@ -288,6 +294,7 @@ def job_from_settings(scene):
     return TrainingJob(dataset, model, arch=settings.arch, epochs=settings.epochs,
                        hidden=settings.hidden or None,
                        sets=settings.sets if settings.arch == 'direction' else None,
+                       levels=settings.levels if settings.arch == 'direction' else None,
                        seed=settings.seed, resume=settings.resume,
                        from_scratch=settings.from_scratch, augment=settings.augment)
 
@@ -442,6 +449,7 @@ class SWORDBLOCK_PT_training(Section, bpy.types.Panel):
         row.prop(s, "epochs")
         if s.arch == 'direction':
             row.prop(s, "sets")
+            row.prop(s, "levels")
         row = col.row(align=True)
         row.prop(s, "hidden")
         row.prop(s, "seed")

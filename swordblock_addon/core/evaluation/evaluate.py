@@ -156,7 +156,7 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, guard=None,
     (``trained_on``) is evaluated on its held-out segments, any other dataset whole
     (``"part"`` says which); fewer than ``FEW_STRIKES`` strikes add a ``"note"``.
 
-    ``model``: any predictor with ``.layout`` and ``.predict(X, direction)``.
+    ``model``: any predictor with ``.layout`` and ``.predict(X, direction, thrust)``.
     """
     layout = model.layout
     if takes is None:

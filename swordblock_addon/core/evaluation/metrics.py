@@ -307,9 +307,10 @@ def summary(values, scale=1.0):
     return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
 
 
-def predict(predictor, X, direction, batch=4096):
+def predict(predictor, X, direction, thrust, batch=4096):
     """``predictor.predict`` over (N, Din) in batches; (N, Dout) float64."""
-    out = [np.asarray(predictor.predict(X[i:i + batch], direction[i:i + batch]), np.float64)
+    out = [np.asarray(predictor.predict(X[i:i + batch], direction[i:i + batch],
+                                        thrust[i:i + batch]), np.float64)
            for i in range(0, len(X), batch)]
     return np.concatenate(out) if out else np.zeros((0, predictor.layout.out_dim))
 
@@ -328,8 +329,8 @@ def one_step_errors(predictor, take):
     (see ``output_errors``), and ``raw_sword_in_hand_m`` (N,): how far the network's own
     sword hilt (predicted tip minus the blade along the predicted direction) is from its
     predicted hand's grip point, before the controller puts the hilt back in the hand."""
-    X, Y, direction, rows = take_features(take)
-    pred = predict(predictor, X, direction)
+    X, Y, direction, thrust, rows = take_features(take)
+    pred = predict(predictor, X, direction, thrust)
     out = output_errors(predictor.layout, pred, Y)
     hand = take.roles["hand"]
     offset = grip_offset(take.joints[rows[0]], take.sword[rows[0]], hand, rigid=True)

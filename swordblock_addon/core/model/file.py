@@ -7,9 +7,9 @@ import numpy as np
 
 from ..errors import SwordBlockError
 from ..motion import features
-from .onnx_export import DIRECTION, FORMAT, FORMAT_VERSION, INPUT, OUTPUT
+from .onnx_export import DIRECTION, FORMAT, FORMAT_VERSION, INPUT, OUTPUT, THRUST
 
-PREDICT_CHUNK = 1024  # rows per onnxruntime call: the graph holds (rows, K * hidden) blocks
+PREDICT_CHUNK = 1024  # rows per onnxruntime call: the graph holds (rows, K T hidden) blocks
 
 
 def bundled_model_path():
@@ -25,7 +25,8 @@ def bundled_model_path():
 
 class Model:
     """A loaded model: ``layout`` (features.Layout), ``meta`` (dict of the metadata, with
-    ``training`` parsed), ``arch``, ``sets``, ``hidden``, ``path``; ``predict``;
+    ``training`` parsed), ``arch``, ``sets`` (directions), ``levels`` (thrust levels),
+    ``hidden``, ``path``; ``predict``;
     ``initializers()`` (the graph's weight arrays by name) and ``x_mean`` / ``x_std`` (the
     training input statistics, float32 (in_dim,), for the controller's range check)."""
 
@@ -36,6 +37,7 @@ class Model:
         self.meta = meta
         self.arch = meta["arch"]
         self.sets = int(meta.get("sets", 1))
+        self.levels = int(meta.get("levels", 1))
         self.hidden = int(meta.get("hidden", 0))
         self._initializers = initializers
 
@@ -89,6 +91,10 @@ class Model:
             raise SwordBlockError(
                 f"model {name} has format version {version}, newer than this SwordBlock reads "
                 f"({FORMAT_VERSION}); update the extension")
+        if version < FORMAT_VERSION:
+            raise SwordBlockError(
+                f"model {name} has format version {version}, older than this SwordBlock reads "
+                f"({FORMAT_VERSION}: a thrust input beside the direction); train it again")
         if "arch" not in meta or "layout" not in meta:
             raise SwordBlockError(f"model {name} lacks its architecture or layout metadata")
         layout = features.Layout.from_json(meta["layout"])
@@ -106,23 +112,27 @@ class Model:
             raise SwordBlockError(f"model {name} is damaged and cannot run ({err})") from None
         names_in = [i.name for i in session.get_inputs()]
         names_out = [o.name for o in session.get_outputs()]
-        if names_in != [INPUT, DIRECTION] or names_out != [OUTPUT]:
+        if names_in != [INPUT, DIRECTION, THRUST] or names_out != [OUTPUT]:
             raise SwordBlockError(
                 f"model {name} has inputs {names_in} and outputs {names_out}; a SwordBlock model "
-                f"has inputs ['{INPUT}', '{DIRECTION}'] and output ['{OUTPUT}']")
+                f"has inputs ['{INPUT}', '{DIRECTION}', '{THRUST}'] and output ['{OUTPUT}']")
         return cls(path, session, layout, meta, initializers=_arrays(proto))
 
-    def predict(self, x, direction):
-        """Raw prediction (N, out_dim) float32 for features (N, in_dim) and directions (N,)."""
+    def predict(self, x, direction, thrust):
+        """Raw prediction (N, out_dim) float32 for features (N, in_dim), directions (N,) and
+        thrusts (N,)."""
         x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.layout.in_dim)
         d = np.ascontiguousarray(direction, dtype=np.float32).reshape(-1)
-        if len(x) != len(d):
-            raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions")
+        s = np.ascontiguousarray(thrust, dtype=np.float32).reshape(-1)
+        if not len(x) == len(d) == len(s):
+            raise ValueError(f"predict: {len(x)} feature rows but {len(d)} directions and "
+                             f"{len(s)} thrusts")
         if len(x) <= PREDICT_CHUNK:
-            return self._session.run(None, {INPUT: x, DIRECTION: d})[0]
-        return np.concatenate([self._session.run(None, {INPUT: x[s:s + PREDICT_CHUNK],
-                                                        DIRECTION: d[s:s + PREDICT_CHUNK]})[0]
-                               for s in range(0, len(x), PREDICT_CHUNK)])
+            return self._session.run(None, {INPUT: x, DIRECTION: d, THRUST: s})[0]
+        return np.concatenate([self._session.run(None, {INPUT: x[i:i + PREDICT_CHUNK],
+                                                        DIRECTION: d[i:i + PREDICT_CHUNK],
+                                                        THRUST: s[i:i + PREDICT_CHUNK]})[0]
+                               for i in range(0, len(x), PREDICT_CHUNK)])
 
     def fits(self, layout):
         """None if this model can drive a character of ``layout``; else SwordBlockError naming

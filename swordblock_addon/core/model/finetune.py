@@ -29,10 +29,11 @@ def bundled_problem(layout, config):
     problem = model.layout.mismatch(layout, "the bundled model", "the dataset")
     if problem:
         return f"the dataset is not on the canonical skeleton ({problem})"
-    if (config.arch, config.hidden or model.hidden, config.sets or model.sets) != (
-            model.arch, model.hidden, model.sets):
-        return (f"the bundled model is a {model.arch} network of sets {model.sets}, hidden "
-                f"{model.hidden}, not the one asked for")
+    if (config.arch, config.hidden or model.hidden, config.sets or model.sets,
+            config.levels or model.levels) != (model.arch, model.hidden, model.sets,
+                                               model.levels):
+        return (f"the bundled model is a {model.arch} network of sets {model.sets}, levels "
+                f"{model.levels}, hidden {model.hidden}, not the one asked for")
     return None
 
 

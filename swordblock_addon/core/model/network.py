@@ -1,31 +1,37 @@
-"""The network in numpy: the direction-functioned network and its MLP baseline, one code path.
+"""The network in numpy: the grid-functioned network and its MLP baseline, one code path.
 
 Three dense layers, in -> H -> H -> out, ELU between them, dropout on each layer's input while
 training, inputs and outputs z-scored with the dataset's group-averaged statistics.
 
-Direction network (``arch='direction'``): each layer has K weight sets at the strike
-directions theta_k = 2 pi k / K. For a direction theta, p = theta K / (2 pi), segment
-k = floor(p), t = p - k, and the weights are the cyclic Catmull-Rom blend of the sets
-k-1, k, k+1, k+2 (PFNN, Holden et al. 2017):
-``w = a1 + t(a2/2 - a0/2) + t^2(a0 - 5a1/2 + 2a2 - a3/2) + t^3(3a1/2 - 3a2/2 + a3/2 - a0/2)``.
-The blend is linear in the weights, so a layer's output is the same blend of the four sets'
-outputs (exact). Training computes it that way: a mini-batch is sorted by segment, and for
-each segment's rows one GEMM multiplies the four coefficient-scaled copies of the input,
-side by side (n, 4 din), with the four sets stacked (4 din, dout). The sets are stored with
-three wrap-around copies (K + 3 sets: K-1, 0 .. K-1, 0, 1) so that every segment's four sets
-are one contiguous block and the GEMM needs no gather. The same block gives the segment's
-input gradient in one more; weight gradients go set by set (the rows that use set i, scaled
-by its coefficient, times their output gradients: one GEMM written in place). This does a
-quarter of the flops of multiplying all K sets (the model file's form, onnx_export.py).
+Grid network (``arch='direction'``, a grid-functioned network after Dehesa et al., ICML
+2021): each layer has K x T weight sets on a grid over the strike direction (K sets at
+theta_k = 2 pi k / K, cyclic) and the thrust (T levels at s_t = t / (T - 1) of [0, 1]; see
+features.strike_thrust). For a direction theta, p = theta K / (2 pi), segment k = floor(p),
+u = p - k, and the direction weights are the cyclic Catmull-Rom blend of the sets k-1, k,
+k+1, k+2 (PFNN, Holden et al. 2017):
+``w = a1 + u(a2/2 - a0/2) + u^2(a0 - 5a1/2 + 2a2 - a3/2) + u^3(3a1/2 - 3a2/2 + a3/2 - a0/2)``;
+along the thrust, non-cyclic, the levels are blended linearly (hat functions
+max(0, 1 - |s (T - 1) - t|), clamped to [0, 1]; T = 1: no thrust axis). A set's coefficient
+is the product of its direction and thrust coefficients, so the 4 T sets of a segment blend
+with weights that sum to 1. The blend is linear in the weights, so a layer's output is the
+same blend of the sets' outputs (exact). Training computes it that way: a mini-batch is
+sorted by segment, and for each segment's rows one GEMM multiplies the 4 T coefficient-scaled
+copies of the input, side by side (n, 4 T din), with the sets stacked (4 T din, dout). The
+sets are stored direction-major, set (k, t) at index k T + t, with three wrap-around copies
+of the direction axis ((K + 3) T sets: K-1, 0 .. K-1, 0, 1) so that every segment's sets are
+one contiguous block and the GEMM needs no gather. The same block gives the segment's input
+gradient in one more; weight gradients go set by set (the rows that use set i, scaled by its
+coefficient, times their output gradients: one GEMM written in place). With K = 4 a segment
+uses every direction set, the model file's form (onnx_export.py); larger K does a fraction
+4 / K of its flops.
 
-MLP baseline (``arch='mlp'``): one weight set, the same layers, code and trainer. K = 1 would
-not be a fair baseline (it would not know the direction, and have a K-th of the capacity), so
-the MLP gets the direction as two extra inputs (cos theta, sin theta) and, unless ``hidden``
-is given, a hidden width chosen so that its parameter count matches the direction network's
-(1,862 for K = 8, H = 512, 315 in, 297 out: 4.61 M parameters each). That is the
-comparison the paper makes: the same capacity, with the direction either selecting weights
-or fed as an input. Compute is not matched: per sample the MLP does about twice the direction
-network's training work. ``evaluate`` compares the two in closed loop.
+MLP baseline (``arch='mlp'``): one weight set, the same layers, code and trainer. One set
+alone would not be a fair baseline (it would not know the blend parameters, and have a
+K T-th of the capacity), so the MLP gets them as three extra inputs (cos theta, sin theta,
+thrust) and, unless ``hidden`` is given, a hidden width chosen so that its parameter count
+matches the grid network's (1,862 for K T = 8, H = 512, 315 in, 297 out: 4.61 M parameters
+each). That is the comparison the paper makes: the same capacity, with the parameters either
+selecting weights or fed as inputs. ``evaluate`` compares the two in closed loop.
 """
 
 import math
@@ -34,8 +40,10 @@ import numpy as np
 
 ARCHES = ("direction", "mlp")
 DEFAULT_HIDDEN = 512
-DEFAULT_SETS = 8
+DEFAULT_SETS = 4      # directions
+DEFAULT_LEVELS = 2    # thrust levels: K T = 8 weight sets
 LAYERS = 3
+MLP_EXTRA = 3         # the MLP's extra inputs: cos and sin of the direction, the thrust
 
 
 def catmull_rom(t):
@@ -69,20 +77,42 @@ def segments(direction, sets, dtype=np.float32):
     return k.astype(np.int64) % sets, catmull_rom(t).astype(dtype)
 
 
-def blend_sets(sets_array, direction):
-    """The blended weights (sets_array[0].shape) at one direction: the spline by definition."""
-    K = sets_array.shape[0]
+def levels_of(thrust, levels, dtype=np.float32):
+    """Coefficients (N, levels) of the thrust levels at ``thrust`` (clamped to [0, 1]): linear
+    hat functions, float32 like the ONNX graph's."""
+    s = np.clip(np.asarray(thrust, dtype=np.float32).reshape(-1), 0.0, 1.0)
+    grid = np.arange(levels, dtype=np.float32)
+    c = np.maximum(np.float32(0), np.float32(1) - np.abs(s[:, None] * np.float32(levels - 1) - grid))
+    return c.astype(dtype)
+
+
+def grid_blend(direction, thrust, sets, levels, dtype=np.float32):
+    """(segment (N,), coefficients (N, 4 levels)) of the grid blend: the direction's four
+    Catmull-Rom coefficients times the thrust levels', direction-major (j levels + t)."""
+    seg, cr = segments(direction, sets, dtype)
+    lv = levels_of(thrust, levels, dtype)
+    if len(lv) != len(seg):
+        raise ValueError(f"{len(seg)} directions but {len(lv)} thrusts")
+    return seg, (cr[:, :, None] * lv[:, None, :]).reshape(len(seg), 4 * levels)
+
+
+def blend_sets(sets_array, direction, thrust):
+    """The blended weights at one direction and thrust, by definition: ``sets_array`` (K, T,
+    ...) of the grid's sets, the Catmull-Rom blend over k of the linear blend over t."""
+    K, T = sets_array.shape[:2]
     k, c = segments([direction], K, sets_array.dtype)
     idx = (k[0] + np.arange(-1, 3)) % K
-    return np.tensordot(c[0], sets_array[idx], axes=1)
+    by_direction = np.tensordot(c[0], sets_array[idx], axes=1)          # (T, ...)
+    return np.tensordot(levels_of([thrust], T, sets_array.dtype)[0], by_direction, axes=1)
 
 
-def mlp_hidden_for(in_dim, out_dim, hidden=DEFAULT_HIDDEN, sets=DEFAULT_SETS):
-    """Hidden width of an MLP (with the 2 direction inputs) with the direction net's parameters."""
-    target = sets * (in_dim * hidden + hidden + hidden * hidden + hidden + hidden * out_dim
-                     + out_dim)
-    # h^2 + (in + 2 + 1 + 1 + out) h + out = target
-    b = in_dim + 2 + 2 + out_dim
+def mlp_hidden_for(in_dim, out_dim, hidden=DEFAULT_HIDDEN, sets=DEFAULT_SETS,
+                   levels=DEFAULT_LEVELS):
+    """Hidden width of an MLP (with the 3 blend inputs) with the grid net's parameters."""
+    target = sets * levels * (in_dim * hidden + hidden + hidden * hidden + hidden
+                              + hidden * out_dim + out_dim)
+    # h^2 + (in + 3 + 1 + 1 + out) h + out = target
+    b = in_dim + MLP_EXTRA + 2 + out_dim
     return int(round((-b + math.sqrt(b * b + 4 * (target - out_dim))) / 2))
 
 
@@ -96,13 +126,14 @@ def _elu(z, out):
 class Network:
     """Weights, forward and backward of either architecture.
 
-    ``W[l]`` has shape (S, din, dout) and ``b[l]`` (S, dout), S = K + 3 for the direction
-    network (wrap-around copies, see the module docstring), 1 for the MLP. ``sets(l)`` gives
-    the K canonical sets. Statistics: ``x_mean, x_std`` (in_dim,), ``y_mean, y_std`` (out_dim,).
+    ``W[l]`` has shape (S, din, dout) and ``b[l]`` (S, dout), S = (K + 3) T for the grid
+    network (direction-major, wrap-around copies, see the module docstring), 1 for the MLP.
+    ``sets(l)`` gives the K T canonical sets. Statistics: ``x_mean, x_std`` (in_dim,),
+    ``y_mean, y_std`` (out_dim,).
     """
 
-    def __init__(self, arch, in_dim, out_dim, *, hidden=None, sets=None, x_mean=None,
-                 x_std=None, y_mean=None, y_std=None, seed=0, dtype=np.float32):
+    def __init__(self, arch, in_dim, out_dim, *, hidden=None, sets=None, levels=None,
+                 x_mean=None, x_std=None, y_mean=None, y_std=None, seed=0, dtype=np.float32):
         if arch not in ARCHES:
             raise ValueError(f"unknown architecture {arch!r}")
         self.arch = arch
@@ -110,13 +141,17 @@ class Network:
         self.dtype = np.dtype(dtype)
         if arch == "direction":
             self.K = int(sets or DEFAULT_SETS)
+            self.T = int(levels or DEFAULT_LEVELS)
             self.hidden = int(hidden or DEFAULT_HIDDEN)
-            self.taps, self.offset = 4, 1
+            self.taps, self.offset = 4 * self.T, 1
         else:
-            self.K = 1
+            self.K = self.T = 1
             self.hidden = int(hidden or mlp_hidden_for(in_dim, out_dim))
             self.taps, self.offset = 1, 0
-        self.stored = self.K + self.taps - 1
+        if self.K < 1 or self.T < 1:
+            raise ValueError(f"a network needs at least one set and level, not {self.K}, {self.T}")
+        self.direction_taps = self.taps // self.T
+        self.stored = (self.K + self.direction_taps - 1) * self.T
         self.x_mean = np.zeros(in_dim, np.float32) if x_mean is None else np.asarray(x_mean, np.float32)
         self.x_std = np.ones(in_dim, np.float32) if x_std is None else np.asarray(x_std, np.float32)
         self.y_mean = np.zeros(out_dim, np.float32) if y_mean is None else np.asarray(y_mean, np.float32)
@@ -124,7 +159,7 @@ class Network:
         rng = np.random.default_rng(seed)
         self.W, self.b = [], []
         for din, dout in self.dims:
-            # The K sets start equal (the network starts as one MLP) and specialise with data.
+            # The sets start equal (the network starts as one MLP) and specialise with data.
             bound = math.sqrt(6.0 / (din + dout))
             w = rng.uniform(-bound, bound, (din, dout)).astype(self.dtype)
             self.W.append(np.repeat(w[None], self.stored, axis=0))
@@ -135,8 +170,8 @@ class Network:
 
     @property
     def net_in(self):
-        """Width of the first layer's input (the MLP adds cos and sin of the direction)."""
-        return self.in_dim + (2 if self.arch == "mlp" else 0)
+        """Width of the first layer's input (the MLP adds cos, sin of the direction, thrust)."""
+        return self.in_dim + (MLP_EXTRA if self.arch == "mlp" else 0)
 
     @property
     def dims(self):
@@ -146,27 +181,37 @@ class Network:
 
     def num_parameters(self):
         """Trainable parameters (canonical sets only)."""
-        return sum(self.K * (din * dout + dout) for din, dout in self.dims)
+        return sum(self.count * (din * dout + dout) for din, dout in self.dims)
+
+    @property
+    def count(self):
+        """Canonical weight sets, K T."""
+        return self.K * self.T
 
     # ---- parameters ----
+    def _canonical(self):
+        return slice(self.offset * self.T, (self.offset + self.K) * self.T)
+
     def sets(self, layer):
-        """(W (K, din, dout), b (K, dout)) canonical views of one layer."""
-        o, K = self.offset, self.K
-        return self.W[layer][o:o + K], self.b[layer][o:o + K]
+        """(W (K T, din, dout), b (K T, dout)) canonical views of one layer, set (k, t) at
+        k T + t."""
+        c = self._canonical()
+        return self.W[layer][c], self.b[layer][c]
 
     def parameters(self):
         """Canonical parameter views and their gradient views, for the optimiser."""
         out = []
-        o, K = self.offset, self.K
+        c = self._canonical()
         for l in range(LAYERS):
-            out.append((self.W[l][o:o + K], self.dW[l][o:o + K]))
-            out.append((self.b[l][o:o + K], self.db[l][o:o + K]))
+            out.append((self.W[l][c], self.dW[l][c]))
+            out.append((self.b[l][c], self.db[l][c]))
         return out
 
     def _copies(self):
         """Pairs (stored index, canonical stored index) of the wrap-around copies."""
-        o, K = self.offset, self.K
-        return [(m, o + (m - o) % K) for m in range(self.stored) if not o <= m < o + K]
+        o, K, T = self.offset, self.K, self.T
+        return [(m * T + t, (o + (m - o) % K) * T + t)
+                for m in range(self.stored // T) if not o <= m < o + K for t in range(T)]
 
     def sync(self):
         """Refresh the wrap-around copies from the canonical sets (after an update)."""
@@ -179,7 +224,8 @@ class Network:
         """A dict of arrays: canonical sets, statistics and the shape description."""
         out = {"arch": np.array(self.arch), "in_dim": np.array(self.in_dim),
                "out_dim": np.array(self.out_dim), "hidden": np.array(self.hidden),
-               "sets": np.array(self.K), "x_mean": self.x_mean, "x_std": self.x_std,
+               "sets": np.array(self.K), "levels": np.array(self.T),
+               "x_mean": self.x_mean, "x_std": self.x_std,
                "y_mean": self.y_mean, "y_std": self.y_std}
         for l in range(LAYERS):
             W, b = self.sets(l)
@@ -191,6 +237,7 @@ class Network:
         """The network stored by ``state()``."""
         net = cls(str(state["arch"]), int(state["in_dim"]), int(state["out_dim"]),
                   hidden=int(state["hidden"]), sets=int(state["sets"]),
+                  levels=int(state["levels"]),
                   x_mean=state["x_mean"], x_std=state["x_std"], y_mean=state["y_mean"],
                   y_std=state["y_std"], dtype=dtype)
         net.load_weights(state)
@@ -205,21 +252,22 @@ class Network:
         self.sync()
 
     # ---- data preparation ----
-    def normalise(self, x, direction):
-        """Network input (N, net_in) from raw features and directions."""
+    def normalise(self, x, direction, thrust):
+        """Network input (N, net_in) from raw features, directions and thrusts."""
         xn = ((np.asarray(x, np.float32) - self.x_mean) / self.x_std).astype(self.dtype)
         if self.arch == "mlp":
             d = np.asarray(direction, np.float64).reshape(-1, 1)
-            xn = np.concatenate([xn, np.cos(d).astype(self.dtype), np.sin(d).astype(self.dtype)],
-                                axis=1)
+            s = np.clip(np.asarray(thrust, np.float32).reshape(-1, 1), 0.0, 1.0)
+            xn = np.concatenate([xn, np.cos(d).astype(self.dtype), np.sin(d).astype(self.dtype),
+                                 s.astype(self.dtype)], axis=1)
         return xn
 
-    def blend_of(self, direction):
+    def blend_of(self, direction, thrust):
         """(segment (N,), coefficients (N, taps)) of each sample."""
         if self.arch == "mlp":
             n = np.asarray(direction).reshape(-1).shape[0]
             return np.zeros(n, np.int64), np.ones((n, 1), self.dtype)
-        return segments(direction, self.K, self.dtype)
+        return grid_blend(direction, thrust, self.K, self.T, self.dtype)
 
     # ---- forward / backward ----
     def forward(self, xn, seg, coef, *, dropout=0.0, rng=None, keep=False):
@@ -245,9 +293,10 @@ class Network:
                 xs = (h[:, None, :] * coef[:, :, None]).reshape(N, self.taps * din)
             z = np.empty((N, dout), self.dtype)
             for k, s, e in groups:
-                block = self.W[l][k:k + self.taps].reshape(self.taps * din, dout)
+                at = k * self.T
+                block = self.W[l][at:at + self.taps].reshape(self.taps * din, dout)
                 np.dot(xs[s:e], block, out=z[s:e])
-                z[s:e] += coef[s:e] @ self.b[l][k:k + self.taps]
+                z[s:e] += coef[s:e] @ self.b[l][at:at + self.taps]
             if l < LAYERS - 1:
                 a = _elu(z, np.empty_like(z))
             else:
@@ -259,12 +308,14 @@ class Network:
         return h
 
     def _set_coefficients(self, seg, coef):
-        """Sparse (N, K) matrix: the coefficient of each canonical set in each row's blend."""
-        N = len(seg)
-        C = np.zeros((N, self.K), self.dtype)
+        """Sparse (N, K T) matrix: the coefficient of each canonical set in each row's blend."""
+        N, T = len(seg), self.T
+        C = np.zeros((N, self.count), self.dtype)
         rows = np.arange(N)
-        for j in range(self.taps):
-            np.add.at(C, (rows, (seg - self.offset + j) % self.K), coef[:, j])
+        for j in range(self.direction_taps):
+            k = (seg - self.offset + j) % self.K
+            for t in range(T):
+                np.add.at(C, (rows, k * T + t), coef[:, j * T + t])
         return C
 
     def backward(self, dy):
@@ -275,8 +326,8 @@ class Network:
         """
         groups, seg, coef, cache = self._cache
         C = self._set_coefficients(seg, coef) if self.taps > 1 else None
-        users = [np.flatnonzero(C[:, i]) for i in range(self.K)] if C is not None else None
-        o = self.offset
+        users = [np.flatnonzero(C[:, i]) for i in range(self.count)] if C is not None else None
+        o = self.offset * self.T
         grad = dy
         for l in reversed(range(LAYERS)):
             din, dout = self.dims[l]
@@ -303,23 +354,25 @@ class Network:
             else:
                 dxs = np.empty((grad.shape[0], self.taps * din), self.dtype)
                 for k, s, e in groups:
-                    block = self.W[l][k:k + self.taps].reshape(self.taps * din, dout)
+                    at = k * self.T
+                    block = self.W[l][at:at + self.taps].reshape(self.taps * din, dout)
                     np.dot(grad[s:e], block.T, out=dxs[s:e])
                 grad = np.einsum("nj,njd->nd", coef, dxs.reshape(-1, self.taps, din))
             if mask is not None:
                 grad = grad * mask
         self._cache = None
 
-    def predict_normalised(self, xn, direction):
+    def predict_normalised(self, xn, direction, thrust):
         """Normalised output for normalised input rows in any order (no dropout)."""
-        seg, coef = self.blend_of(direction)
+        seg, coef = self.blend_of(direction, thrust)
         order = np.argsort(seg, kind="stable")
         y = self.forward(np.ascontiguousarray(xn[order]), seg[order], coef[order])
         out = np.empty_like(y)
         out[order] = y
         return out
 
-    def predict(self, x, direction):
-        """Raw output (N, out_dim) float32 for raw features (N, in_dim) and directions (N,)."""
-        y = self.predict_normalised(self.normalise(x, direction), direction)
+    def predict(self, x, direction, thrust):
+        """Raw output (N, out_dim) float32 for raw features (N, in_dim), directions and
+        thrusts (N,)."""
+        y = self.predict_normalised(self.normalise(x, direction, thrust), direction, thrust)
         return (y * self.y_std + self.y_mean).astype(np.float32)

@@ -79,7 +79,8 @@ CHECKPOINT_VERSION = 1
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Training settings; None for ``hidden`` / ``sets`` takes the architecture's default.
+    """Training settings; None for ``hidden`` / ``sets`` (directions) / ``levels`` (thrust
+    levels) takes the architecture's default (or the ``init`` model's).
 
     ``batch`` None: from the data's size (``batch_for``). ``rollouts``, ``rollout_steps``,
     ``rollout_from``: self-rollouts per epoch (None: as many as ``rollout_share`` allows, at
@@ -91,6 +92,7 @@ class TrainConfig:
     arch: str = "direction"
     hidden: int = None
     sets: int = None
+    levels: int = None
     epochs: int = 30
     batch: int = None
     min_steps: int = 100     # Adam steps an epoch, at least
@@ -270,14 +272,16 @@ class Trainer:
         self.net = Network(cfg.arch, X.shape[1], Y.shape[1],
                            hidden=cfg.hidden or (init and init.hidden),
                            sets=cfg.sets or (init and init.sets),
+                           levels=cfg.levels or (init and init.levels),
                            x_mean=dataset.x_mean, x_std=dataset.x_std, y_mean=dataset.y_mean,
                            y_std=dataset.y_std, seed=cfg.seed)
         if init:
             self._init_from(init)
         direction = np.asarray(dataset.direction, np.float32)
-        self.Xn = np.ascontiguousarray(self.net.normalise(X, direction))
+        thrust = np.asarray(dataset.thrust, np.float32)
+        self.Xn = np.ascontiguousarray(self.net.normalise(X, direction, thrust))
         self.Yn = np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32)
-        self.seg, self.coef = self.net.blend_of(direction)
+        self.seg, self.coef = self.net.blend_of(direction, thrust)
         self.train_idx, self.val_idx = time_block_split(dataset.take, dataset.row, cfg.block,
                                                         cfg.val_every, cfg.gap)
         self.fingerprint = np.array([len(X), X.shape[1], Y.shape[1], float(X[:, 0].sum()),
@@ -329,11 +333,13 @@ class Trainer:
         """Start from the weights and normalisation of ``model`` (a file.Model)."""
         path = model.path
         net = self.net
-        if (model.arch, model.sets, model.hidden) != (net.arch, net.K, net.hidden):
+        if (model.arch, model.sets, model.levels, model.hidden) != (net.arch, net.K, net.T,
+                                                                     net.hidden):
             raise SwordBlockError(
                 f"cannot fine-tune {os.path.basename(path)}: it is a {model.arch} network "
-                f"(sets {model.sets}, hidden {model.hidden}); train with --arch {model.arch} "
-                f"--sets {model.sets} --hidden {model.hidden}")
+                f"(sets {model.sets}, levels {model.levels}, hidden {model.hidden}); train "
+                f"with --arch {model.arch} --sets {model.sets} --levels {model.levels} "
+                f"--hidden {model.hidden}")
         arrays = model.initializers()
         state = {}
         for l in range(len(net.W)):
@@ -348,9 +354,10 @@ class Trainer:
         """(Xn, Yn, seg, coef) of ``take_features`` results, in the network's statistics."""
         X = np.concatenate([p[0] for p in parts])
         d = np.concatenate([p[2] for p in parts])
-        seg, coef = self.net.blend_of(d)
+        s = np.concatenate([p[3] for p in parts])
+        seg, coef = self.net.blend_of(d, s)
         Y = np.concatenate([p[1] for p in parts])
-        return (np.ascontiguousarray(self.net.normalise(X, d)),
+        return (np.ascontiguousarray(self.net.normalise(X, d, s)),
                 np.ascontiguousarray((Y - self.net.y_mean) / self.net.y_std, np.float32),
                 seg, coef)
 
@@ -609,9 +616,9 @@ class Trainer:
             out = step_together(predictor, [r[2] for r in active],
                                 [r[0].attacker[r[1] + k] for r in active])
             still = []
-            for run, (res, x, theta) in zip(active, out):
+            for run, (res, x, theta, thrust) in zip(active, out):
                 if x is not None and not res.held:   # a refused or held step ends it
-                    run[3].append((x, theta))
+                    run[3].append((x, theta, thrust))
                     still.append(run)
             active = still
         xs, ys = [], []
@@ -622,11 +629,12 @@ class Trainer:
                 ys.append(output_vectors(take, np.arange(row, row + len(inputs)), root))
         if not xs:
             return None
-        X = np.array([x for x, _ in xs], np.float32)
-        d = np.array([d for _, d in xs], np.float32)
+        X = np.array([x for x, _, _ in xs], np.float32)
+        d = np.array([d for _, d, _ in xs], np.float32)
+        s = np.array([s for _, _, s in xs], np.float32)
         Y = np.concatenate(ys)
-        seg, coef = self.net.blend_of(d)
-        return (self.net.normalise(X, d), (Y - self.net.y_mean) / self.net.y_std, seg, coef)
+        seg, coef = self.net.blend_of(d, s)
+        return (self.net.normalise(X, d, s), (Y - self.net.y_mean) / self.net.y_std, seg, coef)
 
     def run(self):
         """Train to the end (or a cancel); return the final record."""
@@ -658,7 +666,8 @@ class Trainer:
     def figures(self):
         """The final figures (JSON-able): losses, per output group errors of the best epoch."""
         from .report import group_errors
-        figures = {"arch": self.net.arch, "sets": self.net.K, "hidden": self.net.hidden,
+        figures = {"arch": self.net.arch, "sets": self.net.K, "levels": self.net.T,
+                   "hidden": self.net.hidden,
                    "batch": self.batch, "passes_per_epoch": self.passes,
                    "parameters": self.net.num_parameters(), "epochs_run": self.epoch,
                    "best_epoch": self.best_epoch, "best_val_loss": self.best_val,
@@ -745,11 +754,11 @@ class Trainer:
         except Exception as err:
             raise SwordBlockError(f"checkpoint {path} is damaged ({err})") from None
         mine = dataclasses.asdict(self.config)
-        shape_keys = ("arch", "hidden", "sets")
-        if any(config[k] != mine[k] for k in shape_keys):
+        shape_keys = ("arch", "hidden", "sets", "levels")
+        if any(config.get(k) != mine[k] for k in shape_keys):
             raise SwordBlockError(
                 f"checkpoint {path} is of another network ("
-                + ", ".join(f"{k} {config[k]}" for k in shape_keys) + "); train without resume")
+                + ", ".join(f"{k} {config.get(k)}" for k in shape_keys) + "); train without resume")
         if not np.array_equal(fingerprint, self.fingerprint):
             raise SwordBlockError(f"checkpoint {path} was trained on another dataset")
         self.net.load_weights(net)
@@ -790,8 +799,8 @@ class _Predictor:
         self.net, self.layout = net, layout
         self.x_mean, self.x_std = net.x_mean, net.x_std
 
-    def predict(self, x, direction):
-        return self.net.predict(x, direction)
+    def predict(self, x, direction, thrust):
+        return self.net.predict(x, direction, thrust)
 
 
 def _print_json(record):

@@ -2,11 +2,11 @@
 
 One ``.npz`` written atomically. ``meta`` is a JSON string array::
 
-    {"format": "swordblock-dataset", "version": 1, "layout": <Layout JSON>,
+    {"format": "swordblock-dataset", "version": 2, "layout": <Layout JSON>,
      "takes": [{"name", "fps", "rows", "frames": [first, last], "roles", "source"}, ...],
      "blender_version": ..., "created": ...}
 
-Arrays: ``X``, ``Y``, ``direction`` (float32), ``take``, ``row`` (int32), ``x_mean``,
+Arrays: ``X``, ``Y``, ``direction``, ``thrust`` (float32), ``take``, ``row`` (int32), ``x_mean``,
 ``x_std``, ``y_mean``, ``y_std`` (float32, std averaged inside each feature group), and per
 take i ``take{i}/joints``, ``/armature``, ``/sword``, ``/sword_normal``, ``/attacker``,
 ``/frames``, ``/rest``, ``/lengths``, ``/parents`` (as given, so a take rebuilds exactly).
@@ -26,11 +26,12 @@ from . import features
 from .take import Take
 
 FORMAT = "swordblock-dataset"
-VERSION = 1
+VERSION = 2   # 2: the thrust of each example
 STD_FLOOR = 1e-3  # smallest group std: constant groups z-score to 0 instead of blowing up
 RAW_KEYS = ("joints", "armature", "sword", "sword_normal", "attacker", "frames", "rest",
             "lengths", "parents")
-_ARRAYS = ("X", "Y", "direction", "take", "row", "x_mean", "x_std", "y_mean", "y_std")
+_ARRAYS = ("X", "Y", "direction", "thrust", "take", "row", "x_mean", "x_std", "y_mean",
+           "y_std")
 
 
 def group_stats(M, groups):
@@ -75,14 +76,15 @@ class Dataset:
     """Training examples of one or more takes of one rig, with layout, stats and raw takes.
 
     Attributes: ``layout`` (features.Layout), ``X`` (N, Din), ``Y`` (N, Dout), ``direction``
-    (N,) float32, ``take`` / ``row`` (N,) int32 (take index and row of each example),
+    and ``thrust`` (N,) float32, ``take`` / ``row`` (N,) int32 (take index and row of each
+    example),
     ``x_mean``, ``x_std``, ``y_mean``, ``y_std`` (float32), ``takes`` (list of Take),
     ``meta`` (dict, as stored).
     """
 
-    def __init__(self, layout, X, Y, direction, take, row, takes, meta, stats=None):
+    def __init__(self, layout, X, Y, direction, thrust, take, row, takes, meta, stats=None):
         self.layout = layout
-        self.X, self.Y, self.direction = X, Y, direction
+        self.X, self.Y, self.direction, self.thrust = X, Y, direction, thrust
         self.take, self.row = take, row
         self.takes = list(takes)
         self.meta = meta
@@ -104,7 +106,7 @@ class Dataset:
         layout = features.Layout.for_take(takes[0])
         _check_layouts(layout, takes, f"take '{takes[0].name}'")
         parts = [features.take_features(t) for t in takes]
-        for take, (X, _, _, _) in zip(takes, parts):
+        for take, (X, *_) in zip(takes, parts):
             report({'INFO'}, f"take '{take.name}': {take.num_frames} rows at {take.fps:g} fps, "
                              f"{len(X)} examples")
         return cls._assemble(layout, takes, parts)
@@ -116,8 +118,9 @@ class Dataset:
         X = np.concatenate([p[0] for p in parts])
         Y = np.concatenate([p[1] for p in parts])
         direction = np.concatenate([p[2] for p in parts])
-        row = np.concatenate([p[3] for p in parts]).astype(np.int32)
-        take = np.concatenate([np.full(len(p[3]), i, np.int32) for i, p in enumerate(parts)])
+        thrust = np.concatenate([p[3] for p in parts])
+        row = np.concatenate([p[4] for p in parts]).astype(np.int32)
+        take = np.concatenate([np.full(len(p[4]), i, np.int32) for i, p in enumerate(parts)])
         versions = [t.source["blender_version"] for t in takes if t.source.get("blender_version")]
         now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         meta = {"format": FORMAT, "version": VERSION, "layout": json.loads(layout.to_json()),
@@ -126,7 +129,7 @@ class Dataset:
                 "created": created or now}
         if created:
             meta["modified"] = now
-        return cls(layout, X, Y, direction, take, row, takes, meta)
+        return cls(layout, X, Y, direction, thrust, take, row, takes, meta)
 
     def save(self, path):
         """Write the dataset to ``path`` (.npz) atomically: the old file survives a failure."""
@@ -135,7 +138,7 @@ class Dataset:
             raise SwordBlockError(f"dataset file {path} must end in .npz")
         arrays = {"meta": np.array(json.dumps(self.meta)),
                   "X": self.X, "Y": self.Y, "direction": self.direction,
-                  "take": self.take, "row": self.row, "x_mean": self.x_mean,
+                  "thrust": self.thrust, "take": self.take, "row": self.row, "x_mean": self.x_mean,
                   "x_std": self.x_std, "y_mean": self.y_mean, "y_std": self.y_std}
         for i, take in enumerate(self.takes):
             for key in RAW_KEYS:
@@ -187,7 +190,7 @@ class Dataset:
             takes.append(take)
         N = len(arrays["X"])
         shapes = {"X": (N, layout.in_dim), "Y": (N, layout.out_dim), "direction": (N,),
-                  "take": (N,), "row": (N,)}
+                  "thrust": (N,), "take": (N,), "row": (N,)}
         bad = [k for k, s in shapes.items() if arrays[k].shape != s]
         if bad:
             raise SwordBlockError(f"dataset {path} is damaged: arrays {', '.join(bad)} do not "
@@ -200,16 +203,16 @@ class Dataset:
         if any(a.shape != (d,) for a, d in zip(stats, dims)):
             raise SwordBlockError(f"dataset {path} is damaged: its feature statistics do not fit "
                                   "its layout")
-        return cls(layout, arrays["X"], arrays["Y"], arrays["direction"], arrays["take"],
-                   arrays["row"], takes, meta, stats)
+        return cls(layout, arrays["X"], arrays["Y"], arrays["direction"], arrays["thrust"],
+                   arrays["take"], arrays["row"], takes, meta, stats)
 
 
 def fingerprint(dataset):
-    """A hex digest of a dataset's examples (X, Y, direction, take, row): the same data gives
+    """A hex digest of a dataset's examples (X, Y, direction, thrust, take, row): the same data gives
     the same fingerprint wherever it is stored; a model records its training data's."""
     import hashlib
     h = hashlib.sha256()
-    for key in ("X", "Y", "direction", "take", "row"):
+    for key in ("X", "Y", "direction", "thrust", "take", "row"):
         a = np.ascontiguousarray(getattr(dataset, key))
         h.update(f"{key}{a.dtype.str}{a.shape}".encode())
         h.update(a.tobytes())
@@ -232,6 +235,10 @@ def _check_meta(path, meta):
     if not isinstance(version, int) or version > VERSION:
         raise SwordBlockError(f"dataset {path} has version {version}, newer than this "
                               f"SwordBlock reads ({VERSION}); update the extension")
+    if version < VERSION:
+        raise SwordBlockError(f"dataset {path} has version {version}, older than this "
+                              f"SwordBlock reads ({VERSION}: with each example's thrust); "
+                              "export it again")
     if not isinstance(meta.get("takes"), list) or "layout" not in meta:
         raise SwordBlockError(f"dataset {path} is damaged: its meta has no takes or layout")
 
@@ -256,7 +263,8 @@ def append_takes(path, takes, report=console.report):
     parts = []
     for i in range(len(ds.takes)):
         pick = ds.take == i
-        parts.append((ds.X[pick], ds.Y[pick], ds.direction[pick], ds.row[pick]))
+        parts.append((ds.X[pick], ds.Y[pick], ds.direction[pick], ds.thrust[pick],
+                      ds.row[pick]))
     for take in takes:
         parts.append(features.take_features(take))
         report({'INFO'}, f"take '{take.name}': {take.num_frames} rows at {take.fps:g} fps, "

@@ -108,6 +108,27 @@ def strike_direction(v):
     return np.where(theta >= _TWO_PI32, np.float32(0.0), theta)
 
 
+THRUST_FLOOR = 0.5  # blade-to-centre alignment (cosine) at and below which thrust is 0
+
+
+def strike_thrust(hilt, tip, centre):
+    """Thrust in [0, 1], float32 as the network takes it, of attacker blades (hilt, tip
+    (..., 3)) about ``centre`` (..., 3), all in one frame: how straight the blade points at
+    the centre, ``clip((cos a - THRUST_FLOOR) / (1 - THRUST_FLOOR), 0, 1)`` with ``a`` the
+    angle between the blade (hilt to tip) and the line from the tip to the centre.
+
+    A thrust points its blade at the character while it comes (1); a cut swings it across
+    (0); a guard holds it partly towards the character (about 0 to 0.3). It depends on where
+    the blade is, not on how it moves, so a still or stopped blade has a steady thrust, and
+    it stays well defined where the direction's frontal offset vanishes.
+    """
+    blade = np.subtract(tip, hilt, dtype=np.float64)
+    line = np.subtract(centre, tip, dtype=np.float64)
+    norms = np.sqrt((blade * blade).sum(-1) * (line * line).sum(-1))
+    cos = (blade * line).sum(-1) / np.maximum(norms, _EPS)
+    return _clip01((cos - THRUST_FLOOR) / (1.0 - THRUST_FLOOR)).astype(np.float32)
+
+
 def root_frame(left_foot, right_foot, left_hip, right_hip):
     """World matrices (..., 4, 4) of root frames from the four role joints' heads (..., 3).
 
@@ -329,9 +350,10 @@ def _fill(groups, lead, parts):
 
 
 def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre):
-    """Input vectors (..., 12J + 27) float32 and directions (...,) float32 from root-frame
-    arrays; leading axes batch (none: one frame, the controller's step). The attacker tip
-    for yaw, pitch and direction is ``attacker_seg[..., 1, :]``."""
+    """Input vectors (..., 12J + 27) float32, directions and thrusts (...,) float32 from
+    root-frame arrays; leading axes batch (none: one frame, the controller's step). The
+    attacker tip for yaw, pitch and direction is ``attacker_seg[..., 1, :]``; its blade,
+    ``attacker_seg``, gives the thrust."""
     pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre = (
         np.asarray(a, dtype=np.float64) for a in
         (pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre))
@@ -344,7 +366,8 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
         pos, pos - prev_pos, _unit(rot_xy), sword_hist, attacker_hist,
         np.concatenate([dist[..., None], c_sword, c_att], axis=-1),
         np.stack([yaw, pitch], axis=-1)))
-    return x, strike_direction(to_tip)
+    return (x, strike_direction(to_tip),
+            strike_thrust(attacker_seg[..., 0, :], attacker_seg[..., 1, :], centre))
 
 
 def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg,
@@ -354,7 +377,7 @@ def step_input(layout, pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_s
     pos, prev_pos (J, 3) joint heads at t and t-1; rot_xy (J, 2, 3) each joint's X and Y axes;
     sword_hist, attacker_hist (3, 3) tips at t, t-3, t-6; sword_seg, attacker_seg (2, 3)
     hilt and tip at t; centre (3,) the centre joint's head. Returns ``(x (Din,) float32,
-    direction float32)``. Leading batch axes are allowed (then both gain them).
+    direction float32, thrust float32)``. Leading batch axes are allowed (then all gain them).
     """
     pos = np.asarray(pos, dtype=np.float64)
     J = layout.num_joints
@@ -388,7 +411,8 @@ def output_vectors(take, rows, root):
 
 def take_features(take):
     """Training examples of ``take``: ``(X (N, Din) float32, Y (N, Dout) float32,
-    direction (N,) float32, rows (N,) int)`` for the rows of ``example_rows``."""
+    direction (N,) float32, thrust (N,) float32, rows (N,) int)`` for the rows of
+    ``example_rows``."""
     take.validate()
     T, J = take.num_frames, take.num_joints
     rows = example_rows(T)
@@ -412,11 +436,11 @@ def take_features(take):
     prev_pos, pos, rest = points[:, :J], points[:, J:2 * J], points[:, 2 * J:]
     h = len(HISTORY)
     axes = np.swapaxes(joints[at(0), :, :3, :2], -1, -2)             # (N, J, 2, 3): X, Y
-    x, theta = _inputs(pos, prev_pos, to_root_dirs(root, axes.reshape(N, 2 * J, 3)).reshape(
+    x, theta, thrust = _inputs(pos, prev_pos, to_root_dirs(root, axes.reshape(N, 2 * J, 3)).reshape(
         N, J, 2, 3), rest[:, :h], rest[:, h:2 * h], rest[:, 2 * h:2 * h + 2],
         rest[:, 2 * h + 2:2 * h + 4], rest[:, 2 * h + 4])
     y = output_vectors(take, rows, root)
-    return x, y, theta, rows
+    return x, y, theta, thrust, rows
 
 
 def decode_output(layout, y):

@@ -25,7 +25,8 @@ is held and the result says why (``held``, ``message``; ``Controller.held_count`
 take a rule of body heights per second for the joints and no sword tip limit.
 
 The predictor is any object with ``.layout`` (features.Layout) and
-``.predict(X (N, Din) float32, direction (N,) float32) -> (N, Dout)``: the model file
+``.predict(X (N, Din) float32, direction (N,) float32, thrust (N,) float32) -> (N, Dout)``:
+the model file
 (core/model/file.Model) at run time, the numpy network while training.
 """
 
@@ -357,14 +358,15 @@ class Controller:
     def step(self, attacker_hilt, attacker_tip):
         """Advance one model frame. ``attacker_hilt``/``attacker_tip`` (3,) world: the
         attacker sword at the current frame t. Returns the PoseResult of frame t+1."""
-        x, theta, message = self.prepare(attacker_hilt, attacker_tip)
+        x, theta, thrust, message = self.prepare(attacker_hilt, attacker_tip)
         y = None
         if not message:
-            y = self.model.predict(x[None], np.array([theta], dtype=np.float32))[0]
+            y = self.model.predict(x[None], np.array([theta], dtype=np.float32),
+                                   np.array([thrust], dtype=np.float32))[0]
         return self.finish(y, message)
 
     def prepare(self, attacker_hilt, attacker_tip):
-        """The first half of ``step``: ``(input x, direction, message)``, the message
+        """The first half of ``step``: ``(input x, direction, thrust, message)``, the message
         non-empty when the input is refused (then ``finish`` without a prediction).
         ``step_together`` predicts many controllers' inputs in one batch."""
         attacker = (np.array((attacker_hilt, attacker_tip), dtype=np.float64) - self._o) @ self._R
@@ -372,10 +374,10 @@ class Controller:
         tips[-1, 1] = attacker[1]
         history = tips.take(self._pick, 0)                  # (3, 2, 3): t, t-3, t-6
         heads = self._heads
-        x, theta = features.step_input(self.layout, heads, self._prev, self._axes,
-                                       history[:, 0], history[:, 1], self._sword, attacker,
-                                       heads[self.centre])
-        return x, theta, self._check_input(x)
+        x, theta, thrust = features.step_input(self.layout, heads, self._prev, self._axes,
+                                               history[:, 0], history[:, 1], self._sword,
+                                               attacker, heads[self.centre])
+        return x, theta, thrust, self._check_input(x)
 
     def finish(self, y, message=""):
         """The second half of ``step``: the new pose from the raw prediction ``y``, checked,
@@ -458,13 +460,14 @@ class Controller:
 def step_together(model, controllers, attackers):
     """One ``step`` of each controller with one batched ``model.predict`` of all their
     inputs (the trainer's self-rollouts): ``attackers`` [(hilt, tip)] per controller.
-    Returns [(PoseResult, input x or None when refused, direction)]."""
+    Returns [(PoseResult, input x or None when refused, direction, thrust)]."""
     prepared = [c.prepare(h, t) for c, (h, t) in zip(controllers, attackers)]
-    ok = [i for i, (_, _, message) in enumerate(prepared) if not message]
+    ok = [i for i, p in enumerate(prepared) if not p[3]]
     y = {}
     if ok:
         X = np.array([prepared[i][0] for i in ok], np.float32)
         d = np.array([prepared[i][1] for i in ok], np.float32)
-        y = dict(zip(ok, model.predict(X, d)))
-    return [(c.finish(y.get(i), message), None if message else x, theta)
-            for i, (c, (x, theta, message)) in enumerate(zip(controllers, prepared))]
+        s = np.array([prepared[i][2] for i in ok], np.float32)
+        y = dict(zip(ok, model.predict(X, d, s)))
+    return [(c.finish(y.get(i), message), None if message else x, theta, thrust)
+            for i, (c, (x, theta, thrust, message)) in enumerate(zip(controllers, prepared))]
