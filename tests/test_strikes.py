@@ -510,3 +510,17 @@ def test_operators_key_the_attacker(session_scene):
     scene.frame_set(200)
     assert bpy.ops.swordblock.strike_sequence() == {'FINISHED'}
     assert _keys(fc)[:, 0].max() > 200
+
+
+@pytest.mark.parametrize("height", [-0.12, 0.0, 0.1])
+def test_a_stab_is_parried_on_its_own_line(height):
+    # the block point of a stab lies on the path of the unblocked thrust's tip (sampled
+    # finely), STAB_MEET in front of the centre: a parry trained there meets keyed stabs too
+    centre = np.array([0.0, 0.0, 1.2])
+    spec = strikes.StrikeSpec(kind="stab", height=height)
+    point = strikes.block_point(spec.theta, height, centre, "stab")
+    assert point[1] - centre[1] == pytest.approx(strikes.STAB_MEET)
+    times = np.linspace(0.0, spec.total, 4000)
+    hilt, rot = strikes.sequence_path([(0.0, spec)], centre, times)
+    tips = hilt + strikes.BLADE * rot[:, :, 1]
+    assert np.linalg.norm(tips - point, axis=1).min() < 0.003

@@ -139,12 +139,19 @@ def cut_blade(theta, phi):
     return orthonormal_frame(t, math.cos(phi) * -_Y + math.sin(phi) * u)
 
 
+STAB_MEET = 0.5   # a stab is parried this far (metres) in front of the centre
+
+
 def block_point(theta, height, centre, kind="cut"):
     """Where a blocking blade meets the strike (root coordinates): in front of the body on the
-    strike's side, further out overhead and below the chest."""
+    strike's side, further out overhead and below the chest; for a stab, on the thrust's own
+    line (from its wind-up hilt to the chest) ``STAB_MEET`` in front of the centre, so that
+    a parry there meets the unblocked thrust too."""
     centre = np.asarray(centre, dtype=np.float64)
     if kind == "stab":
-        return centre + np.array([0.0, 0.5, height])
+        target = centre + np.array([0.0, 0.0, height])
+        line = _stab_hilt(height, centre) - target
+        return target + line * (STAB_MEET / line[1])
     u, _ = cut_axes(theta)
     up, down = max(math.sin(theta), 0.0), max(-math.sin(theta), 0.0)
     radius = 0.30 + 0.18 * up + 0.10 * down - 0.08 * max(-math.cos(theta), 0.0)
@@ -169,11 +176,16 @@ def idle_pose(centre):
     return hilt, orthonormal_frame(np.array([1.0, 0.0, 0.0]), np.array([0.0, -0.55, 0.85]))
 
 
+def _stab_hilt(height, centre):
+    """The hilt at the end of a stab's wind-up (root coordinates)."""
+    return np.asarray(centre, dtype=np.float64) + np.array([-0.08, 1.75, height - 0.1])
+
+
 def windup_pose(spec, centre):
     """Hilt and rotation at the end of the wind-up."""
     centre = np.asarray(centre, dtype=np.float64)
     if spec.kind == "stab":
-        hilt = centre + np.array([-0.08, 1.75, spec.height - 0.1])
+        hilt = _stab_hilt(spec.height, centre)
         blade = normalized(centre + np.array([0.0, 0.0, spec.height]) - hilt)
         return hilt, orthonormal_frame(np.array([1.0, 0.0, 0.0]), blade)
     u, _ = cut_axes(spec.theta)
