@@ -185,4 +185,9 @@ def test_affine_inverse_equals_numpys_for_pose_and_sheared_matrices():
     sheared = m.copy()
     sheared[..., 0, 1] += 0.3                       # columns no longer orthogonal
     np.testing.assert_allclose(affine_inverse(sheared), np.linalg.inv(sheared), atol=1e-12)
+    mixed = m.copy()                                # a few sheared among pose matrices
+    mixed[1, 2], mixed[4, 0] = sheared[1, 2], sheared[4, 0]
+    np.testing.assert_allclose(affine_inverse(mixed), np.linalg.inv(mixed), atol=1e-12)
     np.testing.assert_allclose(affine_inverse(m[0, 0]) @ m[0, 0], np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(affine_inverse(sheared[0, 0]) @ sheared[0, 0], np.eye(4),
+                               atol=1e-12)

@@ -74,21 +74,26 @@ def basis_for(inverse_offsets, parents, pose):
 def affine_inverse(m):
     """Inverses (..., 4, 4) of affine matrices (..., 4, 4). Pose matrices (a rotation with a
     scale per axis: orthogonal columns) invert by their transpose, each row divided by its
-    column's squared length; any other (sheared) matrix by ``np.linalg.inv``. (Per call,
-    LAPACK's batched inverse of a few 4x4 matrices costs more than the rest of a pose: its
-    threads.)"""
+    column's squared length; any other (sheared) matrix by ``np.linalg.inv``, alone (a
+    pose read from Blender in float32 is sheared by its rounding: the rest of a batch
+    keeps the transpose). (Per call, LAPACK's batched inverse of a few 4x4 matrices costs
+    more than the rest of a pose: its threads.)"""
     m = np.asarray(m, dtype=np.float64)
     a = m[..., :3, :3]
     gram = np.swapaxes(a, -1, -2) @ a                   # column dot products
     squared = np.diagonal(gram, axis1=-2, axis2=-1)     # (..., 3) squared column lengths
-    if not (np.abs(gram - squared[..., None] * _EYE3).max(initial=0.0)
-            <= 1e-12 * squared.max(initial=1.0)) or not squared.min(initial=1.0) > 0.0:
-        return np.linalg.inv(m)
+    shear = np.abs(gram - squared[..., None] * _EYE3).max(axis=(-2, -1), initial=0.0)
+    sheared = ~((shear <= 1e-12 * squared.max(axis=-1)) & (squared.min(axis=-1) > 0.0))
+    mixed = bool(sheared.any())
+    if mixed:
+        squared = np.where(sheared[..., None], 1.0, squared)
     out = np.zeros(m.shape)
     inv = np.swapaxes(a, -1, -2) / squared[..., :, None]
     out[..., :3, :3] = inv
     out[..., :3, 3] = -(inv @ m[..., :3, 3, None])[..., 0]
     out[..., 3, 3] = 1.0
+    if mixed:
+        out[sheared] = np.linalg.inv(m[sheared])
     return out
 
 

@@ -266,6 +266,12 @@ class Controller:
         self._offsets3 = np.ascontiguousarray(self.offsets[:, :3, None])
         self._scale3 = self.scale[:, None, :]
         self._grip3 = self.grip[:3].copy()
+        # a rigid sword's frame in the hand's predicted frame (a rotation): the grip's axes
+        # with the hand's scale, made orthonormal once (turning both axes by the hand's
+        # rotation turns their orthonormal frame the same way)
+        hand_scale = self.scale[self.hand]
+        self._grip_frame = orthonormal_frame(hand_scale * self.grip_normal,
+                                             hand_scale * self.grip_dir)
         self._tip_scale = np.array([[0.0], [self.sword_length]])     # hilt, tip on the blade
         self._blank = np.zeros((J, 4, 4))           # each new pose starts as a copy
         self._blank[:, 3, 3] = 1.0
@@ -313,7 +319,7 @@ class Controller:
         hand = rot[self.hand]
         hilt = hand @ self._grip3 + heads[self.hand]      # the grip point, in the hand
         if self.rigid_sword:                    # the blade's frame turns with the hand
-            sword_frame = orthonormal_frame(hand @ self.grip_normal, hand @ self.grip_dir)
+            sword_frame = frames[self.hand] @ self._grip_frame
         else:
             sword_frame = frames[-1]
         return local, frames, hilt + self._tip_scale * sword_frame[:, 1], sword_frame
