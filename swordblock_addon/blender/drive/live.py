@@ -399,7 +399,8 @@ class LiveDrive:
         self.pose_at(k)
         while len(self.response.path) <= k:
             n = len(self.response.path)
-            self.response.at(n, cache[max(n - 1, 0)].sword, cache[n].sword)
+            prev, now = world_swords([cache[max(n - 1, 0)], cache[n]])[0]   # one product
+            self.response.at(n, prev, now)
         return self.response.path[k]
 
     def to_world(self, points):

@@ -20,6 +20,7 @@ from functools import cache
 import numpy as np
 
 from ..errors import SwordBlockError
+from .skeleton import dot
 from .take import ROLE_NAMES
 
 LAYOUT_FORMAT = "swordblock-layout"
@@ -67,8 +68,8 @@ def closest_points(p0, p1, q0, q1):
     """
     p0, p1, q0, q1 = (np.asarray(a, dtype=np.float64) for a in (p0, p1, q0, q1))
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
-    c, f = _dot(d1, r), _dot(d2, r)
+    a, e, b = dot(d1, d1), dot(d2, d2), dot(d1, d2)
+    c, f = dot(d1, r), dot(d2, r)
     p_ok, q_ok = a > _EPS, e > _EPS                  # not zero-length
     denom = a * e - b * b
     skew = denom > 1e-12 * a * e                     # not parallel (nor degenerate)
@@ -80,11 +81,7 @@ def closest_points(p0, p1, q0, q1):
     c_p = p0 + d1 * s[..., None]
     c_q = q0 + d2 * t[..., None]
     gap = c_p - c_q
-    return np.sqrt(_dot(gap, gap)), c_p, c_q
-
-
-def _dot(u, v):
-    return np.einsum("...i,...i->...", u, v)
+    return np.sqrt(dot(gap, gap)), c_p, c_q
 
 
 def _clip01(x):
@@ -124,8 +121,8 @@ def strike_thrust(hilt, tip, centre):
     """
     blade = np.subtract(tip, hilt, dtype=np.float64)
     line = np.subtract(centre, tip, dtype=np.float64)
-    norms = np.sqrt((blade * blade).sum(-1) * (line * line).sum(-1))
-    cos = (blade * line).sum(-1) / np.maximum(norms, _EPS)
+    norms = np.sqrt(dot(blade, blade) * dot(line, line))
+    cos = dot(blade, line) / np.maximum(norms, _EPS)
     return _clip01((cos - THRUST_FLOOR) / (1.0 - THRUST_FLOOR)).astype(np.float32)
 
 
@@ -172,7 +169,7 @@ def to_root_dirs(root, vectors):
 
 
 def _unit(v):
-    return v / np.maximum(np.sqrt(_dot(v, v))[..., None], _EPS)
+    return v / np.maximum(np.sqrt(dot(v, v))[..., None], _EPS)
 
 
 # ---------------------------------------------------------------------------------------

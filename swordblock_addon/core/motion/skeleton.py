@@ -115,15 +115,15 @@ def orthonormal_frame(x_axis, y_axis):
     """
     y = np.asarray(y_axis, dtype=np.float64)
     x = np.asarray(x_axis, dtype=np.float64)
-    y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
-    x = x - _dot(x, y)[..., None] * y
-    norm = np.sqrt(_dot(x, x))
+    y = y / np.maximum(np.sqrt(dot(y, y)), 1e-12)[..., None]
+    x = x - dot(x, y)[..., None] * y
+    norm = np.sqrt(dot(x, x))
     if norm.size and not norm.min() >= 1e-8:        # (a NaN row must not hide the others)
         bad = norm < 1e-8
         helper = np.where(np.abs(y[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-        alt = helper - _dot(helper, y)[..., None] * y
+        alt = helper - dot(helper, y)[..., None] * y
         x = np.where(bad[..., None], alt, x)
-        norm = np.sqrt(_dot(x, x))
+        norm = np.sqrt(dot(x, x))
     x = x / norm[..., None]
     out = np.empty(x.shape + (3,))
     out[..., :, 0], out[..., :, 1] = x, y
@@ -145,7 +145,7 @@ def rotation_log(r):
 def rotation_exp(v):
     """(..., 3, 3) rotation matrices of rotation vectors (..., 3) (Rodrigues)."""
     v = np.asarray(v, dtype=np.float64)
-    angle = np.linalg.norm(v, axis=-1)
+    angle = np.sqrt(dot(v, v))
     k = v / np.maximum(angle, 1e-12)[..., None]
     K = k[..., _SKEW] * _SKEW_SIGN                                      # [k]x
     s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
@@ -176,14 +176,15 @@ def turn_between(a, b):
     """Rotations (..., 3, 3) turning unit vectors ``a`` onto ``b`` (..., 3) the shortest way
     (Rodrigues' formula; opposite vectors give no finite turn)."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    v, c = np.cross(a, b), _dot(a, b)
+    v, c = np.cross(a, b), dot(a, b)
     K = np.zeros(v.shape[:-1] + (3, 3))
     K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
     K = K - np.swapaxes(K, -1, -2)
     return np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
 
 
-def _dot(u, v):
+def dot(u, v):
+    """Dot products (...,) of vectors ``u`` and ``v`` (..., 3) along the last axis."""
     return np.add.reduce(u * v, axis=-1)
 
 
@@ -355,8 +356,8 @@ def swings(a, b):
     """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
     (opposite directions: half a turn about a perpendicular)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    a = a / np.maximum(np.sqrt(_dot(a, a) * _dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
-    v, c = _cross(a, b), _dot(a, b)
+    a = a / np.maximum(np.sqrt(dot(a, a) * dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
+    v, c = _cross(a, b), dot(a, b)
     # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
     out = v[..., None, :] * (v[..., :, None] / np.maximum(1.0 + c, 1e-9)[..., None, None])
     out += v[..., _SKEW] * _SKEW_SIGN
@@ -375,14 +376,14 @@ def two_bone(shoulder, elbow, hand, target):
     shoulder-target line. All points (..., 3)."""
     s, e = np.asarray(shoulder, np.float64), np.asarray(elbow, np.float64)
     bones = np.array([e, hand, target]) - np.array([s, e, s])   # upper, lower, reach
-    l1, l2, d = np.sqrt(_dot(bones, bones))
+    l1, l2, d = np.sqrt(dot(bones, bones))
     upper = bones[0]
     u = bones[2] / np.maximum(d, 1e-12)[..., None]
     d = np.minimum(np.maximum(d, np.abs(l1 - l2) + 1e-6), 0.9999 * (l1 + l2))
     along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
     up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
-    pole = upper - _dot(upper, u)[..., None] * u
-    new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(_dot(pole, pole)), 1e-12)
+    pole = upper - dot(upper, u)[..., None] * u
+    new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(dot(pole, pole)), 1e-12)
                                         )[..., None] * pole   # from the shoulder
     q = swings(bones[:2], np.array([new_elbow, d[..., None] * u - new_elbow]))
     return q[0], q[1]
@@ -396,12 +397,12 @@ def turn_within(pivot, point, target, reach, most=np.pi / 3):
     p = np.asarray(point, np.float64) - pivot
     q = np.asarray(target, np.float64) - pivot
     far = q - p
-    if not (_dot(far, far) > np.asarray(reach) ** 2).any():
+    if not (dot(far, far) > np.asarray(reach) ** 2).any():
         return np.broadcast_to(_EYE3, p.shape + (3,))
-    lp, lq = np.sqrt(_dot(p, p)), np.sqrt(_dot(q, q))
+    lp, lq = np.sqrt(dot(p, p)), np.sqrt(dot(q, q))
     axis = _cross(p, q)
-    sin = np.sqrt(_dot(axis, axis))
-    now = np.arctan2(sin, _dot(p, q))               # the angle between pivot-point and -target
+    sin = np.sqrt(dot(axis, axis))
+    now = np.arctan2(sin, dot(p, q))               # the angle between pivot-point and -target
     # the angle at which |point - target| = reach (law of cosines; 0 when none is near enough)
     cos = (lp * lp + lq * lq - np.asarray(reach) ** 2) / np.maximum(2.0 * lp * lq, 1e-12)
     turn = np.minimum(np.maximum(now - np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0)), 0.0),

@@ -331,7 +331,8 @@ class Controller:
         step = np.add.reduce((heads - self._heads) ** 2, axis=1)
         ratio = math.sqrt(float((step / self._max_step_sq).max()))
         jump = math.sqrt(float(step.max()))
-        tip_move = float(np.linalg.norm(tip - self._sword[1]))
+        tip = tip - self._sword[1]
+        tip_move = math.sqrt(float(tip @ tip))
         if not math.isfinite(ratio + tip_move + jump):
             return math.inf, math.inf
         return max(ratio, tip_move / self.max_tip_step), jump
