@@ -220,11 +220,11 @@ class LiveDrive:
         self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
         self._arm_inv = np.linalg.inv(take.armature[0])
         self._own = self._arm_inv @ take.joints[0]     # the rig's own start pose: blend_steps
-        self._feet = [take.roles["left_foot"], take.roles["right_foot"]]
+        self._feet = np.array([take.roles["left_foot"], take.roles["right_foot"]])
         arm = [take.joint_names.index(self.mapping[n])
                for n in ("RightArm", "RightForeArm", "RightHand")]
         self._arm = [int(take.parents[arm[0]])] + arm       # the bone above the arm first
-        self._placed = self._feet + self._arm
+        self._placed = np.concatenate([self._feet, self._arm])
         heads = (self._arm_inv @ take.joints[0, arm])[:, :3, 3]      # armature space
         self._arm_length = float(np.linalg.norm(heads[1:] - heads[:-1], axis=-1).sum())
 

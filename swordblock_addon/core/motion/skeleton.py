@@ -80,15 +80,17 @@ def affine_inverse(m):
     more than the rest of a pose: its threads.)"""
     m = np.asarray(m, dtype=np.float64)
     a = m[..., :3, :3]
-    gram = np.swapaxes(a, -1, -2) @ a                   # column dot products
-    squared = np.diagonal(gram, axis1=-2, axis2=-1)     # (..., 3) squared column lengths
-    shear = np.abs(gram - squared[..., None] * _EYE3).max(axis=(-2, -1), initial=0.0)
-    sheared = ~((shear <= 1e-12 * squared.max(axis=-1)) & (squared.min(axis=-1) > 0.0))
-    mixed = bool(sheared.any())
+    at = a.swapaxes(-1, -2)
+    gram = at @ a                                       # column dot products
+    squared = gram.diagonal(axis1=-2, axis2=-1)         # (..., 3) squared column lengths
+    shear = np.maximum.reduce(np.abs(gram - squared[..., None] * _EYE3), axis=(-2, -1))
+    sheared = ~((shear <= 1e-12 * np.maximum.reduce(squared, axis=-1))
+                & (np.minimum.reduce(squared, axis=-1) > 0.0))
+    mixed = np.logical_or.reduce(sheared, axis=None)
     if mixed:
         squared = np.where(sheared[..., None], 1.0, squared)
     out = np.zeros(m.shape)
-    inv = np.swapaxes(a, -1, -2) / squared[..., :, None]
+    inv = at / squared[..., :, None]
     out[..., :3, :3] = inv
     out[..., :3, 3] = -(inv @ m[..., :3, 3, None])[..., 0]
     out[..., 3, 3] = 1.0
@@ -146,8 +148,13 @@ def rotation_exp(v):
     """(..., 3, 3) rotation matrices of rotation vectors (..., 3) (Rodrigues)."""
     v = np.asarray(v, dtype=np.float64)
     angle = np.sqrt(dot(v, v))
-    k = v / np.maximum(angle, 1e-12)[..., None]
-    K = k[..., _SKEW] * _SKEW_SIGN                                      # [k]x
+    return rotation_about(v / np.maximum(angle, 1e-12)[..., None], angle)
+
+
+def rotation_about(axis, angle):
+    """(..., 3, 3) rotations by ``angle`` (...,) radians about unit ``axis`` (..., 3)
+    (Rodrigues' formula)."""
+    K = axis[..., _SKEW] * _SKEW_SIGN                                   # [k]x
     s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
     return _EYE3 + s * K + (1.0 - c) * (K @ K)
 
@@ -397,14 +404,15 @@ def turn_within(pivot, point, target, reach, most=np.pi / 3):
     p = np.asarray(point, np.float64) - pivot
     q = np.asarray(target, np.float64) - pivot
     far = q - p
-    if not (dot(far, far) > np.asarray(reach) ** 2).any():
+    reach2 = np.square(reach)
+    if not (dot(far, far) > reach2).any():
         return np.broadcast_to(_EYE3, p.shape + (3,))
-    lp, lq = np.sqrt(dot(p, p)), np.sqrt(dot(q, q))
+    pp, qq = dot(p, p), dot(q, q)
     axis = _cross(p, q)
     sin = np.sqrt(dot(axis, axis))
     now = np.arctan2(sin, dot(p, q))               # the angle between pivot-point and -target
     # the angle at which |point - target| = reach (law of cosines; 0 when none is near enough)
-    cos = (lp * lp + lq * lq - np.asarray(reach) ** 2) / np.maximum(2.0 * lp * lq, 1e-12)
+    cos = (pp + qq - reach2) / np.maximum(2.0 * np.sqrt(pp * qq), 1e-12)
     turn = np.minimum(np.maximum(now - np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0)), 0.0),
                       most)
-    return rotation_exp(axis * (turn / np.maximum(sin, 1e-12))[..., None])
+    return rotation_about(axis / np.maximum(sin, 1e-12)[..., None], turn)
