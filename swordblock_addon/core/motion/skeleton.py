@@ -74,21 +74,28 @@ def basis_for(inverse_offsets, parents, pose):
 def affine_inverse(m):
     """Inverses (..., 4, 4) of affine matrices (..., 4, 4). Pose matrices (a rotation with a
     scale per axis: orthogonal columns) invert by their transpose, each row divided by its
-    column's squared length; any other (sheared) matrix by ``np.linalg.inv``. (Per call,
-    LAPACK's batched inverse of a few 4x4 matrices costs more than the rest of a pose: its
-    threads.)"""
+    column's squared length; any other (sheared) matrix by ``np.linalg.inv``, alone (a
+    pose read from Blender in float32 is sheared by its rounding: the rest of a batch
+    keeps the transpose). (Per call, LAPACK's batched inverse of a few 4x4 matrices costs
+    more than the rest of a pose: its threads.)"""
     m = np.asarray(m, dtype=np.float64)
     a = m[..., :3, :3]
-    gram = np.swapaxes(a, -1, -2) @ a                   # column dot products
-    squared = np.diagonal(gram, axis1=-2, axis2=-1)     # (..., 3) squared column lengths
-    if not (np.abs(gram - squared[..., None] * _EYE3).max(initial=0.0)
-            <= 1e-12 * squared.max(initial=1.0)) or not squared.min(initial=1.0) > 0.0:
-        return np.linalg.inv(m)
+    at = a.swapaxes(-1, -2)
+    gram = at @ a                                       # column dot products
+    squared = gram.diagonal(axis1=-2, axis2=-1)         # (..., 3) squared column lengths
+    shear = np.maximum.reduce(np.abs(gram - squared[..., None] * _EYE3), axis=(-2, -1))
+    sheared = ~((shear <= 1e-12 * np.maximum.reduce(squared, axis=-1))
+                & (np.minimum.reduce(squared, axis=-1) > 0.0))
+    mixed = np.logical_or.reduce(sheared, axis=None)
+    if mixed:
+        squared = np.where(sheared[..., None], 1.0, squared)
     out = np.zeros(m.shape)
-    inv = np.swapaxes(a, -1, -2) / squared[..., :, None]
+    inv = at / squared[..., :, None]
     out[..., :3, :3] = inv
     out[..., :3, 3] = -(inv @ m[..., :3, 3, None])[..., 0]
     out[..., 3, 3] = 1.0
+    if mixed:
+        out[sheared] = np.linalg.inv(m[sheared])
     return out
 
 
@@ -110,15 +117,15 @@ def orthonormal_frame(x_axis, y_axis):
     """
     y = np.asarray(y_axis, dtype=np.float64)
     x = np.asarray(x_axis, dtype=np.float64)
-    y = y / np.maximum(np.sqrt(_dot(y, y)), 1e-12)[..., None]
-    x = x - _dot(x, y)[..., None] * y
-    norm = np.sqrt(_dot(x, x))
+    y = y / np.maximum(np.sqrt(dot(y, y)), 1e-12)[..., None]
+    x = x - dot(x, y)[..., None] * y
+    norm = np.sqrt(dot(x, x))
     if norm.size and not norm.min() >= 1e-8:        # (a NaN row must not hide the others)
         bad = norm < 1e-8
         helper = np.where(np.abs(y[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-        alt = helper - _dot(helper, y)[..., None] * y
+        alt = helper - dot(helper, y)[..., None] * y
         x = np.where(bad[..., None], alt, x)
-        norm = np.sqrt(_dot(x, x))
+        norm = np.sqrt(dot(x, x))
     x = x / norm[..., None]
     out = np.empty(x.shape + (3,))
     out[..., :, 0], out[..., :, 1] = x, y
@@ -140,9 +147,14 @@ def rotation_log(r):
 def rotation_exp(v):
     """(..., 3, 3) rotation matrices of rotation vectors (..., 3) (Rodrigues)."""
     v = np.asarray(v, dtype=np.float64)
-    angle = np.linalg.norm(v, axis=-1)
-    k = v / np.maximum(angle, 1e-12)[..., None]
-    K = k[..., _SKEW] * _SKEW_SIGN                                      # [k]x
+    angle = np.sqrt(dot(v, v))
+    return rotation_about(v / np.maximum(angle, 1e-12)[..., None], angle)
+
+
+def rotation_about(axis, angle):
+    """(..., 3, 3) rotations by ``angle`` (...,) radians about unit ``axis`` (..., 3)
+    (Rodrigues' formula)."""
+    K = axis[..., _SKEW] * _SKEW_SIGN                                   # [k]x
     s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
     return _EYE3 + s * K + (1.0 - c) * (K @ K)
 
@@ -171,14 +183,15 @@ def turn_between(a, b):
     """Rotations (..., 3, 3) turning unit vectors ``a`` onto ``b`` (..., 3) the shortest way
     (Rodrigues' formula; opposite vectors give no finite turn)."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    v, c = np.cross(a, b), _dot(a, b)
+    v, c = np.cross(a, b), dot(a, b)
     K = np.zeros(v.shape[:-1] + (3, 3))
     K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
     K = K - np.swapaxes(K, -1, -2)
     return np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
 
 
-def _dot(u, v):
+def dot(u, v):
+    """Dot products (...,) of vectors ``u`` and ``v`` (..., 3) along the last axis."""
     return np.add.reduce(u * v, axis=-1)
 
 
@@ -350,8 +363,8 @@ def swings(a, b):
     """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
     (opposite directions: half a turn about a perpendicular)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    a = a / np.maximum(np.sqrt(_dot(a, a) * _dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
-    v, c = _cross(a, b), _dot(a, b)
+    a = a / np.maximum(np.sqrt(dot(a, a) * dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
+    v, c = _cross(a, b), dot(a, b)
     # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
     out = v[..., None, :] * (v[..., :, None] / np.maximum(1.0 + c, 1e-9)[..., None, None])
     out += v[..., _SKEW] * _SKEW_SIGN
@@ -370,14 +383,14 @@ def two_bone(shoulder, elbow, hand, target):
     shoulder-target line. All points (..., 3)."""
     s, e = np.asarray(shoulder, np.float64), np.asarray(elbow, np.float64)
     bones = np.array([e, hand, target]) - np.array([s, e, s])   # upper, lower, reach
-    l1, l2, d = np.sqrt(_dot(bones, bones))
+    l1, l2, d = np.sqrt(dot(bones, bones))
     upper = bones[0]
     u = bones[2] / np.maximum(d, 1e-12)[..., None]
     d = np.minimum(np.maximum(d, np.abs(l1 - l2) + 1e-6), 0.9999 * (l1 + l2))
     along = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d)
     up = np.sqrt(np.maximum(l1 * l1 - along * along, 0.0))
-    pole = upper - _dot(upper, u)[..., None] * u
-    new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(_dot(pole, pole)), 1e-12)
+    pole = upper - dot(upper, u)[..., None] * u
+    new_elbow = along[..., None] * u + (up / np.maximum(np.sqrt(dot(pole, pole)), 1e-12)
                                         )[..., None] * pole   # from the shoulder
     q = swings(bones[:2], np.array([new_elbow, d[..., None] * u - new_elbow]))
     return q[0], q[1]
@@ -391,14 +404,15 @@ def turn_within(pivot, point, target, reach, most=np.pi / 3):
     p = np.asarray(point, np.float64) - pivot
     q = np.asarray(target, np.float64) - pivot
     far = q - p
-    if not (_dot(far, far) > np.asarray(reach) ** 2).any():
+    reach2 = np.square(reach)
+    if not (dot(far, far) > reach2).any():
         return np.broadcast_to(_EYE3, p.shape + (3,))
-    lp, lq = np.sqrt(_dot(p, p)), np.sqrt(_dot(q, q))
+    pp, qq = dot(p, p), dot(q, q)
     axis = _cross(p, q)
-    sin = np.sqrt(_dot(axis, axis))
-    now = np.arctan2(sin, _dot(p, q))               # the angle between pivot-point and -target
+    sin = np.sqrt(dot(axis, axis))
+    now = np.arctan2(sin, dot(p, q))               # the angle between pivot-point and -target
     # the angle at which |point - target| = reach (law of cosines; 0 when none is near enough)
-    cos = (lp * lp + lq * lq - np.asarray(reach) ** 2) / np.maximum(2.0 * lp * lq, 1e-12)
+    cos = (pp + qq - reach2) / np.maximum(2.0 * np.sqrt(pp * qq), 1e-12)
     turn = np.minimum(np.maximum(now - np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0)), 0.0),
                       most)
-    return rotation_exp(axis * (turn / np.maximum(sin, 1e-12))[..., None])
+    return rotation_about(axis / np.maximum(sin, 1e-12)[..., None], turn)
