@@ -331,3 +331,20 @@ def test_jitter_of_held_rows_is_left_out():
     # -0.35 m/s over 0.1 s = 3.5 m/s^2 (row 4: x3 - 2 x4 + x4 = x3 - x4), then zeros
     assert metrics.jitter(p, 10.0) == pytest.approx((3 * 1.0 + 3.5) / 8)
     assert metrics.jitter(p[4:], 10.0, skip=metrics.held_rows(p[4:])) is None
+
+
+def test_strike_paths_of_a_generated_session_go_through():
+    """A slice of a generated session is judged on the session's through path over its rows
+    (regenerated from its source); one whose attacker the generator does not give back (made
+    by another version) and a take of no session on their recorded attacker."""
+    import dataclasses
+
+    from swordblock_addon.core.generate.sparring import generate_session
+    take, info = generate_session(0.3, 3)
+    part = take.slice(100, 300)
+    np.testing.assert_array_equal(ev.strike_paths(part), info.attacker_through[100:300])
+    assert not np.allclose(info.attacker_through[100:300], part.attacker)
+    other = dataclasses.replace(part, attacker=part.attacker + 1e-3)
+    np.testing.assert_array_equal(ev.strike_paths(other), other.attacker)
+    plain = small_take()
+    np.testing.assert_array_equal(ev.strike_paths(plain), plain.attacker)

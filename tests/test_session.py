@@ -168,3 +168,56 @@ def test_strike_windows_found_from_the_motion(generated):
         assert start <= ev.contact_row < stop
     blocked = [o[0] for o in strike_outcomes(take, found)]
     assert np.mean(blocked) >= 0.98
+
+
+def test_through_path_goes_on_where_the_recorded_strike_bounces(generated):
+    """``attacker_through`` is the recorded attacker up to each contact, then the same swing
+    unstopped: two frames after contact its tip is nearer the chest than the bounced one."""
+    take, info = generated
+    through = info.attacker_through
+    assert through.shape == take.attacker.shape
+    for ev in info.strikes:
+        c = ev.contact_row
+        np.testing.assert_allclose(through[ev.start_row:c + 1], take.attacker[ev.start_row:c + 1],
+                                   atol=1e-9)
+        centre = take.joints[c, take.roles["centre"], :3, 3]
+        assert (np.linalg.norm(through[c + 2, 1] - centre)
+                < np.linalg.norm(take.attacker[c + 2, 1] - centre) - 0.05)
+
+
+def test_strike_record_is_the_generated_strikes(generated):
+    """The take's strike record gives back the generator's own strikes in rows (what
+    evaluation judges), and a slice keeps those wholly inside it."""
+    from swordblock_addon.core.evaluation import metrics
+    take, info = generated
+    mine = [{"start": e.start_row, "stop": e.stop_row, "theta": e.theta, "stab": e.kind == "stab"}
+            for e in info.strikes]
+    assert metrics.take_strikes(take) == mine
+    a, b = info.strikes[2].start_row - 3, info.strikes[4].stop_row + 2
+    inside = [dict(s, start=s["start"] - a, stop=s["stop"] - a) for s in mine[2:5]]
+    assert metrics.take_strikes(take.slice(a, b)) == inside
+
+
+def test_a_blocker_deeper_on_the_path_blocks_the_through_strikes(generated):
+    """The recorded attacker bounces off the recorded blade, so a blade moved half a frame of
+    the swing deeper along the strike's path is never reached: judged on it most strikes
+    would be misses; on the through path (the swing unstopped) every one is met before the
+    tip reaches the body, as is the recorded blade."""
+    import dataclasses
+
+    from swordblock_addon.core.evaluation import metrics
+    take, info = generated
+    through = info.attacker_through
+    sword = take.sword.copy()
+    for ev in info.strikes:
+        c = ev.contact_row
+        sword[ev.start_row:ev.stop_row] += 0.5 * (through[c + 1] - through[c]).mean(axis=0)
+    deep = dataclasses.replace(take, sword=sword)
+    windows = info.windows()
+
+    def rate(t):
+        return np.mean([o[0] for o in metrics.strike_results(t, windows)])
+
+    assert rate(dataclasses.replace(take, attacker=through)) == 1.0
+    assert rate(dataclasses.replace(deep, attacker=through)) == 1.0
+    assert rate(deep) < 0.5

@@ -11,8 +11,9 @@ contact response (core/runtime/contact), as in the bake; ``speed_bands`` drives 
 to 1.4 times the generated session's swing speed. A strike fails when the sword tip whips
 (moves farther in one frame than the training data ever moves it, ``whip_limit``).
 
-A take keyed by ``strikes`` is judged on the strikes its scene recorded
-(``metrics.take_strikes``). Jitter is the mean joint acceleration, the same formula, rate and
+A take keyed by ``strikes`` is judged on the strikes its scene recorded, a generated
+session on the strikes it made (``metrics.take_strikes``), driven along their unstopped
+swings (``strike_paths``). Jitter is the mean joint acceleration, the same formula, rate and
 joints on the model's free rollout and on the mocap; the mocap's is taken over the rows it
 recorded, not over a pose held past the clip's end (``metrics.held_rows``: a keyed scene runs
 on after a short parry clip, and a held pose's zero acceleration would make any motion look
@@ -20,6 +21,7 @@ tens of times as jittery).
 """
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -109,6 +111,35 @@ def rollout(model, take, row, steps, attacker=None, *, contact=False):
                     contact=contact)
 
 
+@functools.lru_cache(maxsize=2)
+def _session_paths(seed, minutes, fps):
+    from ..generate.sparring import generate_session
+    take, info = generate_session(minutes, seed, fps)
+    return take.attacker, info.attacker_through
+
+
+def strike_paths(take):
+    """(T, 2, 3) the attacker hilt and tip that ``take``'s strikes are judged on. A generated
+    session's recorded attacker bounces off the recorded blocker's blade wherever that blade
+    was, so a rollout whose blade lies a few centimetres deeper on the same path is never
+    reached and would count as a miss: its take (source: the generator, seed and minutes) is
+    judged on the session's ``attacker_through`` over its rows, each swing going on through
+    its contact point (the rollout's contact response stops it where the blades meet), when
+    regenerating the session gives the take's recorded attacker; any other take on its
+    recorded attacker."""
+    source = take.source or {}
+    recorded = np.asarray(take.attacker, np.float64)
+    if source.get("generator") != "swordblock session":
+        return recorded
+    attacker, through = _session_paths(int(source["seed"]), float(source["minutes"]),
+                                       float(take.fps))
+    rows = np.rint(np.asarray(take.frames, np.float64) - 1.0).astype(int)
+    if rows.min() < 0 or rows.max() >= len(attacker) or not np.allclose(
+            attacker[rows], recorded, atol=1e-6):
+        return recorded   # made by another version of the generator: its path is unknown
+    return through[rows]
+
+
 def whip_limit(model):
     """Metres per frame that the character's sword tip never moves in the data: the model's
     training ``speed_limits`` times ``WHIP_MARGIN``; infinite for a model without them
@@ -129,7 +160,8 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
         truth = slice(row + 1, row + 1 + steps)
         out["windows"].append(metrics.pose_errors(run["joints"], run["sword"],
                                                   take.joints[truth], take.sword[truth]))
-    free = rollout(model, take, first, T - 1 - first, contact=True)
+    paths = strike_paths(take)
+    free = rollout(model, take, first, T - 1 - first, paths[first:T - 1], contact=True)
     # the free rollout's motion, with the recorded start row in front
     joints = np.concatenate([take.joints[first:first + 1], free["joints"]])
     sword = np.concatenate([take.sword[first:first + 1], free["sword"]])
@@ -145,7 +177,7 @@ def segment_figures(model, take, *, window_s=WINDOW_S):
     offset = metrics.grip_offset(take.joints[first], take.sword[first], hand)
     out["sword_in_hand_m"] = metrics.sword_in_hand(free["joints"], free["sword"], hand, offset)
     recorded = dataclasses.replace(take.slice(first, T), attacker=np.concatenate(
-        [take.attacker[first:first + 1], free["attacker"]]))
+        [paths[first:first + 1], free["attacker"]]))
     found = metrics.take_strikes(take.slice(first, T))
     out["strike_theta"] = np.array([s["theta"] for s in found])
     out["strike_stab"] = np.array([s["stab"] for s in found], dtype=bool)

@@ -142,7 +142,8 @@ def detect_strikes(take, *, near=0.9, stab_offset=0.3):
 
 def recorded_strikes(take):
     """``detect_strikes``-style dicts of the strikes keyed on a take's attacker, from the
-    record its scene kept (``take.source["strikes"]``: scene frames from each wind-up to
+    record its scene or the session generator kept (``take.source["strikes"]``: scene
+    frames from each wind-up to
     the end of its recovery, direction, stab), for the strikes that lie inside the take's
     rows (a recovery may end up to a row past the last: resampling can end the rows a
     fraction of a frame before the scene does): start is the last row at or before the

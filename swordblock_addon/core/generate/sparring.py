@@ -138,14 +138,18 @@ class StrikeEvent:
 
 @dataclass
 class SessionInfo:
-    """What was generated: the strikes, the seed, and the attacker sword's world rotation per
-    row (T, 3, 3; columns X, Y = blade, Z), which a Take's hilt and tip leave out."""
+    """What was generated: the strikes, the seed, the attacker sword's world rotation per
+    row (T, 3, 3; columns X, Y = blade, Z), which a Take's hilt and tip leave out, and
+    ``attacker_through`` (T, 2, 3): the attacker's world hilt and tip had no blade stopped
+    its swings (each goes on through its contact point), the path a blocker other than the
+    recorded one is judged against (core/evaluate)."""
 
     seed: int
     minutes: float
     fps: float
     strikes: list = field(default_factory=list)
     attacker_rotation: np.ndarray = None
+    attacker_through: np.ndarray = None
 
     def windows(self):
         """[(start_row, stop_row)] of every strike, for ``body.strike_outcomes``."""
@@ -344,7 +348,7 @@ def generate_session(minutes, seed, fps=30.0):
     pose, sword, normal = _pose_body(times, char_p, char_r, rng)
 
     # the attacker: each swing is fitted to cross the character's actual blade at contact
-    att = []
+    att, through = [], []
     events = []
     for p in plan:
         row = p["contact"]
@@ -352,19 +356,22 @@ def generate_session(minutes, seed, fps=30.0):
         point = h + p["block"].meet * normalized(tip - h)
         s, _ = strike_segments(p["spec"], p["start"], _CENTRE, point=point)
         att.extend(s)
+        through.extend(strike_segments(p["spec"], p["start"], _CENTRE, point=point,
+                                       through=True)[0])
         spec = p["spec"]
         events.append(StrikeEvent(
             start_row=int(math.floor(p["start"] * fps)), contact_row=row,
             stop_row=min(int(math.ceil(p["stop"] * fps)) + 1, T), theta=float(spec.theta),
             kind=spec.kind, duration=float(spec.duration), height=float(spec.height)))
-    if att:
-        a_hilt, a_rot = evaluate(att, times)
-    else:
-        a_hilt, a_rot = (np.broadcast_to(x, (T,) + x.shape) for x in idle_pose(_CENTRE))
-    a_hilt_w = _to_world(a_hilt)
-    a_rot = _M @ a_rot
-    a_dir = a_rot[:, :, 1]
-    attacker = np.stack([a_hilt_w, a_hilt_w + BLADE * a_dir], axis=1)
+    def world_sword(segments):
+        if segments:
+            hilt, rot = evaluate(segments, times)
+        else:
+            hilt, rot = (np.broadcast_to(x, (T,) + x.shape) for x in idle_pose(_CENTRE))
+        hilt, rot = _to_world(hilt), _M @ rot
+        return np.stack([hilt, hilt + BLADE * rot[:, :, 1]], axis=1), rot
+
+    attacker, a_rot = world_sword(att)
     _pose_head(pose, attacker[:, 1], rng)
 
     names, parents, rest, lengths = rig()
@@ -374,5 +381,15 @@ def generate_session(minutes, seed, fps=30.0):
         armature=np.broadcast_to(np.eye(4), (T, 4, 4)).copy(), sword=sword,
         sword_normal=normal, attacker=attacker, frames=np.arange(1, T + 1, dtype=np.float64),
         source={"generator": "swordblock session", "seed": int(seed), "minutes": float(minutes),
-                "synthetic": True})
-    return take.validate(), SessionInfo(int(seed), float(minutes), fps, events, a_rot)
+                "synthetic": True, "strikes": [strike_record(e) for e in events]})
+    return take.validate(), SessionInfo(int(seed), float(minutes), fps, events, a_rot,
+                                        world_sword(through)[0])
+
+
+def strike_record(event):
+    """A StrikeEvent as a take's strike record (``metrics.recorded_strikes``: scene frames,
+    frame = row + 1, from the wind-up to the end of the recovery, direction and kind), so
+    that a session is judged on the strikes it made, not on what its attacker's motion
+    looks like."""
+    return {"start": float(event.start_row + 1), "stop": float(event.stop_row),
+            "theta": float(event.theta), "stab": event.kind == "stab"}

@@ -219,11 +219,13 @@ def bounce_pose(spec, hilt, rot):
 
 
 def strike_segments(spec, start, centre, *, point=None, blade=BLADE, rest=None,
-                    recover_to=None):
+                    recover_to=None, through=False):
     """Segments of one strike starting (wind-up) at ``start`` seconds, root coordinates.
 
     ``point``: where a blocking blade meets it; the swing then stops there and bounces back.
     Without it the strike is unblocked: its tip swings into the body at ``body_target``.
+    ``through`` (with ``point``): the same swing goes on through ``point`` as if no blade
+    met it (the path a blocked strike was on, for judging another blocker against it).
     ``rest``: (hilt, rotation) to start from and return to (default ``idle_pose``);
     ``recover_to``: (hilt, rotation) the recovery ends at instead (default ``rest``).
     Returns (segments, contact_time or None).
@@ -242,12 +244,12 @@ def strike_segments(spec, start, centre, *, point=None, blade=BLADE, rest=None,
     e_rot = w_rot @ rotation_exp(rv / m)
     segs = [Segment(start, spec.windup, rest[0], w_hilt, rest[1], w_rot)]
     t_swing = start + spec.windup
-    if point is None:
+    stop = CONTACT_FRACTION * spec.duration
+    if point is None or through:
         segs.append(Segment(t_swing, spec.duration, w_hilt, e_hilt, w_rot, e_rot))
         segs.append(Segment(t_swing + spec.duration, spec.recovery, e_hilt, back[0], e_rot,
                             back[1]))
-        return segs, None
-    stop = CONTACT_FRACTION * spec.duration
+        return segs, None if point is None else t_swing + stop
     segs.append(Segment(t_swing, spec.duration, w_hilt, e_hilt, w_rot, e_rot, stop=stop))
     b_hilt, b_rot = bounce_pose(spec, c_hilt, c_rot)
     t_contact = t_swing + stop
