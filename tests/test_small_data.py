@@ -69,18 +69,26 @@ def test_recorded_attack_meets_the_block():
     np.testing.assert_allclose(np.linalg.norm(a[:, 1] - a[:, 0], axis=1), 0.9, atol=1e-9)
 
 
-def test_fingerprint_is_of_the_examples():
+def test_fingerprint_is_of_the_motion_and_examples():
     take, _ = generate_session(0.1, 2)
     ds = Dataset.from_takes([take], report=lambda *a: None)
     same = Dataset.from_takes([take], report=lambda *a: None)
     assert fingerprint(ds) == fingerprint(same) and len(fingerprint(ds)) == 32
     other = dataclasses.replace(take, attacker=take.attacker + [0.0, 0.0, 0.01])
     assert fingerprint(Dataset.from_takes([other], report=lambda *a: None)) != fingerprint(ds)
+    # a change in the features' last bits (a newer version's arithmetic) keeps it
+    ds.X = ds.X + np.float32(1e-7) * np.abs(ds.X)
+    assert fingerprint(ds) == fingerprint(same)
     import hashlib
     h = hashlib.sha256()
-    for key in ("X", "Y", "direction", "thrust", "take", "row"):
-        a = np.ascontiguousarray(getattr(ds, key))
+
+    def add(key, a):
         h.update(f"{key}{a.dtype.str}{a.shape}".encode() + a.tobytes())
+    add("fps", np.array([take.fps], np.float64))
+    for key in ("joints", "sword", "sword_normal", "attacker"):
+        add(key, np.rint(np.asarray(getattr(take, key), np.float64) * 1e6).astype(np.int64))
+    add("take", ds.take)
+    add("row", ds.row)
     assert fingerprint(ds) == h.hexdigest()[:32]
 
 

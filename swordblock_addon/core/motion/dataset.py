@@ -207,15 +207,28 @@ class Dataset:
                    arrays["take"], arrays["row"], takes, meta, stats)
 
 
+FINGERPRINT_SCALE = 1e6  # the motion is hashed in whole micrometres (and millionths of an axis)
+
+
 def fingerprint(dataset):
-    """A hex digest of a dataset's examples (X, Y, direction, thrust, take, row): the same data gives
-    the same fingerprint wherever it is stored; a model records its training data's."""
+    """A hex digest of a dataset's motion and examples: each take's frame rate, joints, swords
+    and attacker (integers in units of 1 / FINGERPRINT_SCALE) and the examples' (take, row).
+    The same motion gives the same fingerprint wherever it is stored, whatever last bits the
+    feature arithmetic of a newer version gives it; a model records its training data's."""
     import hashlib
     h = hashlib.sha256()
-    for key in ("X", "Y", "direction", "thrust", "take", "row"):
-        a = np.ascontiguousarray(getattr(dataset, key))
+
+    def add(key, a):
+        a = np.ascontiguousarray(a)
         h.update(f"{key}{a.dtype.str}{a.shape}".encode())
         h.update(a.tobytes())
+    for t in dataset.takes:
+        add("fps", np.float64(t.fps))
+        for key in ("joints", "sword", "sword_normal", "attacker"):
+            add(key, np.rint(np.asarray(getattr(t, key), np.float64) * FINGERPRINT_SCALE)
+                .astype(np.int64))
+    add("take", dataset.take)
+    add("row", dataset.row)
     return h.hexdigest()[:32]
 
 
