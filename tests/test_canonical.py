@@ -426,6 +426,36 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
     assert _drive_and_check(scene)["block_rate"] >= reference - 2.0 / STRIKES
 
 
+def test_a_retargeted_rig_with_a_free_sword_bakes_it_blended_in(scene):
+    """A sword object not parented to the hand: the bake keys it, from where it stood at the
+    start frame (the blend-in)."""
+    import os
+
+    from swordblock_addon.core.model.file import bundled_model_path
+    if not os.path.isfile(bundled_model_path()):
+        pytest.skip("no bundled model")
+    import bpy
+    from mathutils import Matrix
+
+    from swordblock_addon.blender.drive.bake import bake
+    from swordblock_addon.blender.drive.live import LiveDrive
+    from swordblock_addon.core.model.file import Model
+    scene = bpy.context.scene
+    _build_mixamo(scene)
+    sword = scene.swordblock.sword.object
+    start = np.array(sword.matrix_world)
+    sword.parent = None
+    sword.matrix_world = Matrix(start.tolist())
+    model = Model.load(bundled_model_path())
+    steps = LiveDrive(scene, model, frame_start=1, frame_end=60,
+                      report=lambda *_: None).blend_steps
+    assert steps < 50
+    bake(scene, model, 1, 60, report=lambda *_: None)
+    assert sword.animation_data is not None and sword.animation_data.action is not None
+    scene.frame_set(1)
+    np.testing.assert_allclose(np.array(sword.matrix_world), start, atol=1e-5)
+
+
 def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
     """Blender's own Rigify human metarig (its spine runs on into neck and head)."""
     import os

@@ -546,6 +546,17 @@ def test_keyed_strikes_are_recorded_and_exported(session_scene, tmp_path):
     obj[blender_strikes.RECORD] = "not json"
     with pytest.raises(SwordBlockError, match="damaged"):
         blender_strikes.keyed_strikes(obj)
+    # keying over a damaged record is refused before any key changes
+    from swordblock_addon.blender.scene.animation import assigned_channelbag
+    before = {fc.data_path + str(fc.array_index): _keys(fc).copy()
+              for fc in assigned_channelbag(obj).fcurves}
+    with pytest.raises(SwordBlockError, match="damaged"):
+        blender_strikes.add_strike(scene, one, at + 200, report=lambda *a: None)
+    after = {fc.data_path + str(fc.array_index): _keys(fc)
+             for fc in assigned_channelbag(obj).fcurves}
+    assert before.keys() == after.keys()
+    for k in before:
+        np.testing.assert_array_equal(before[k], after[k])
 
 
 @pytest.mark.parametrize("height", [-0.12, 0.0, 0.1])

@@ -155,6 +155,14 @@ def test_resume_continues_exactly(ds, tmp_path):
     broken.step()
     with pytest.raises(SwordBlockError, match="another network"):
         Trainer(ds, tmp_path / "x.onnx", dataclasses.replace(cfg, hidden=32), resume=True)
+    # a checkpoint of the direction-only network (version 1) has no thrust levels: refused
+    path = checkpoint_path(tmp_path / "x.onnx")
+    with np.load(path) as npz:
+        arrays = dict(npz)
+    arrays["version"] = np.array(1)
+    np.savez(path, **arrays)
+    with pytest.raises(SwordBlockError, match="checkpoint version 1.*resumes version 2"):
+        Trainer(ds, tmp_path / "x.onnx", cfg, resume=True)
 
 
 def test_cancel_keeps_the_best_model(ds, tmp_path):

@@ -143,10 +143,8 @@ class TimeLeft:
 
     def work(self, arch):
         """The trained parameters of a network of ``configs[arch]``: what an epoch's time
-        per example follows (every step's gradients and Adam update touch each of them);
-        the multiply-adds do not (the MLP of the direction network's parameter count does
-        twice as many, and its epochs took 1 to 1.3 times as long in the full demo)."""
-        from ..core.model.network import DEFAULT_LEVELS, DEFAULT_SETS, MLP_EXTRA
+        per example follows (every step's gradients and Adam update touch each of them)."""
+        from ..core.model.network import DEFAULT_LEVELS, DEFAULT_SETS, MLP_EXTRA, parameter_count
         cfg, (n_in, n_out) = self.configs[arch], self.dims
         if arch == "direction":
             sets = (cfg.sets or DEFAULT_SETS) * (cfg.levels or DEFAULT_LEVELS)
@@ -154,7 +152,7 @@ class TimeLeft:
         else:
             sets, hidden = 1, cfg.hidden or mlp_hidden_for(n_in, n_out)
             n_in += MLP_EXTRA
-        return sets * (n_in * hidden + hidden + hidden * hidden + hidden + hidden * n_out + n_out)
+        return parameter_count(sets, n_in, hidden, n_out)
 
     def probe(self, arch, path):
         """Time ``PROBE_STEPS`` controller steps of the model file ``path`` (after each of

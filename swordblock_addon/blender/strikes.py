@@ -233,6 +233,7 @@ def key_sequence(scene, sequence, frame, *, report=console.report, tolerance=Non
     pose, and the report says why)."""
     roles = read_roles(scene)
     obj = _attacker_object(roles)
+    earlier = keyed_strikes(obj)            # a damaged record is refused before any key
     root, centre = character_frame(scene, roles, frame)
     fps, blade = scene_fps(scene), roles.attacker.length
     last = core_strikes.last_offset(sequence, fps)
@@ -277,7 +278,7 @@ def key_sequence(scene, sequence, frame, *, report=console.report, tolerance=Non
         count = (f"{len(keys.frames)} keys per channel, tip within "
                  f"{keys.error * 100:.1f} cm of the path")
     first, last = int(frames[0]), int(frames[-1])
-    record_strikes(obj, sequence, frame, fps)
+    record_strikes(obj, earlier, sequence, frame, fps)
     report({'INFO'}, f"Keyed {len(sequence)} strike(s) on '{obj.name}', frames {first}-{last} "
                      f"({count})")
     return first, last
@@ -286,18 +287,19 @@ def key_sequence(scene, sequence, frame, *, report=console.report, tolerance=Non
 RECORD = "swordblock_strikes"   # an attacker object's record of the strikes keyed on it
 
 
-def record_strikes(obj, sequence, frame, fps):
+def record_strikes(obj, earlier, sequence, frame, fps):
     """Note in ``obj``'s record (custom property ``RECORD``, JSON) the strikes of
     ``sequence`` [(start s, StrikeSpec)] keyed from ``frame`` at ``fps``: each one's scene
     frames from its wind-up to the end of its recovery, its direction and whether it is a
-    stab. Strikes recorded earlier whose frames overlap the new ones are dropped (their keys
-    were replaced). The evaluation judges a keyed scene by this record, since a character
-    whose mocap moves away from where the strikes were aimed (a clip that steps, then holds
-    its last pose) leaves the tip's distance no way to find them."""
+    stab. Of the ``earlier`` record (``keyed_strikes``), strikes whose frames overlap the
+    new ones are dropped (their keys were replaced). The evaluation judges a keyed scene by
+    this record, since a character whose mocap moves away from where the strikes were aimed
+    (a clip that steps, then holds its last pose) leaves the tip's distance no way to find
+    them."""
     new = [{"start": frame + t * fps, "stop": frame + (t + spec.total) * fps,
             "theta": float(spec.theta), "stab": spec.kind == "stab"} for t, spec in sequence]
     first, last = min(s["start"] for s in new), max(s["stop"] for s in new)
-    kept = [s for s in keyed_strikes(obj) if s["stop"] < first or s["start"] > last]
+    kept = [s for s in earlier if s["stop"] < first or s["start"] > last]
     obj[RECORD] = json.dumps(sorted(kept + new, key=lambda s: s["start"]))
 
 

@@ -479,7 +479,7 @@ class LiveDrive:
         if self.retarget is None:
             return out
         steps = np.array([r.frame for r in results])
-        return self._blended(self._sword_own[None], out[:, None], steps[:, None])[:, 0]
+        return self._blended(self._sword_own[None], out[:, None], steps)[:, 0]
 
     def frame(self, frame):
         """Playback: show the pose of scene ``frame``; returns its PoseResult."""

@@ -23,15 +23,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import SwordBlockError
-from ..motion.humanoid import (  # noqa: F401  (the rig's names are the session's too)
-    GRIP,
-    GRIP_ROTATION,
-    JOINT_NAMES,
-    PARENTS,
-    ROLES,
-    rig,
-    role_indices,
-)
+from ..motion.humanoid import GRIP, GRIP_ROTATION, rig, role_indices
+from ..motion.humanoid import JOINT_INDEX as _J
 from ..motion.skeleton import normalized, orthonormal_frame, rest_offsets
 from ..motion.take import MIN_FRAMES, Take
 from .strikes import (
@@ -45,8 +38,6 @@ from .strikes import (
     random_spec,
     strike_segments,
 )
-
-_J = {name: j for j, name in enumerate(JOINT_NAMES)}
 
 # root frame (planned) -> world: x = -X, y = -Y, origin between the planted ankles
 _M = np.diag([-1.0, -1.0, 1.0])

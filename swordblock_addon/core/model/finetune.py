@@ -7,15 +7,10 @@ dataset is small and on the canonical skeleton (the bundled model's layout), ``t
 starts from the bundled model with ``FINE_TUNE``'s settings: a lower learning rate, fewer
 epochs, more dropout, and as many rows of a generated session as recorded ones each epoch,
 so that the user's style comes in without losing the blocking of the directions the user's
-data lacks (measured on generated data: without them the fine-tuned model fitted the user's
-held-out rows worse and shook more; with twice as many it blocked fewer strikes).
-Augmentation (``train --augment``) is not part of it: there it blocked no more strikes and
-shook more. Dropout is 0.2 (training's default is 0.05): on the Reallusion fighter (two
-seeds) the fine-tuned rollouts jittered 4.1 and 4.5 times the mocap's instead of 7.2 and
-5.9, blocking as many keyed strikes within the seeds' spread. The bundled model's input and
-output statistics stay: re-expressing the network exactly in the statistics of the rows it
-is fine-tuned on (its first and last layers transformed so that its function is unchanged)
-made the fighter's rollouts jitter more, not less.
+data lacks. Dropout is higher than training's default (0.2 against 0.05): small data is
+fitted closely, and the dropout keeps the rollouts steadier. The bundled model's input and
+output statistics stay (the network keeps the function it was pretrained to). Augmentation
+(``train --augment``) is not part of it.
 """
 
 import dataclasses

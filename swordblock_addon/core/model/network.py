@@ -106,11 +106,17 @@ def blend_sets(sets_array, direction, thrust):
     return np.tensordot(levels_of([thrust], T, sets_array.dtype)[0], by_direction, axes=1)
 
 
+def parameter_count(weight_sets, net_in, hidden, out_dim):
+    """Trainable parameters of ``weight_sets`` sets of the three layers net_in -> hidden ->
+    hidden -> out_dim (weights and biases)."""
+    return weight_sets * (net_in * hidden + hidden + hidden * hidden + hidden
+                          + hidden * out_dim + out_dim)
+
+
 def mlp_hidden_for(in_dim, out_dim, hidden=DEFAULT_HIDDEN, sets=DEFAULT_SETS,
                    levels=DEFAULT_LEVELS):
     """Hidden width of an MLP (with the 3 blend inputs) with the grid net's parameters."""
-    target = sets * levels * (in_dim * hidden + hidden + hidden * hidden + hidden
-                              + hidden * out_dim + out_dim)
+    target = parameter_count(sets * levels, in_dim, hidden, out_dim)
     # h^2 + (in + 3 + 1 + 1 + out) h + out = target
     b = in_dim + MLP_EXTRA + 2 + out_dim
     return int(round((-b + math.sqrt(b * b + 4 * (target - out_dim))) / 2))
@@ -181,7 +187,7 @@ class Network:
 
     def num_parameters(self):
         """Trainable parameters (canonical sets only)."""
-        return sum(self.count * (din * dout + dout) for din, dout in self.dims)
+        return parameter_count(self.count, self.net_in, self.hidden, self.out_dim)
 
     @property
     def count(self):

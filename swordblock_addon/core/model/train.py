@@ -74,7 +74,7 @@ from .network import Network
 from .onnx_export import export_onnx
 
 CHECKPOINT_SUFFIX = ".ckpt.npz"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -741,8 +741,11 @@ class Trainer:
             raise SwordBlockError(f"no checkpoint {path} to resume from")
         try:
             with np.load(path, allow_pickle=False) as npz:
-                if int(npz["version"]) > CHECKPOINT_VERSION:
-                    raise SwordBlockError(f"checkpoint {path} is newer than this SwordBlock")
+                version = int(npz["version"])
+                if version != CHECKPOINT_VERSION:
+                    raise SwordBlockError(
+                        f"checkpoint {path} is of checkpoint version {version}, this SwordBlock "
+                        f"resumes version {CHECKPOINT_VERSION}; train without resume")
                 config = json.loads(str(npz["config"]))
                 progress = json.loads(str(npz["progress"]))
                 fingerprint = npz["fingerprint"]

@@ -46,7 +46,6 @@ from .skeleton import matrix_to_quaternion, normalized, orthonormal_frame, quate
 JOINT_NAMES = humanoid.JOINT_NAMES
 PARENTS = humanoid.PARENTS
 ROLES = humanoid.ROLES
-_J = {n: j for j, n in enumerate(JOINT_NAMES)}
 
 # The joints a mapping must give (the others can be virtual).
 REQUIRED = ("Hips", "Spine3", "Head", "LeftArm", "LeftForeArm", "LeftHand", "RightArm",
@@ -82,7 +81,7 @@ def _height(heads, index):
     return d("Hips", "Head") + 0.5 * sum(legs)
 
 
-CANONICAL_HEIGHT = _height(rig()[2][:, :3, 3], _J)
+CANONICAL_HEIGHT = _height(rig()[2][:, :3, 3], humanoid.JOINT_INDEX)
 
 
 def guard_centre(mapping, heads, guard, unit=1.0):
@@ -238,7 +237,7 @@ def _offsets(pose, cpose, mapped, where):
     needed: each bone's direction is taken as the rig's, its roll as the canonical's."""
     names = JOINT_NAMES
     heads, chead = pose[:, :3, 3], cpose[:, :3, 3]
-    F = _facing(chead, _J) @ _facing(heads, where).T
+    F = _facing(chead, humanoid.JOINT_INDEX) @ _facing(heads, where).T
     R = _rotations(pose)
     offsets = np.empty((len(mapped), 3, 3))
     swings, angles = {}, []
@@ -246,7 +245,7 @@ def _offsets(pose, cpose, mapped, where):
         name = names[j]
         nxt = next((n for n in _CHAIN.get(name, ()) if n in where), None)
         if nxt is not None:
-            a, b = heads[where[nxt]] - heads[k], F.T @ (chead[_J[nxt]] - chead[j])
+            a, b = heads[where[nxt]] - heads[k], F.T @ (chead[humanoid.JOINT_INDEX[nxt]] - chead[j])
             Q = _swing(a, b)
             angles.append(np.arccos(np.clip(np.dot(normalized(a), normalized(b)), -1, 1)))
         else:                       # a chain's end: its parent's swing
@@ -338,7 +337,7 @@ class Retarget:
             if name in where:
                 continue
             a = PARENTS[j]
-            b = next((_J[n] for n in _CHAIN.get(name, ()) if n in where), -1)
+            b = next((humanoid.JOINT_INDEX[n] for n in _CHAIN.get(name, ()) if n in where), -1)
             t = 0.0
             if b >= 0:
                 span = np.linalg.norm(chead[b] - chead[a])

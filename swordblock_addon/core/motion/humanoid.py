@@ -41,7 +41,7 @@ JOINT_NAMES = tuple(b[0] for b in _BONES)
 PARENTS = tuple(-1 if b[1] is None else JOINT_NAMES.index(b[1]) for b in _BONES)
 ROLES = {"left_foot": "LeftFoot", "right_foot": "RightFoot", "left_hip": "LeftUpLeg",
          "right_hip": "RightUpLeg", "centre": "Spine3", "hand": "RightHand"}
-_J = {name: j for j, name in enumerate(JOINT_NAMES)}
+JOINT_INDEX = {name: j for j, name in enumerate(JOINT_NAMES)}  # name -> joint
 
 # The sword in the right hand: hilt (crossguard) just past the fist on the thumb side, blade
 # along the thumb (-X of the hand at rest), flat normal = the sword's X axis (the hand's Z),
@@ -65,4 +65,4 @@ def rig():
 
 def role_indices():
     """Role name -> joint index of the humanoid."""
-    return {role: _J[name] for role, name in ROLES.items()}
+    return {role: JOINT_INDEX[name] for role, name in ROLES.items()}

@@ -13,7 +13,7 @@ parents before children.
 
 import numpy as np
 
-_EYE3, _EYE4 = np.eye(3), np.eye(4)      # (made once: np.eye costs more than the sums)
+_EYE3, _EYE4 = np.eye(3), np.eye(4)
 
 
 def rest_offsets(rest, parents):
@@ -76,8 +76,7 @@ def affine_inverse(m):
     scale per axis: orthogonal columns) invert by their transpose, each row divided by its
     column's squared length; any other (sheared) matrix by ``np.linalg.inv``, alone (a
     pose read from Blender in float32 is sheared by its rounding: the rest of a batch
-    keeps the transpose). (Per call, LAPACK's batched inverse of a few 4x4 matrices costs
-    more than the rest of a pose: its threads.)"""
+    keeps the transpose)."""
     m = np.asarray(m, dtype=np.float64)
     a = m[..., :3, :3]
     at = a.swapaxes(-1, -2)
