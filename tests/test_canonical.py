@@ -428,7 +428,7 @@ def test_a_mixamo_rig_in_cm_facing_x_is_driven(scene):
 
 def test_a_retargeted_rig_with_a_free_sword_bakes_it_blended_in(scene):
     """A sword object not parented to the hand: the bake keys it, from where it stood at the
-    start frame (the blend-in)."""
+    start frame (the blend-in) to the hand, where it stays once the blend is over."""
     import os
 
     from swordblock_addon.core.model.file import bundled_model_path
@@ -443,6 +443,7 @@ def test_a_retargeted_rig_with_a_free_sword_bakes_it_blended_in(scene):
     scene = bpy.context.scene
     _build_mixamo(scene)
     sword = scene.swordblock.sword.object
+    bpy.context.view_layer.update()
     start = np.array(sword.matrix_world)
     sword.parent = None
     sword.matrix_world = Matrix(start.tolist())
@@ -454,6 +455,7 @@ def test_a_retargeted_rig_with_a_free_sword_bakes_it_blended_in(scene):
     assert sword.animation_data is not None and sword.animation_data.action is not None
     scene.frame_set(1)
     np.testing.assert_allclose(np.array(sword.matrix_world), start, atol=1e-5)
+    assert _hilt_in_hand_mm(scene, range(steps + 2, 61, 3)) < 1.0
 
 
 def test_a_rigify_human_metarig_is_mapped_and_driven(scene):
