@@ -16,7 +16,7 @@ import os
 
 import bpy
 import numpy as np
-from mathutils import Matrix, Vector
+from mathutils import Matrix
 
 from ...core import console
 from ...core.errors import SwordBlockError
@@ -182,10 +182,6 @@ class LiveDrive:
                 _, sword, normal = self._start
                 f0 = orthonormal_frame(normal, sword[1] - sword[0])
                 self._sword_turn = f0.T @ _matrix(self.sword_obj.matrix_world)[:3, :3]
-                # for show, in mathutils: a result's pose is in the drive's root frame
-                self._root_m = Matrix(self._root.tolist())
-                self._root_rot_m = self._root_m.to_3x3()
-                self._sword_turn_m = Matrix(self._sword_turn.tolist())
                 self._sword_own = _matrix(self.sword_obj.matrix_world)
             self.detach()
         finally:
@@ -452,24 +448,14 @@ class LiveDrive:
     def show(self, result):
         """Pose the character (and a free character sword) as ``result``."""
         self.last = result
-        if self.sword_obj is not None:      # one matrix: mathutils costs less than numpy
-            sword = (self._root_rot_m @ Matrix(result.sword_frame.tolist()) @ self._sword_turn_m
-                     ).to_4x4()
-            hilt = self._root_m @ Vector(result.sword_local[0])
-            if self.retarget is not None:
-                sword.translation = Vector(self.to_world(np.array(hilt)))
-                if result.frame < self.blend_steps:
-                    sword = Matrix(self._blended(self._sword_own[None], _matrix(sword)[None],
-                                                 result.frame)[0].tolist())
-            else:
-                sword.translation = hilt
         self.writer.write(self.armature_matrices(result.local, result.frame))
         if self.sword_obj is not None:
-            self.sword_obj.matrix_world = sword
+            self.sword_obj.matrix_world = Matrix(self.sword_matrices([result])[0].tolist())
 
     def sword_matrices(self, results):
-        """World matrices (N, 4, 4) of the free sword object for PoseResults: the object's
-        start rotation turned as the blade's frame turned (its scale kept), at the hilt."""
+        """World matrices (N, 4, 4) of the free sword object for PoseResults (a live step's
+        one, a bake's all): the object's start rotation turned as the blade's frame turned
+        (its scale kept), at the hilt."""
         out = np.zeros((len(results), 4, 4))
         out[:, :3, :3] = np.array([r.root[:3, :3] for r in results]) \
             @ np.array([r.sword_frame for r in results]) @ self._sword_turn
