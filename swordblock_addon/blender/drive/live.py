@@ -166,6 +166,8 @@ class LiveDrive:
         self._root = features.root_frames(self._take0)[0]
         # a result's local pose is in the drive's root frame: this in armature space
         self.arm_root = np.linalg.inv(_matrix(self.arm.matrix_world)) @ self._root
+        if self.retarget is not None:   # the retarget out from the root frame, armature space
+            self._out = self.retarget.out_factors(self._root, self._arm_inv, self._bone_scale)
         self._attacker_sword = sword_reader(scene, roles.attacker, "attacker")
         self._sword_setup(scene, read)
         self._start = (take.joints[0], take.sword[0], take.sword_normal[0]) \
@@ -213,7 +215,7 @@ class LiveDrive:
         offset from the start grip."""
         self.retarget = mapped.build_retarget(self.arm, self._read, take)
         # the bones' world scale (an armature scaled to metres), put back on the way out
-        self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)[:, None, :]
+        self._bone_scale = np.linalg.norm(take.joints[0, :, :3, :3], axis=-2)
         self._arm_inv = np.linalg.inv(take.armature[0])
         self._own = self._arm_inv @ take.joints[0]     # the rig's own start pose: blend_steps
         self._feet = np.array([take.roles["left_foot"], take.roles["right_foot"]])
@@ -280,9 +282,7 @@ class LiveDrive:
         and .frame; a retargeted drive blends in from the rig's own pose)."""
         if self.retarget is None:
             return self.arm_root @ np.asarray(locals_)
-        out = self.retarget.joints_out(self._root @ np.asarray(locals_))
-        out[..., :3, :3] *= self._bone_scale
-        out = self._arm_inv @ out
+        out = self.retarget.joints_out(locals_, self._out)
         # the rig's own bone lengths put its feet and sword hand elsewhere: the body moves so
         # that the feet are where the canonical feet are, the sword arm reaches so that the
         # hand is where the canonical hand is (the sword where the model put it), the

@@ -403,15 +403,33 @@ class Retarget:
 
     # -------------------------------------------------------------- out
 
-    def joints_out(self, canonical):
+    def out_factors(self, frame=None, space=None, scale=None):
+        """``(left (4, 4), right (M, 4, 4))`` with ``joints_out(m) = left @ m[..., slots, :,
+        :] @ right``: on the left the world similarity's inverse (``points_out``), on the
+        right each bone's offset times ``s`` (which the similarity's ``1 / s`` takes off the
+        rotations again) and the sword hand's shift. Folded in once for a caller that poses
+        every step: ``frame`` (4, 4), the frame the input matrices are in (a drive's root
+        frame); ``space`` (4, 4), the space the results are wanted in (the armature's);
+        ``scale`` (M, 3), each result's axes scaled (a rig's bone scale)."""
+        left = np.eye(4)
+        left[:3, :3] /= self.scale
+        left[:3, 3] = self.centre * (1.0 - 1.0 / self.scale)
+        right = np.zeros((len(self.slots), 4, 4))
+        right[:, :3, :3] = self.scale * np.swapaxes(self.offsets, -1, -2)
+        right[self.hand, :3, 3] = -self.hand_shift
+        right[:, 3, 3] = 1.0
+        if frame is not None:
+            left = left @ frame
+        if space is not None:
+            left = space @ left
+        if scale is not None:
+            right[:, :, :3] *= np.asarray(scale, dtype=np.float64)[:, None, :]
+        return left, right
+
+    def joints_out(self, canonical, factors=None):
         """Canonical world matrices (..., J, 4, 4) -> world rotations and heads of the
         mapped bones (..., M, 4, 4) (pure rotations; a non-root bone's head is where the
-        canonical joint's is, which the pose writer replaces by the bone's own offset)."""
-        c = np.asarray(canonical, dtype=np.float64)[..., self.slots, :, :]
-        out = np.empty(c.shape)
-        out[..., :3, :3] = c[..., :3, :3] @ np.swapaxes(self.offsets, -1, -2)
-        heads = c[..., :3, 3].copy()
-        heads[..., self.hand, :] -= c[..., self.hand, :3, :3] @ self.hand_shift
-        out[..., :3, 3] = self.points_out(heads)
-        out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
-        return out
+        canonical joint's is, which the pose writer replaces by the bone's own offset).
+        ``factors``: ``out_factors``'s, for matrices in another frame or bones scaled."""
+        left, right = self.out_factors() if factors is None else factors
+        return left @ np.asarray(canonical, dtype=np.float64)[..., self.slots, :, :] @ right

@@ -78,22 +78,19 @@ def affine_inverse(m):
     pose read from Blender in float32 is sheared by its rounding: the rest of a batch
     keeps the transpose)."""
     m = np.asarray(m, dtype=np.float64)
-    a = m[..., :3, :3]
+    a = np.ascontiguousarray(m[..., :3, :3])           # (ufuncs on a view are slower)
     at = a.swapaxes(-1, -2)
-    gram = at @ a                                       # column dot products
-    squared = gram.diagonal(axis1=-2, axis2=-1)         # (..., 3) squared column lengths
-    shear = np.maximum.reduce(np.abs(gram - squared[..., None] * _EYE3), axis=(-2, -1))
-    sheared = ~((shear <= 1e-12 * np.maximum.reduce(squared, axis=-1))
-                & (np.minimum.reduce(squared, axis=-1) > 0.0))
-    mixed = np.logical_or.reduce(sheared, axis=None)
-    if mixed:
-        squared = np.where(sheared[..., None], 1.0, squared)
+    squared = np.add.reduce(at * at, axis=-1)           # (..., 3) squared column lengths
+    inv = at / np.maximum(squared, 1e-300)[..., :, None]
+    # off the diagonal of inv @ a: the columns' dot products over their squared lengths,
+    # zero for orthogonal columns (a zero column leaves a 0 on the diagonal)
+    error = np.abs(inv @ a - _EYE3)
     out = np.zeros(m.shape)
-    inv = at / squared[..., :, None]
     out[..., :3, :3] = inv
     out[..., :3, 3] = -(inv @ m[..., :3, 3, None])[..., 0]
     out[..., 3, 3] = 1.0
-    if mixed:
+    if not error.max(initial=0.0) <= 1e-12:            # (NaN included)
+        sheared = ~(np.maximum.reduce(error, axis=(-2, -1)) <= 1e-12)
         out[sheared] = np.linalg.inv(m[sheared])
     return out
 
@@ -361,15 +358,19 @@ def _cross(x, y):
 def swings(a, b):
     """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
     (opposite directions: half a turn about a perpendicular)."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    a = a / np.maximum(np.sqrt(dot(a, a) * dot(b, b)), 1e-24)[..., None]  # |a| |b| = 1
-    v, c = _cross(a, b), dot(a, b)
-    # c I + [v]x + v v^T / (1 + c): Rodrigues' formula for the angle whose cosine is c
-    out = v[..., None, :] * (v[..., :, None] / np.maximum(1.0 + c, 1e-9)[..., None, None])
-    out += v[..., _SKEW] * _SKEW_SIGN
-    out += c[..., None, None] * _EYE3
-    flip = c < -1.0 + 1e-9
-    if flip.any():
+    ab = np.array([a, b], np.float64)
+    ab /= np.maximum(np.sqrt(dot(ab, ab)), 1e-12)[..., None]
+    a, b = ab
+    w = a + b
+    ww = dot(w, w)                                      # 2 (1 + cos)
+    # the reflection across w's normal plane (a -> -b), then across b's (-b -> b):
+    # (I - 2 b b^T)(I - 2 w w^T / |w|^2) = I + 2 (b a^T - w w^T / |w|^2)
+    out = b[..., :, None] * a[..., None, :]
+    out -= w[..., :, None] * (w / np.maximum(ww, 1e-9)[..., None])[..., None, :]
+    out *= 2.0
+    out += _EYE3
+    if ww.min() < 2e-9:
+        flip = ww < 2e-9
         n = orthonormal_frame(np.broadcast_to([1.0, 0.0, 0.0], a.shape), a)[..., :, 2][flip]
         out[flip] = 2.0 * n[..., :, None] * n[..., None, :] - np.eye(3)
     return out
