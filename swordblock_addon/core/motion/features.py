@@ -30,6 +30,8 @@ TWO_PI = 2.0 * np.pi
 _TWO_PI32 = np.float32(TWO_PI)     # directions are float32 below it
 
 _EPS = 1e-12
+_TINY = 1e-300
+_DOT_LEFT, _DOT_RIGHT = np.array([0, 1, 0, 0, 1]), np.array([0, 1, 1, 2, 2])
 
 
 @cache
@@ -66,20 +68,18 @@ def closest_points(p0, p1, q0, q1):
     (..., 3). Handles parallel (then one of the equally close pairs), crossing and zero-length
     segments (Ericson, Real-Time Collision Detection, 5.1.9).
     """
-    p0, p1, q0, q1 = (np.asarray(a, dtype=np.float64) for a in (p0, p1, q0, q1))
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, b = dot(d1, d1), dot(d2, d2), dot(d1, d2)
-    c, f = dot(d1, r), dot(d2, r)
-    p_ok, q_ok = a > _EPS, e > _EPS                  # not zero-length
+    d = np.array([p1, q1, p0], np.float64) - np.array([p0, q0, q0], np.float64)
+    d1, d2 = d[0], d[1]                                 # the segments, and d[2] = p0 - q0
+    a, e, b, c, f = dot(d[_DOT_LEFT], d[_DOT_RIGHT])    # d1.d1, d2.d2, d1.d2, d1.r, d2.r
     denom = a * e - b * b
-    skew = denom > 1e-12 * a * e                     # not parallel (nor degenerate)
     # s on p's line nearest q's line (0 when parallel), the t nearest to that, clamped, then
-    # the s nearest to that t, clamped: an optimal pair of the convex problem (Ericson)
-    s = np.where(skew, _clip01((b * f - c * e) / np.where(skew, denom, 1.0)), 0.0)
-    t = np.where(q_ok, _clip01((b * s + f) / np.where(q_ok, e, 1.0)), 0.0)
-    s = np.where(p_ok, _clip01((b * t - c) / np.where(p_ok, a, 1.0)), 0.0)
-    c_p = p0 + d1 * s[..., None]
-    c_q = q0 + d2 * t[..., None]
+    # the s nearest to that t, clamped: an optimal pair of the convex problem (Ericson); a
+    # parallel pair or a zero-length segment takes 0 (its denominator kept off zero)
+    s = _clip01((b * f - c * e) / np.maximum(denom, _TINY)) * (denom > 1e-12 * a * e)
+    t = _clip01((b * s + f) / np.maximum(e, _TINY)) * (e > _EPS)
+    s = _clip01((b * t - c) / np.maximum(a, _TINY)) * (a > _EPS)
+    c_p = np.asarray(p0, np.float64) + d1 * s[..., None]
+    c_q = np.asarray(q0, np.float64) + d2 * t[..., None]
     gap = c_p - c_q
     return np.sqrt(dot(gap, gap)), c_p, c_q
 
@@ -352,7 +352,7 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
     attacker tip for yaw, pitch and direction is ``attacker_seg[..., 1, :]``; its blade,
     ``attacker_seg``, gives the thrust."""
     pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre = (
-        np.asarray(a, dtype=np.float64) for a in
+        np.ascontiguousarray(a, dtype=np.float64) for a in   # (ufuncs on views are slower)
         (pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre))
     lead = pos.shape[:-2]
     dist, c_sword, c_att = closest_points(sword_seg[..., 0, :], sword_seg[..., 1, :],
