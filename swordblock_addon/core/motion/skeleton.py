@@ -111,8 +111,8 @@ def orthonormal_frame(x_axis, y_axis):
     Y (the bone's own axis) is kept in direction; X is made perpendicular to it; Z = X x Y.
     Degenerate input (zero or parallel axes) falls back to any X perpendicular to Y.
     """
-    y = np.asarray(y_axis, dtype=np.float64)
-    x = np.asarray(x_axis, dtype=np.float64)
+    y = np.ascontiguousarray(y_axis, dtype=np.float64)     # (ufuncs on views are slower)
+    x = np.ascontiguousarray(x_axis, dtype=np.float64)
     y = y / np.maximum(np.sqrt(dot(y, y)), 1e-12)[..., None]
     x = x - dot(x, y)[..., None] * y
     norm = np.sqrt(dot(x, x))
