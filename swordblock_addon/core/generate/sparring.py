@@ -19,6 +19,7 @@ is then x = -X, y = -Y. Everything is planned in that root frame:
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cache
 
 import numpy as np
 
@@ -55,12 +56,17 @@ _STAB_BLADE = np.array([-0.15, 0.2, 0.95])
 STAB_SHARE = 0.25          # of the strikes (they need the most precision)
 
 
+@cache
 def guard():
     """The guard every session starts from: world joints (J, 4, 4), sword hilt and tip
     (2, 3) and flat normal (3,), in the rig's own coordinates (a drive of another rig starts
-    from it: it is the pose the bundled model was trained from)."""
+    from it: it is the pose the bundled model was trained from). Computed once (read-only
+    arrays): every retargeted drive and bake starts from it."""
     take, _ = generate_session(0.05, 0)
-    return take.joints[0], take.sword[0], take.sword_normal[0]
+    out = tuple(np.array(a) for a in (take.joints[0], take.sword[0], take.sword_normal[0]))
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 # ------------------------------------------------------------------ small maths

@@ -52,15 +52,12 @@ GRIP_ROTATION = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 def rig():
     """(joint_names, parents (J,), rest (J, 4, 4) armature-space matrices, lengths (J,))."""
+    heads, tails, x_hints = (np.array([b[k] for b in _BONES], float) for k in (2, 3, 4))
     rest = np.zeros((len(_BONES), 4, 4))
-    lengths = np.zeros(len(_BONES))
-    for j, (_, _, head, tail, x_hint) in enumerate(_BONES):
-        head, tail = np.array(head, float), np.array(tail, float)
-        rest[j, :3, :3] = orthonormal_frame(np.array(x_hint, float), tail - head)
-        rest[j, :3, 3] = head
-        rest[j, 3, 3] = 1.0
-        lengths[j] = np.linalg.norm(tail - head)
-    return JOINT_NAMES, np.array(PARENTS), rest, lengths
+    rest[:, :3, :3] = orthonormal_frame(x_hints, tails - heads)
+    rest[:, :3, 3] = heads
+    rest[:, 3, 3] = 1.0
+    return JOINT_NAMES, np.array(PARENTS), rest, np.linalg.norm(tails - heads, axis=-1)
 
 
 def role_indices():

@@ -19,10 +19,10 @@ _EYE3, _EYE4 = np.eye(3), np.eye(4)
 def rest_offsets(rest, parents):
     """(B, 4, 4) each bone's rest matrix relative to its parent's (its own rest for roots)."""
     rest = np.asarray(rest, dtype=np.float64)
+    parents = np.asarray(parents)
     out = rest.copy()
-    for b, p in enumerate(parents):
-        if p >= 0:
-            out[b] = np.linalg.inv(rest[p]) @ rest[b]
+    child = parents >= 0
+    out[child] = np.linalg.inv(rest[parents[child]]) @ rest[child]
     return out
 
 
