@@ -340,10 +340,9 @@ def example_rows(T):
 
 def _fill(groups, lead, parts):
     """One float32 array (..., D) from per-group values, in the order of ``groups``."""
-    out = np.empty(lead + (groups[-1][2],), dtype=np.float32)
-    for (_, start, stop), value in zip(groups, parts):
-        out[..., start:stop] = value.reshape(lead + (stop - start,))
-    return out
+    return np.concatenate([value.reshape(lead + (stop - start,))
+                           for (_, start, stop), value in zip(groups, parts)], axis=-1,
+                          dtype=np.float32)
 
 
 def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacker_seg, centre):
@@ -362,7 +361,7 @@ def _inputs(pos, prev_pos, rot_xy, sword_hist, attacker_hist, sword_seg, attacke
     x = _fill(_input_groups(pos.shape[-2]), lead, (
         pos, pos - prev_pos, _unit(rot_xy), sword_hist, attacker_hist,
         np.concatenate([dist[..., None], c_sword, c_att], axis=-1),
-        np.stack([yaw, pitch], axis=-1)))
+        np.concatenate([yaw[..., None], pitch[..., None]], axis=-1)))
     return (x, strike_direction(to_tip),
             strike_thrust(attacker_seg[..., 0, :], attacker_seg[..., 1, :], centre))
 
