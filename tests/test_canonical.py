@@ -89,6 +89,39 @@ def test_retarget_in_then_out_is_exact_and_faces_and_sizes_the_canonical_pose():
     np.testing.assert_allclose(d, (crest[:, :3, 3] - crest[0, :3, 3]) @ turn.T, atol=1e-9)
 
 
+def test_retarget_out_with_a_frame_a_space_and_a_bone_scale_folded_in():
+    """out_factors folds a drive's root frame, the armature's inverse and the bone scale
+    into the two products of joints_out: the same as applying them one by one around the
+    similarity, the offsets and the hand's shift written out."""
+    names, parents, rest = _other_rig()
+    mapping = {n: f"mixamorig:{n}" for n in canonical.JOINT_NAMES}
+    hand = names.index("mixamorig:RightHand")
+    blade = orthonormal_frame(rest[hand, :3, 0], rest[hand, :3, 1])
+    arm = np.diag([0.01, 0.01, 0.01, 1.0])
+    arm[:3, 3] = (2.0, -1.0, 0.5)
+    r = canonical.Retarget.build(mapping, dict(zip(names, rest)), names, arm,
+                                 grip=(arm @ rest[hand], blade, arm[:3, :3] @ rest[hand, :3, 3]
+                                       + arm[:3, 3] + (0.01, 0.02, 0.0)))
+    assert np.abs(r.hand_shift).max() > 0.01
+    rng = np.random.default_rng(3)
+    frame = _rot(2, 0.7) @ _rot(0, 0.2)
+    frame[:3, 3] = (0.3, -0.4, 0.1)
+    local = np.array([[_rot(a % 3, x) for a, x in enumerate(rng.uniform(-1, 1, 24))]
+                      for _ in range(3)])
+    local[..., :3, 3] = rng.normal(size=(3, 24, 3))
+    scale = rng.uniform(0.5, 2.0, (len(r.slots), 3))
+    space = np.linalg.inv(arm)
+    got = r.joints_out(local, r.out_factors(frame, space, scale))
+    c = (frame @ local)[:, r.slots]
+    want = np.zeros(c.shape)
+    want[..., :3, :3] = c[..., :3, :3] @ np.swapaxes(r.offsets, -1, -2) * scale[:, None, :]
+    heads = c[..., :3, 3].copy()
+    heads[:, r.hand] -= c[:, r.hand, :3, :3] @ r.hand_shift
+    want[..., :3, 3] = r.centre + (heads - r.centre) / r.scale
+    want[..., 3, 3] = 1.0
+    np.testing.assert_allclose(got, space @ want, atol=1e-12)
+
+
 def test_a_hilt_held_at_the_wrist_moves_the_canonical_hand_to_the_generated_grip():
     """A rig whose hand bone runs from the hilt (the Reallusion fighter's): in the canonical
     pose the hilt sits at the generated grip point in the hand's frame (sparring.GRIP, at
