@@ -102,7 +102,7 @@ def strike_direction(v):
     pi: left)."""
     v = np.asarray(v, dtype=np.float64)
     theta = np.mod(np.arctan2(v[..., 2], v[..., 0]), TWO_PI).astype(np.float32)
-    return np.where(theta >= _TWO_PI32, np.float32(0.0), theta)
+    return theta * (theta < _TWO_PI32)          # (2 pi, rounded up to float32, is 0)
 
 
 THRUST_FLOOR = 0.5  # blade-to-centre alignment (cosine) at and below which thrust is 0
