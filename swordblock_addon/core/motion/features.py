@@ -62,7 +62,8 @@ def _spans(sizes):
 
 
 def closest_points(p0, p1, q0, q1):
-    """Closest points between segments p0-p1 and q0-q1, batched over leading axes (..., 3).
+    """Closest points between segments p0-p1 and q0-q1, batched over leading axes (..., 3)
+    (all four of one shape).
 
     Returns ``(dist, c_p, c_q)``: the distance (...,) and the closest point on each segment
     (..., 3). Handles parallel (then one of the equally close pairs), crossing and zero-length

@@ -356,8 +356,8 @@ def _cross(x, y):
 
 
 def swings(a, b):
-    """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3)
-    (opposite directions: half a turn about a perpendicular)."""
+    """The smallest rotations (..., 3, 3) taking directions ``a`` onto ``b`` (..., 3, one
+    shape) (opposite directions: half a turn about a perpendicular)."""
     ab = np.array([a, b], np.float64)
     ab /= np.maximum(np.sqrt(dot(ab, ab)), 1e-12)[..., None]
     a, b = ab
