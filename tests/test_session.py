@@ -221,3 +221,19 @@ def test_a_blocker_deeper_on_the_path_blocks_the_through_strikes(generated):
     assert rate(dataclasses.replace(take, attacker=through)) == 1.0
     assert rate(dataclasses.replace(deep, attacker=through)) == 1.0
     assert rate(deep) < 0.5
+
+
+def test_median_swing_is_the_sessions_own(generated):
+    """The test strikes' speeds are relative to the session's median swing: that of its
+    strikes, each random_spec's swing (0.42-0.75 s, median 0.585) stretched so that its
+    contact falls on a whole row, by less than a row over the contact fraction."""
+    from swordblock_addon.core.evaluation import evaluate
+    from swordblock_addon.core.generate.strikes import CONTACT_FRACTION
+    take, info = generated
+    assert session.median_swing(1.0, 7) == pytest.approx(
+        np.median([e.duration for e in info.strikes]))
+    m = session.median_swing()
+    assert 0.585 < m < 0.585 + 1.0 / (30.0 * CONTACT_FRACTION)
+    band = [spec for _, spec in evaluate.band_strikes(1.17)]
+    assert [s.kind for s in band].count("cut") == 32 and [s.kind for s in band].count("stab") == 8
+    assert all(s.duration == pytest.approx(m / 1.17) for s in band)

@@ -32,6 +32,7 @@ from .. import console
 from ..errors import SwordBlockError
 from ..files import write_text
 from ..generate import strikes
+from ..generate.sparring import median_swing
 from ..motion.features import HISTORY, Layout, root_frames
 from ..runtime.controller import Controller, model_speeds
 from . import metrics
@@ -67,6 +68,7 @@ def few_strikes_note(fig):
 
 WHIP_MARGIN = 1.2       # a sword tip moving this many times its fastest in the data whips
 SPEED_FACTORS = (0.7, 0.85, 1.0, 1.17, 1.4)   # test strike speeds, times the session median
+BAND_STAB_HEIGHTS = (0.1, 0.08, 0.04, 0.0, -0.03, -0.06, -0.09, -0.12)   # a band's stabs
 
 
 def validation_mask(dataset, model=None):
@@ -273,16 +275,17 @@ def evaluate(model, dataset, *, takes=None, window_s=WINDOW_S, guard=None,
 
 def band_strikes(factor, *, gap=0.9, start=0.5):
     """Test strikes at ``factor`` times the generated session's median swing speed
-    (core/strikes.random_spec's swing times: median 0.585 s): 16 cuts (8 directions, turned
-    by a band's own offset so that the bands cover 40 directions, at two heights) and 4
-    stabs (four heights), as [(start s, StrikeSpec)]."""
-    duration = 0.585 / float(factor)
+    (``sparring.median_swing``): 32 cuts (16 directions, turned by a band's own offset so
+    that the bands cover 80 directions, at two heights) and 8 stabs (``BAND_STAB_HEIGHTS``),
+    as [(start s, StrikeSpec)]. Enough that a band's rates can show the goals (95% of cuts,
+    85% of stabs) short of perfection: one miss is 3% of the cuts and 12.5% of the stabs."""
+    duration = median_swing() / float(factor)
     turn = math.radians(9.0) * SPEED_FACTORS.index(factor) if factor in SPEED_FACTORS else 0.0
-    specs = [strikes.StrikeSpec(kind="cut", theta=(k * math.pi / 4 + turn) % (2 * math.pi),
+    specs = [strikes.StrikeSpec(kind="cut", theta=(k * math.pi / 8 + turn) % (2 * math.pi),
                                 height=h, duration=duration)
-             for h in (0.06, -0.1) for k in range(8)]
+             for h in (0.06, -0.1) for k in range(16)]
     specs += [strikes.StrikeSpec(kind="stab", height=h, duration=duration, reach=0.8)
-              for h in (0.08, 0.0, -0.06, -0.12)]
+              for h in BAND_STAB_HEIGHTS]
     out, t = [], start
     for spec in specs:
         out.append((t, spec))

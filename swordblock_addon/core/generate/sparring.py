@@ -313,6 +313,16 @@ def _pose_head(pose, target, rng):
     pose[:, b] = pose[:, parents[b]] @ offsets[b]
 
 
+@cache
+def median_swing(minutes=15.0, seed=0, fps=30.0):
+    """The median swing time (s) of the strikes ``generate_session(minutes, seed, fps)``
+    makes (the bundled model's session by default): random_spec's swings, each stretched so
+    that its contact falls on a whole row. The test strikes' speeds are relative to it."""
+    T = int(round(minutes * 60.0 * fps))
+    plan = _schedule(T, float(fps), np.random.default_rng(seed))
+    return float(np.median([p["spec"].duration for p in plan]))
+
+
 def generate_session(minutes, seed, fps=30.0):
     """The generated sparring session as ``(Take, SessionInfo)``, deterministic from ``seed``.
 
