@@ -143,12 +143,11 @@ def detect_strikes(take, *, near=0.9, stab_offset=0.3):
 def recorded_strikes(take):
     """``detect_strikes``-style dicts of the strikes keyed on a take's attacker, from the
     record its scene or the session generator kept (``take.source["strikes"]``: scene
-    frames from each wind-up to
-    the end of its recovery, direction, stab), for the strikes that lie inside the take's
-    rows (a recovery may end up to a row past the last: resampling can end the rows a
-    fraction of a frame before the scene does): start is the last row at or before the
-    wind-up, stop (exclusive) one past the first row at or after the recovery's end. None
-    when the take has no record."""
+    frames from each wind-up to the end of its recovery, direction, stab), for the strikes
+    that lie inside the take's rows (a recovery may end up to a row past the last:
+    resampling can end the rows a fraction of a frame before the scene does): start is the
+    last row at or before the wind-up, stop (exclusive) one past the first row at or after
+    the recovery's end. None when the take has no record."""
     record = (take.source or {}).get("strikes")
     if record is None:
         return None

@@ -137,9 +137,9 @@ class StrikeEvent:
 class SessionInfo:
     """What was generated: the strikes, the seed, the attacker sword's world rotation per
     row (T, 3, 3; columns X, Y = blade, Z), which a Take's hilt and tip leave out, and
-    ``attacker_through`` (T, 2, 3): the attacker's world hilt and tip had no blade stopped
-    its swings (each goes on through its contact point), the path a blocker other than the
-    recorded one is judged against (core/evaluate)."""
+    ``attacker_through`` (T, 2, 3): the attacker's world hilt and tip as if no blade had
+    stopped its swings (each goes on through its contact point), the path a blocker other
+    than the recorded one is judged against (core/evaluate)."""
 
     seed: int
     minutes: float

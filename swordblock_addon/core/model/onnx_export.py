@@ -18,9 +18,9 @@ at k T + t (network.py's order).
 Each layer then multiplies the coefficient-scaled input copies side by side, (N, K T din),
 with all K T sets stacked, (K T din, dout): one MatMul, exact (the zero coefficients add
 exact zeros), whatever N is, with only the operators every runtime has (no ``If``, no
-per-row gather of weights, which would cost N copies of them). The add-on runs this graph as it is
-for the live drive and the bake (core/model/file.Model), so a game engine running the file
-gets the add-on's behaviour and speed.
+per-row gather of weights, which would cost N copies of them). The add-on runs this graph
+as it is for the live drive and the bake (core/model/file.Model), so a game engine running
+the file gets the add-on's behaviour and speed.
 """
 
 import json

@@ -413,7 +413,7 @@ class Retarget:
         ``scale`` (M, 3), each result's axes scaled (a rig's bone scale)."""
         left = np.eye(4)
         left[:3, :3] /= self.scale
-        left[:3, 3] = self.centre * (1.0 - 1.0 / self.scale)
+        left[:3, 3] = self.points_out(np.zeros(3))          # where the origin goes
         right = np.zeros((len(self.slots), 4, 4))
         right[:, :3, :3] = self.scale * np.swapaxes(self.offsets, -1, -2)
         right[self.hand, :3, 3] = -self.hand_shift

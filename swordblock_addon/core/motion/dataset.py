@@ -77,9 +77,8 @@ class Dataset:
 
     Attributes: ``layout`` (features.Layout), ``X`` (N, Din), ``Y`` (N, Dout), ``direction``
     and ``thrust`` (N,) float32, ``take`` / ``row`` (N,) int32 (take index and row of each
-    example),
-    ``x_mean``, ``x_std``, ``y_mean``, ``y_std`` (float32), ``takes`` (list of Take),
-    ``meta`` (dict, as stored).
+    example), ``x_mean``, ``x_std``, ``y_mean``, ``y_std`` (float32), ``takes`` (list of
+    Take), ``meta`` (dict, as stored).
     """
 
     def __init__(self, layout, X, Y, direction, thrust, take, row, takes, meta, stats=None):

@@ -26,8 +26,7 @@ take a rule of body heights per second for the joints and no sword tip limit.
 
 The predictor is any object with ``.layout`` (features.Layout) and
 ``.predict(X (N, Din) float32, direction (N,) float32, thrust (N,) float32) -> (N, Dout)``:
-the model file
-(core/model/file.Model) at run time, the numpy network while training.
+the model file (core/model/file.Model) at run time, the numpy network while training.
 """
 
 import math
